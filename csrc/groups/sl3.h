@@ -1,0 +1,41 @@
+// SL(3), section 7 of the note: unit-determinant 3x3 matrices (homographies).
+#pragma once
+#include "../group_generic.h"
+
+namespace torchlie {
+
+struct SL3 {
+  static constexpr int K = 8, N = 3, D = 2;
+  static constexpr const char* name = "SL3";
+  static constexpr real gens[K][N * N] = {  // eq 85-87
+      {0, 0, 1, 0, 0, 0, 0, 0, 0},
+      {0, 0, 0, 0, 0, 1, 0, 0, 0},
+      {0, -1, 0, 1, 0, 0, 0, 0, 0},
+      {1, 0, 0, 0, 1, 0, 0, 0, -2},
+      {1, 0, 0, 0, -1, 0, 0, 0, 0},
+      {0, 1, 0, 1, 0, 0, 0, 0, 0},
+      {0, 0, 0, 0, 0, 0, 1, 0, 0},
+      {0, 0, 0, 0, 0, 0, 0, 1, 0}};
+
+  static void exp(const real* v, real* X) {
+    real H[9];
+    Generic<SL3>::hat(v, H);
+    expm_phi<3>(H, X, nullptr);
+  }
+  static void log(const real* X, real* v) {
+    if (has_nonpositive_real_eigenvalue3(X)) {
+      for (int i = 0; i < K; ++i) v[i] = std::numeric_limits<real>::quiet_NaN();
+      return;
+    }
+    real L[9];
+    logm3(X, L);
+    Generic<SL3>::vee(L, v);
+  }
+  static void inv(const real* X, real* Y) { inv3(X, Y); }  // adjugate / det (det = 1 on the group)
+  // eq 88-91: alg^-1 . C_H . alg, i.e. conjugation
+  static void adjoint(const real* X, real* A) { Generic<SL3>::adjoint_by_conjugation(X, A); }
+  static void jl(const real* v, real* J) { Generic<SL3>::jl_series(v, J); }
+  static void jl_inv(const real* v, real* J) { Generic<SL3>::jl_inv_by_inversion(v, J); }
+};
+
+}  // namespace torchlie

@@ -1,0 +1,23 @@
+// SO(2), section 3 of the note: rotations of the plane, tangent theta.
+#pragma once
+#include "../group_generic.h"
+
+namespace torchlie {
+
+struct SO2 {
+  static constexpr int K = 1, N = 2, D = 2;
+  static constexpr const char* name = "SO2";
+  static constexpr real gens[K][N * N] = {{0, -1, 1, 0}};  // eq 38
+
+  static void exp(const real* v, real* X) {  // eq 39
+    const real c = std::cos(v[0]), s = std::sin(v[0]);
+    X[0] = c, X[1] = -s, X[2] = s, X[3] = c;
+  }
+  static void log(const real* X, real* v) { v[0] = std::atan2(X[2] - X[1], X[0] + X[3]); }  // in (-pi, pi]
+  static void inv(const real* X, real* Y) { transpose<2, 2>(X, Y); }  // eq 37
+  static void adjoint(const real*, real* A) { A[0] = 1; }            // eq 44
+  static void jl(const real*, real* J) { J[0] = 1; }
+  static void jl_inv(const real*, real* J) { J[0] = 1; }
+};
+
+}  // namespace torchlie

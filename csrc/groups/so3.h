@@ -1,0 +1,77 @@
+// SO(3), section 8 of the note: tangent omega (axis-angle), elements R.
+#pragma once
+#include "../group_generic.h"
+
+namespace torchlie {
+
+struct SO3 {
+  static constexpr int K = 3, N = 3, D = 3;
+  static constexpr const char* name = "SO3";
+  static constexpr real gens[K][N * N] = {  // eq 95
+      {0, 0, 0, 0, 0, -1, 0, 1, 0},
+      {0, 0, 1, 0, 0, 0, -1, 0, 0},
+      {0, -1, 0, 1, 0, 0, 0, 0, 0}};
+
+  static void exp(const real* w, real* R) {  // eq 103 (Rodrigues), Taylor eq 155, 157
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
+    poly_skew(1, trig1(t2, t), trig2(t2, t), w, R);
+  }
+
+  // Unit quaternion (w >= 0) of a rotation by Shepperd's method: the largest of
+  // (trace, R00, R11, R22) picks the stable branch, so it is accurate up to and including
+  // theta = pi (no division by sin theta anywhere).
+  static void quaternion(const real* R, real* q /* w, x, y, z */) {
+    const real tr = R[0] + R[4] + R[8];
+    if (tr >= R[0] && tr >= R[4] && tr >= R[8]) {
+      const real s = 2 * std::sqrt(1 + tr);
+      q[0] = 0.25 * s, q[1] = (R[7] - R[5]) / s, q[2] = (R[2] - R[6]) / s, q[3] = (R[3] - R[1]) / s;
+    } else if (R[0] >= R[4] && R[0] >= R[8]) {
+      const real s = 2 * std::sqrt(1 + R[0] - R[4] - R[8]);
+      q[0] = (R[7] - R[5]) / s, q[1] = 0.25 * s, q[2] = (R[1] + R[3]) / s, q[3] = (R[2] + R[6]) / s;
+    } else if (R[4] >= R[8]) {
+      const real s = 2 * std::sqrt(1 + R[4] - R[0] - R[8]);
+      q[0] = (R[2] - R[6]) / s, q[1] = (R[1] + R[3]) / s, q[2] = 0.25 * s, q[3] = (R[5] + R[7]) / s;
+    } else {
+      const real s = 2 * std::sqrt(1 + R[8] - R[0] - R[4]);
+      q[0] = (R[3] - R[1]) / s, q[1] = (R[2] + R[6]) / s, q[2] = (R[5] + R[7]) / s, q[3] = 0.25 * s;
+    }
+    if (q[0] < 0) for (int i = 0; i < 4; ++i) q[i] = -q[i];
+  }
+
+  // omega = theta * axis with theta = 2 atan2(|q_v|, q_w) in [0, pi]. Also returns the
+  // half-angle cosine/sine ratio needed by V^-1 (eq 125) so callers need no trig.
+  static void log_with_half_angle(const real* R, real* w, real& theta, real& half_cot) {
+    real q[4];
+    quaternion(R, q);
+    const real n = std::sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    theta = 2 * std::atan2(n, q[0]);
+    real f;
+    const real x = n / q[0];
+    if (q[0] > 0 && x < 1e-4) {
+      f = (2 / q[0]) * (1 - x * x * (1.0 / 3 - x * x / 5));  // 2 atan(x)/n, relative error < x^6/7
+    } else {
+      f = theta / n;
+    }
+    w[0] = f * q[1], w[1] = f * q[2], w[2] = f * q[3];
+    half_cot = n > 0 ? (0.5 * theta) * q[0] / n : 1;  // (theta/2) cot(theta/2)
+  }
+  static void log(const real* R, real* w) {
+    real t, hc;
+    log_with_half_angle(R, w, t, hc);
+  }
+  static void inv(const real* X, real* Y) { transpose<3, 3>(X, Y); }  // eq 93
+  static void adjoint(const real* X, real* A) {                      // eq 110
+    for (int i = 0; i < 9; ++i) A[i] = X[i];
+  }
+  // jl = I + B w_x + C w_x^2 (= V of eq 124); jl^-1 = I - w_x/2 + c w_x^2 (eq 125)
+  static void jl(const real* w, real* J) {
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
+    poly_skew(1, trig2(t2, t), trig3(t2, t), w, J);
+  }
+  static void jl_inv(const real* w, real* J) {
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
+    poly_skew(1, -0.5, vinv_coeff(t2, t), w, J);
+  }
+};
+
+}  // namespace torchlie

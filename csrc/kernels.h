@@ -1,0 +1,491 @@
+// The batched loops: written once per operation, templated on the group.
+//
+// Each op validates its inputs (ValueError for shapes, TypeError for dtypes), broadcasts the
+// leading (batch) dimensions of its operands without materialising copies, and runs one
+// at::parallel_for over the flattened batch. Every element is widened to double into a stack
+// buffer, transformed by the group's per-element function and rounded back on store: no
+// per-element allocation, data pointers only inside the loop.
+#pragma once
+
+#include <ATen/ATen.h>
+#include <ATen/Dispatch.h>
+#include <ATen/ExpandUtils.h>
+#include <ATen/Parallel.h>
+
+#include <array>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "group_generic.h"
+
+namespace torchlie {
+
+constexpr int kMaxElem = 64;   // largest per-element operand: an 8 x 8 Jacobian
+constexpr int kMaxBatchDims = 16;
+
+inline std::string shape_str(at::IntArrayRef s) {
+  std::ostringstream os;
+  os << "(";
+  for (size_t i = 0; i < s.size(); ++i) os << (i ? ", " : "") << s[i];
+  if (s.size() == 1) os << ",";
+  os << ")";
+  return os.str();
+}
+
+inline void check_dtype(const char* g, const char* op, const at::Tensor& t, const char* what) {
+  const auto st = t.scalar_type();
+  TORCH_CHECK_TYPE(st == at::kFloat || st == at::kDouble || st == at::kHalf || st == at::kBFloat16, g, ".", op,
+                   ": expected a floating-point ", what, " (float16, bfloat16, float32 or float64), got ", st);
+}
+
+inline void check_same_dtype(const char* g, const char* op, const at::Tensor& a, const at::Tensor& b) {
+  TORCH_CHECK_TYPE(a.scalar_type() == b.scalar_type(), g, ".", op, ": arguments must have the same dtype, got ",
+                   a.scalar_type(), " and ", b.scalar_type());
+  TORCH_CHECK_VALUE(a.device() == b.device(), g, ".", op, ": arguments must be on the same device, got ", a.device(),
+                    " and ", b.device());
+}
+
+template <class G>
+void check_tangent(const char* op, const at::Tensor& v, const char* what = "tangent") {
+  check_dtype(G::name, op, v, what);
+  TORCH_CHECK_VALUE(v.dim() >= 1 && v.size(-1) == G::K, G::name, ".", op, ": expected a ", what, " of shape (..., ",
+                    G::K, "), got ", shape_str(v.sizes()));
+}
+
+template <class G>
+void check_matrix(const char* op, const at::Tensor& X, const char* what = "group element") {
+  check_dtype(G::name, op, X, what);
+  TORCH_CHECK_VALUE(X.dim() >= 2 && X.size(-1) == G::N && X.size(-2) == G::N, G::name, ".", op, ": expected a ", what,
+                    " of shape (..., ", G::N, ", ", G::N, "), got ", shape_str(X.sizes()));
+}
+
+template <class G>
+void check_square(const char* op, const at::Tensor& A, int n, const char* what) {
+  check_dtype(G::name, op, A, what);
+  TORCH_CHECK_VALUE(A.dim() >= 2 && A.size(-1) == n && A.size(-2) == n, G::name, ".", op, ": expected a ", what,
+                    " of shape (..., ", n, ", ", n, "), got ", shape_str(A.sizes()));
+}
+
+template <class G>
+int check_points(const char* op, const at::Tensor& p) {
+  check_dtype(G::name, op, p, "point");
+  const bool ok = p.dim() >= 1 && (p.size(-1) == G::D || p.size(-1) == G::N);
+  if (G::D == G::N) {
+    TORCH_CHECK_VALUE(ok, G::name, ".", op, ": expected points of shape (..., ", G::D, "), got ", shape_str(p.sizes()));
+  } else {
+    TORCH_CHECK_VALUE(ok, G::name, ".", op, ": expected Euclidean points of shape (..., ", G::D,
+                      ") or homogeneous points of shape (..., ", G::N, "), got ", shape_str(p.sizes()));
+  }
+  return static_cast<int>(p.size(-1));
+}
+
+// batch shape = all but the trailing `trailing` dims
+inline at::IntArrayRef batch_of(const at::Tensor& t, int trailing) { return t.sizes().slice(0, t.dim() - trailing); }
+
+inline std::vector<int64_t> broadcast_batch(const char* g, const char* op, at::IntArrayRef a, at::IntArrayRef b,
+                                            const at::Tensor& ta, const at::Tensor& tb) {
+  const size_t n = std::max(a.size(), b.size());
+  std::vector<int64_t> out(n);
+  for (size_t i = 0; i < n; ++i) {
+    const int64_t da = i < n - a.size() ? 1 : a[i - (n - a.size())];
+    const int64_t db = i < n - b.size() ? 1 : b[i - (n - b.size())];
+    TORCH_CHECK_VALUE(da == db || da == 1 || db == 1, g, ".", op, ": batch shapes do not broadcast: ",
+                      shape_str(ta.sizes()), " and ", shape_str(tb.sizes()));
+    out[i] = da == 1 ? db : da;
+  }
+  return out;
+}
+
+inline std::vector<int64_t> concat(at::IntArrayRef a, std::initializer_list<int64_t> b) {
+  std::vector<int64_t> out(a.begin(), a.end());
+  out.insert(out.end(), b.begin(), b.end());
+  return out;
+}
+
+// How one operand is indexed from the flattened broadcast batch index.
+struct Indexer {
+  int64_t elem = 0;
+  bool dense = true;
+  int nd = 0;
+  int64_t sizes[kMaxBatchDims] = {};
+  int64_t strides[kMaxBatchDims] = {};
+
+  Indexer() = default;
+  // t must be contiguous; its batch dims are aligned to `batch` from the right (numpy rules).
+  Indexer(const at::Tensor& t, int trailing, at::IntArrayRef batch) {
+    elem = 1;
+    for (int64_t i = t.dim() - trailing; i < t.dim(); ++i) elem *= t.size(i);
+    const auto bs = batch_of(t, trailing);
+    dense = bs.equals(batch);
+    if (dense) return;
+    TORCH_CHECK_VALUE(batch.size() <= kMaxBatchDims, "torchlie: at most ", kMaxBatchDims, " batch dimensions");
+    nd = static_cast<int>(batch.size());
+    int64_t stride = elem;
+    for (int d = nd - 1; d >= 0; --d) {
+      const int od = d - (nd - static_cast<int>(bs.size()));
+      sizes[d] = batch[d];
+      if (od < 0) {
+        strides[d] = 0;
+        continue;
+      }
+      strides[d] = bs[od] == 1 ? 0 : stride;
+      stride *= bs[od];
+    }
+  }
+  inline int64_t offset(int64_t b) const {
+    if (dense) return b * elem;
+    int64_t o = 0;
+    for (int d = nd - 1; d >= 0; --d) {
+      const int64_t i = b % sizes[d];
+      b /= sizes[d];
+      o += i * strides[d];
+    }
+    return o;
+  }
+};
+
+inline int64_t numel_of(at::IntArrayRef batch) {
+  int64_t n = 1;
+  for (auto s : batch) n *= s;
+  return n;
+}
+
+// Run f(in, out) over the broadcast batch. in[i] / out[j] are double buffers of the operand's
+// trailing numel. Inputs must be contiguous (their batch dims may be broadcast); outputs are
+// fresh contiguous tensors of shape batch + trailing.
+template <int NIN, int NOUT, class F>
+void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
+                 at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
+  const int64_t B = numel_of(batch);
+  if (B == 0) return;
+  std::array<Indexer, NIN> idx;
+  for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
+  std::array<int64_t, NOUT> out_elem;
+  for (int j = 0; j < NOUT; ++j) out_elem[j] = outs[j].numel() / B;
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, ins[0].scalar_type(), "torchlie", [&] {
+    std::array<const scalar_t*, NIN> ip;
+    std::array<scalar_t*, NOUT> op;
+    for (int i = 0; i < NIN; ++i) ip[i] = ins[i].template const_data_ptr<scalar_t>();
+    for (int j = 0; j < NOUT; ++j) op[j] = outs[j].template mutable_data_ptr<scalar_t>();
+    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+      real inb[NIN][kMaxElem];
+      real outb[NOUT > 0 ? NOUT : 1][kMaxElem];
+      for (int64_t b = b0; b < b1; ++b) {
+        for (int i = 0; i < NIN; ++i) {
+          const scalar_t* src = ip[i] + idx[i].offset(b);
+          for (int64_t e = 0; e < idx[i].elem; ++e) inb[i][e] = static_cast<real>(src[e]);
+        }
+        f(inb, outb);
+        for (int j = 0; j < NOUT; ++j) {
+          scalar_t* dst = op[j] + b * out_elem[j];
+          for (int64_t e = 0; e < out_elem[j]; ++e) dst[e] = static_cast<scalar_t>(outb[j][e]);
+        }
+      }
+    });
+  });
+}
+
+// grain sizes: elements per task, so that a task is tens of microseconds
+constexpr int64_t kGrainLight = 2048;
+constexpr int64_t kGrainHeavy = 64;
+
+// ============================================================== the operations
+template <class G>
+struct Ops {
+  using Gen = Generic<G>;
+  static constexpr int K = G::K, N = G::N;
+
+  static at::Tensor exp(const at::Tensor& v_) {
+    check_tangent<G>("exp", v_);
+    const auto v = v_.contiguous();
+    const auto batch = batch_of(v, 1);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), v.options())};
+    run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::exp(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor exp_backward(const at::Tensor& v_, const at::Tensor& X_, const at::Tensor& g_) {
+    check_tangent<G>("exp_backward", v_);
+    check_matrix<G>("exp_backward", X_);
+    check_matrix<G>("exp_backward", g_, "gradient");
+    const auto v = v_.contiguous(), X = X_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
+    const auto batch = batch_of(v, 1);
+    TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
+                      ".exp_backward: batch shapes differ");
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
+    run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::exp_backward(in[0], in[1], in[2], o[0]);
+                      });
+    return out[0];
+  }
+
+  static at::Tensor log(const at::Tensor& X_) {
+    check_matrix<G>("log", X_);
+    const auto X = X_.contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
+    run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::log(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor log_backward(const at::Tensor& X_, const at::Tensor& v_, const at::Tensor& g_) {
+    check_matrix<G>("log_backward", X_);
+    check_tangent<G>("log_backward", v_);
+    check_tangent<G>("log_backward", g_, "gradient");
+    const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
+    run_batched<3, 1>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::log_backward(in[0], in[1], in[2], o[0]);
+                      });
+    return out[0];
+  }
+
+  static at::Tensor inv(const at::Tensor& X_) {
+    check_matrix<G>("inv", X_);
+    const auto X = X_.contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{at::empty(X.sizes(), X.options())};
+    run_batched<1, 1>("inv", {X}, {2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::inv(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor inv_backward(const at::Tensor& Y_, const at::Tensor& g_) {
+    check_matrix<G>("inv_backward", Y_);
+    check_matrix<G>("inv_backward", g_, "gradient");
+    const auto Y = Y_.contiguous(), g = g_.to(Y.scalar_type()).contiguous();
+    const auto batch = batch_of(Y, 2);
+    std::array<at::Tensor, 1> out{at::empty(Y.sizes(), Y.options())};
+    run_batched<2, 1>("inv_backward", {Y, g}, {2, 2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { Gen::inv_backward(in[0], in[1], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor compose(const at::Tensor& X_, const at::Tensor& Y_) {
+    check_matrix<G>("compose", X_);
+    check_matrix<G>("compose", Y_);
+    check_same_dtype(G::name, "compose", X_, Y_);
+    const auto X = X_.contiguous(), Y = Y_.contiguous();
+    const auto batch = broadcast_batch(G::name, "compose", batch_of(X, 2), batch_of(Y, 2), X_, Y_);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
+    run_batched<2, 1>("compose", {X, Y}, {2, 2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { matmul<N, N, N>(in[0], in[1], o[0]); });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor> compose_backward(const at::Tensor& X_, const at::Tensor& Y_,
+                                                             const at::Tensor& g_) {
+    check_matrix<G>("compose_backward", X_);
+    check_matrix<G>("compose_backward", Y_);
+    check_matrix<G>("compose_backward", g_, "gradient");
+    const auto X = X_.contiguous(), Y = Y_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 2);
+    std::array<at::Tensor, 2> out{at::empty(g.sizes(), X.options()), at::empty(g.sizes(), X.options())};
+    run_batched<3, 2>("compose_backward", {X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
+                        matmul_tn<N, N, N>(in[0], in[2], o[1]);  // X^T gZ
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], Y_.sizes())};
+  }
+
+  static at::Tensor act(const at::Tensor& X_, const at::Tensor& p_) {
+    check_matrix<G>("act", X_);
+    const int pd = check_points<G>("act", p_);
+    check_same_dtype(G::name, "act", X_, p_);
+    const auto X = X_.contiguous(), p = p_.contiguous();
+    const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd}), X.options())};
+    run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
+                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { Gen::act(in[0], in[1], pd, o[0]); });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor> act_backward(const at::Tensor& X_, const at::Tensor& p_,
+                                                         const at::Tensor& g_) {
+    check_matrix<G>("act_backward", X_);
+    const int pd = check_points<G>("act_backward", p_);
+    const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 1);
+    std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
+                                  at::empty(concat(batch, {pd}), X.options())};
+    run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
+                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::act_backward(in[0], in[1], in[2], pd, o[0], o[1]);
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
+  }
+
+  static at::Tensor act_jacobian(const at::Tensor& X_, const at::Tensor& p_) {
+    check_matrix<G>("act_jacobian", X_);
+    const int pd = check_points<G>("act_jacobian", p_);
+    check_same_dtype(G::name, "act_jacobian", X_, p_);
+    const auto X = X_.contiguous(), p = p_.contiguous();
+    const auto batch = broadcast_batch(G::name, "act_jacobian", batch_of(X, 2), batch_of(p, 1), X_, p_);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd, K}), X.options())};
+    run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
+                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::act_jacobian(in[0], in[1], pd, o[0]);
+                      });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor> act_jacobian_backward(const at::Tensor& X_, const at::Tensor& p_,
+                                                                  const at::Tensor& g_) {
+    check_matrix<G>("act_jacobian_backward", X_);
+    const int pd = check_points<G>("act_jacobian_backward", p_);
+    const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 2);
+    std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
+                                  at::empty(concat(batch, {pd}), X.options())};
+    run_batched<3, 2>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
+                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::act_jacobian_backward(in[0], in[1], in[2], pd, o[0], o[1]);
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
+  }
+
+  static at::Tensor adjoint(const at::Tensor& X_) {
+    check_matrix<G>("adjoint", X_);
+    const auto X = X_.contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K, K}), X.options())};
+    run_batched<1, 1>("adjoint", {X}, {2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::adjoint(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor adjoint_backward(const at::Tensor& X_, const at::Tensor& g_) {
+    check_matrix<G>("adjoint_backward", X_);
+    check_square<G>("adjoint_backward", g_, K, "gradient");
+    const auto X = X_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{at::empty(X.sizes(), X.options())};
+    run_batched<2, 1>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::adjoint_backward(in[0], in[1], o[0]);
+                      });
+    return out[0];
+  }
+
+  template <bool Transpose>
+  static at::Tensor adjoint_apply_impl(const char* op, const at::Tensor& X_, const at::Tensor& a_) {
+    check_matrix<G>(op, X_);
+    check_tangent<G>(op, a_);
+    check_same_dtype(G::name, op, X_, a_);
+    const auto X = X_.contiguous(), a = a_.contiguous();
+    const auto batch = broadcast_batch(G::name, op, batch_of(X, 2), batch_of(a, 1), X_, a_);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
+    run_batched<2, 1>(op, {X, a}, {2, 1}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        if constexpr (Transpose)
+                          Gen::adjoint_transpose_apply(in[0], in[1], o[0]);
+                        else
+                          Gen::adjoint_apply(in[0], in[1], o[0]);
+                      });
+    return out[0];
+  }
+  template <bool Transpose>
+  static std::tuple<at::Tensor, at::Tensor> adjoint_apply_backward_impl(const char* op, const at::Tensor& X_,
+                                                                        const at::Tensor& a_, const at::Tensor& g_) {
+    check_matrix<G>(op, X_);
+    check_tangent<G>(op, a_);
+    check_tangent<G>(op, g_, "gradient");
+    const auto X = X_.contiguous(), a = a_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 1);
+    std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
+                                  at::empty(concat(batch, {K}), X.options())};
+    run_batched<3, 2>(op, {X, a, g}, {2, 1, 1}, batch, out, kGrainLight,
+                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        if constexpr (Transpose)
+                          Gen::adjoint_transpose_apply_backward(in[0], in[1], in[2], o[0], o[1]);
+                        else
+                          Gen::adjoint_apply_backward(in[0], in[1], in[2], o[0], o[1]);
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], a_.sizes())};
+  }
+  static at::Tensor adjoint_apply(const at::Tensor& X, const at::Tensor& a) {
+    return adjoint_apply_impl<false>("adjoint_apply", X, a);
+  }
+  static std::tuple<at::Tensor, at::Tensor> adjoint_apply_backward(const at::Tensor& X, const at::Tensor& a,
+                                                                   const at::Tensor& g) {
+    return adjoint_apply_backward_impl<false>("adjoint_apply_backward", X, a, g);
+  }
+  static at::Tensor adjoint_transpose_apply(const at::Tensor& X, const at::Tensor& w) {
+    return adjoint_apply_impl<true>("adjoint_transpose_apply", X, w);
+  }
+  static std::tuple<at::Tensor, at::Tensor> adjoint_transpose_apply_backward(const at::Tensor& X, const at::Tensor& w,
+                                                                             const at::Tensor& g) {
+    return adjoint_apply_backward_impl<true>("adjoint_transpose_apply_backward", X, w, g);
+  }
+
+  // kind: 0 jl, 1 jr, 2 jl_inv, 3 jr_inv
+  static at::Tensor jacobian(const at::Tensor& v_, int64_t kind) {
+    check_tangent<G>("jacobian", v_);
+    TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian: kind must be 0 (jl), 1 (jr), 2 (jl_inv) or 3 (jr_inv)");
+    const auto v = v_.contiguous();
+    const auto batch = batch_of(v, 1);
+    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K, K}), v.options())};
+    const int k = static_cast<int>(kind);
+    run_batched<1, 1>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
+                      [k](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        switch (k) {
+                          case 0: G::jl(in[0], o[0]); break;
+                          case 1: Gen::jr(in[0], o[0]); break;
+                          case 2: G::jl_inv(in[0], o[0]); break;
+                          default: Gen::jr_inv(in[0], o[0]); break;
+                        }
+                      });
+    return out[0];
+  }
+
+  static at::Tensor jacobian_backward(const at::Tensor& v_, const at::Tensor& g_, int64_t kind) {
+    check_tangent<G>("jacobian_backward", v_);
+    check_square<G>("jacobian_backward", g_, K, "gradient");
+    TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian_backward: kind must be 0..3");
+    const auto v = v_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
+    const auto batch = batch_of(v, 1);
+    std::array<at::Tensor, 1> out{at::empty(v.sizes(), v.options())};
+    const int k = static_cast<int>(kind);
+    run_batched<2, 1>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
+                      [k](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                        Gen::jacobian_backward(in[0], in[1], k, o[0]);
+                      });
+    return out[0];
+  }
+};
+
+// Register the CPU kernels of group G under the op names "<key>_<op>".
+template <class G>
+void register_cpu_kernels(torch::Library& m, const std::string& key) {
+  using O = Ops<G>;
+  auto n = [&](const char* op) { return key + "_" + op; };
+  m.impl(n("exp").c_str(), TORCH_FN(O::exp));
+  m.impl(n("exp_backward").c_str(), TORCH_FN(O::exp_backward));
+  m.impl(n("log").c_str(), TORCH_FN(O::log));
+  m.impl(n("log_backward").c_str(), TORCH_FN(O::log_backward));
+  m.impl(n("inv").c_str(), TORCH_FN(O::inv));
+  m.impl(n("inv_backward").c_str(), TORCH_FN(O::inv_backward));
+  m.impl(n("compose").c_str(), TORCH_FN(O::compose));
+  m.impl(n("compose_backward").c_str(), TORCH_FN(O::compose_backward));
+  m.impl(n("act").c_str(), TORCH_FN(O::act));
+  m.impl(n("act_backward").c_str(), TORCH_FN(O::act_backward));
+  m.impl(n("act_jacobian").c_str(), TORCH_FN(O::act_jacobian));
+  m.impl(n("act_jacobian_backward").c_str(), TORCH_FN(O::act_jacobian_backward));
+  m.impl(n("adjoint").c_str(), TORCH_FN(O::adjoint));
+  m.impl(n("adjoint_backward").c_str(), TORCH_FN(O::adjoint_backward));
+  m.impl(n("adjoint_apply").c_str(), TORCH_FN(O::adjoint_apply));
+  m.impl(n("adjoint_apply_backward").c_str(), TORCH_FN(O::adjoint_apply_backward));
+  m.impl(n("adjoint_transpose_apply").c_str(), TORCH_FN(O::adjoint_transpose_apply));
+  m.impl(n("adjoint_transpose_apply_backward").c_str(), TORCH_FN(O::adjoint_transpose_apply_backward));
+  m.impl(n("jacobian").c_str(), TORCH_FN(O::jacobian));
+  m.impl(n("jacobian_backward").c_str(), TORCH_FN(O::jacobian_backward));
+}
+
+}  // namespace torchlie

@@ -1,0 +1,49 @@
+// Operator schemas: one TORCH_LIBRARY block for the whole library. For every group key
+// (so2, se2, sim2, aff2, sl3, so3, se3, sim3) the ops torchlie::<key>_<op> are defined here;
+// their CPU kernels are registered in csrc/impl_<key>.cpp (one translation unit per group so
+// the build compiles in parallel), their fake kernels in torchlie/_ops.py.
+#include <torch/library.h>
+
+#include <string>
+
+namespace {
+
+const char* kGroupKeys[] = {"so2", "se2", "sim2", "aff2", "sl3", "so3", "se3", "sim3"};
+
+// op suffix and signature (after the name)
+const char* kSignatures[][2] = {
+    {"exp", "(Tensor v) -> Tensor"},
+    {"exp_backward", "(Tensor v, Tensor X, Tensor grad) -> Tensor"},
+    {"log", "(Tensor X) -> Tensor"},
+    {"log_backward", "(Tensor X, Tensor v, Tensor grad) -> Tensor"},
+    {"inv", "(Tensor X) -> Tensor"},
+    {"inv_backward", "(Tensor Y, Tensor grad) -> Tensor"},
+    {"compose", "(Tensor X, Tensor Y) -> Tensor"},
+    {"compose_backward", "(Tensor X, Tensor Y, Tensor grad) -> (Tensor, Tensor)"},
+    {"act", "(Tensor X, Tensor p) -> Tensor"},
+    {"act_backward", "(Tensor X, Tensor p, Tensor grad) -> (Tensor, Tensor)"},
+    {"act_jacobian", "(Tensor X, Tensor p) -> Tensor"},
+    {"act_jacobian_backward", "(Tensor X, Tensor p, Tensor grad) -> (Tensor, Tensor)"},
+    {"adjoint", "(Tensor X) -> Tensor"},
+    {"adjoint_backward", "(Tensor X, Tensor grad) -> Tensor"},
+    {"adjoint_apply", "(Tensor X, Tensor a) -> Tensor"},
+    {"adjoint_apply_backward", "(Tensor X, Tensor a, Tensor grad) -> (Tensor, Tensor)"},
+    {"adjoint_transpose_apply", "(Tensor X, Tensor w) -> Tensor"},
+    {"adjoint_transpose_apply_backward", "(Tensor X, Tensor w, Tensor grad) -> (Tensor, Tensor)"},
+    {"jacobian", "(Tensor v, int kind) -> Tensor"},
+    {"jacobian_backward", "(Tensor v, Tensor grad, int kind) -> Tensor"},
+};
+
+}  // namespace
+
+TORCH_LIBRARY(torchlie, m) {
+  for (const char* key : kGroupKeys)
+    for (const auto& sig : kSignatures) m.def((std::string(key) + "_" + sig[0] + sig[1]).c_str());
+}
+
+// torchlie._C is imported only to run the static registrations above; it has no Python API.
+#include <Python.h>
+extern "C" PyObject* PyInit__C(void) {
+  static struct PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr};
+  return PyModule_Create(&module_def);
+}

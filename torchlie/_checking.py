@@ -1,0 +1,86 @@
+"""Check mode: validate group-element inputs (off by default, so the hot path pays one
+module-attribute read).
+
+    with torchlie.checking():
+        torchlie.SE3.log(X)        # ValueError naming the first bad batch index and why
+    torchlie.set_checking(True)    # global switch
+"""
+from __future__ import annotations
+
+import contextlib
+
+import torch
+
+from ._groups import GroupInfo
+
+enabled = False
+
+
+def set_checking(flag: bool) -> None:
+    """Globally enable/disable validation of group-element inputs."""
+    global enabled
+    enabled = bool(flag)
+
+
+@contextlib.contextmanager
+def checking(flag: bool = True):
+    """Context manager enabling (or disabling) check mode inside its block."""
+    global enabled
+    previous = enabled
+    enabled = bool(flag)
+    try:
+        yield
+    finally:
+        enabled = previous
+
+
+def default_atol(dtype):
+    return 1e-4 if dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-8
+
+
+_ROT = {"SO2": 2, "SE2": 2, "Sim2": 2, "SO3": 3, "SE3": 3, "Sim3": 3}
+
+
+def validity(g: GroupInfo, X: torch.Tensor, atol=None):
+    """(ok, reasons): ok a bool tensor over the batch; reasons a list of (name, bad-mask)."""
+    Xd = X.detach().to(torch.float64) if X.dtype != torch.float64 else X.detach()
+    atol = default_atol(X.dtype) if atol is None else atol
+    n, r = g.matrix_size, _ROT.get(g.name, 0)
+    reasons = [("a non-finite entry", ~torch.isfinite(Xd).all(dim=(-2, -1)))]
+    Xd = torch.nan_to_num(Xd)
+    if r:
+        R = Xd[..., :r, :r]
+        eye = torch.eye(r, dtype=Xd.dtype, device=Xd.device)
+        orth = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-2, -1))
+        reasons.append(("a non-orthogonal rotation block", orth > atol))
+        reasons.append(("a rotation block with det != +1", (torch.linalg.det(R) - 1).abs() > atol))
+    if g.name == "SL3":
+        reasons.append(("det != 1", (torch.linalg.det(Xd) - 1).abs() > atol * Xd.abs().amax(dim=(-2, -1)).clamp_min(1) ** 3))
+    if g.name == "Aff2":
+        reasons.append(("a linear block with det <= 0", torch.linalg.det(Xd[..., :2, :2]) <= 0))
+    if n > r and g.name not in ("SL3", "SO3", "SO2"):
+        last = Xd[..., n - 1, :]
+        bad = last[..., : n - 1].abs().amax(dim=-1) > atol
+        if g.name in ("Sim2", "Sim3"):
+            bad = bad | (last[..., n - 1] <= 0)
+            what = "a wrong structural last row (expected [0 ... 0 1/s], s > 0)"
+        else:
+            bad = bad | ((last[..., n - 1] - 1).abs() > atol)
+            what = "a wrong structural last row (expected [0 ... 0 1])"
+        reasons.append((what, bad))
+    ok = torch.ones(X.shape[:-2], dtype=torch.bool, device=X.device)
+    for _, bad in reasons:
+        ok = ok & ~bad
+    return ok, reasons
+
+
+def check_elements(g: GroupInfo, op: str, X: torch.Tensor) -> None:
+    if X.device.type == "meta" or X.dim() < 2 or X.shape[-1] != g.matrix_size or X.shape[-2] != g.matrix_size:
+        return  # shape errors are reported by the op itself
+    ok, reasons = validity(g, X)
+    if bool(ok.all()):
+        return
+    for what, bad in reasons:
+        if bool(bad.any()):
+            idx = tuple(int(i) for i in torch.nonzero(bad)[0]) if bad.dim() else ()
+            raise ValueError(f"{g.name}.{op}: input is not a valid {g.name} element at batch index {idx}: it has {what}")

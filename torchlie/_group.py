@@ -1,0 +1,283 @@
+"""The namespace object of one group: ``torchlie.SE3.exp(v)`` and friends."""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import torch
+
+from . import _ops
+from . import _checking
+from . import reference as ref
+from ._groups import GroupInfo
+from ._ops import JACOBIAN_KINDS, native
+
+
+def _needs_grad(*ts):
+    return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
+
+
+class LieGroup:
+    """Batched operations of one matrix Lie group of the note.
+
+    Elements are (..., n, n) matrices, tangent vectors (..., k) coefficient vectors in the
+    note's generator basis (``generators()``), points (..., d) Euclidean or (..., n)
+    homogeneous. Every operation takes any leading batch shape, broadcasts the batch
+    dimensions of binary operations, and is differentiable (docs/conventions.md).
+    """
+
+    def __init__(self, info: GroupInfo):
+        self.info = info
+        self.name = info.name
+        self.dof = info.dof
+        self.matrix_size = info.matrix_size
+        self.point_dim = info.point_dim
+        self._ops = _ops.OpTable(info)
+        self._fn = _ops.build_functions(info, self._ops)
+        self._gens = {}
+        # bound forms of the hot paths, looked up once
+        self._exp_apply = self._fn["exp"].apply
+        self._log_apply = self._fn["log"].apply
+        self._op_exp = self._ops.exp
+        self._op_log = self._ops.log
+
+    def __repr__(self):
+        return f"torchlie.{self.name}(dof={self.dof}, matrix_size={self.matrix_size}, point_dim={self.point_dim})"
+
+    # ------------------------------------------------------------------ algebra
+    def generators(self, dtype=None, device=None) -> torch.Tensor:
+        """The note's generators G_1..G_k, shape (k, n, n)."""
+        return torch.tensor(self.info.generators, dtype=dtype or torch.get_default_dtype(), device=device)
+
+    def hat(self, v: torch.Tensor) -> torch.Tensor:
+        """alg(v) = sum_i v_i G_i (eq 2): (..., k) -> (..., n, n)."""
+        _ops.check_tangent(self.info, "hat", v)
+        return ref.hat(self.info, v)
+
+    def vee(self, M: torch.Tensor) -> torch.Tensor:
+        """Coefficients of the least-squares (Frobenius) projection of M onto the algebra."""
+        _ops.check_matrix(self.info, "vee", M, "matrix")
+        return ref.vee(self.info, M)
+
+    # ------------------------------------------------------------------ exp / log
+    def exp(self, v: torch.Tensor) -> torch.Tensor:
+        """Matrix exponential of hat(v): (..., k) -> (..., n, n)."""
+        if v.requires_grad and torch.is_grad_enabled():
+            if not native(v):
+                _ops.check_tangent(self.info, "exp", v)
+            return self._exp_apply(v)
+        if v.device.type == "cpu":
+            return self._op_exp(v)
+        return self._nograd("exp", v)
+
+    def log(self, X: torch.Tensor) -> torch.Tensor:
+        """Principal logarithm: (..., n, n) -> (..., k); NaN where none exists (SL3, Aff2)."""
+        if _checking.enabled:
+            _checking.check_elements(self.info, "log", X)
+        if X.requires_grad and torch.is_grad_enabled():
+            if not native(X):
+                _ops.check_matrix(self.info, "log", X)
+            return self._log_apply(X)
+        if X.device.type == "cpu":
+            return self._op_log(X)
+        return self._nograd("log", X)
+
+    def _nograd(self, name, x):
+        # meta tensors go through the registered op (fake kernel); other devices: reference
+        if native(x):
+            return getattr(self._ops, name)(x)
+        {"exp": _ops.check_tangent, "log": _ops.check_matrix}[name](self.info, name, x)
+        return getattr(ref, name)(self.info, x)
+
+    # ------------------------------------------------------------------ group structure
+    def _unary(self, name, X, check):
+        if _checking.enabled and check is _ops.check_matrix:
+            _checking.check_elements(self.info, name, X)
+        if not native(X):
+            check(self.info, name, X)
+        if _needs_grad(X):
+            return self._fn[name].apply(X)
+        if native(X):
+            return getattr(self._ops, name)(X)
+        return getattr(ref, name)(self.info, X)
+
+    def _binary(self, name, X, b, element_args=1):
+        if X.device != b.device:
+            _ops.check_pair(self.info, name, X, b)
+        if _checking.enabled:
+            _checking.check_elements(self.info, name, X)
+            if element_args == 2:
+                _checking.check_elements(self.info, name, b)
+        if not native(X):
+            self._check_binary(name, X, b)
+        if _needs_grad(X, b):
+            return self._fn[name].apply(X, b)
+        if native(X):
+            return getattr(self._ops, name)(X, b)
+        return getattr(ref, name)(self.info, X, b)
+
+    def _check_binary(self, name, X, b):
+        g = self.info
+        _ops.check_matrix(g, name, X)
+        if name == "compose":
+            _ops.check_matrix(g, name, b)
+            _ops.check_pair(g, name, X, b)
+            _ops.broadcast_batch(g, name, X, 2, b, 2)
+        elif name in ("act", "act_jacobian"):
+            _ops.check_points(g, name, b)
+            _ops.check_pair(g, name, X, b)
+            _ops.broadcast_batch(g, name, X, 2, b, 1)
+        else:
+            _ops.check_tangent(g, name, b)
+            _ops.check_pair(g, name, X, b)
+            _ops.broadcast_batch(g, name, X, 2, b, 1)
+
+    def inv(self, X: torch.Tensor) -> torch.Tensor:
+        """Structure-aware inverse (eq 37, 48, 57, 72, 93, 114, 132; SL3 by the adjugate)."""
+        return self._unary("inv", X, _ops.check_matrix)
+
+    def compose(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        """X @ Y with broadcasting of the leading dimensions."""
+        return self._binary("compose", X, Y, element_args=2)
+
+    def act(self, X: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Group action on points: (..., d) Euclidean (dehomogenised) or (..., n) homogeneous."""
+        return self._binary("act", X, p)
+
+    def act_jacobian(self, X: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """d act(exp(delta) X, p) / d delta at delta = 0: (..., d, k) or (..., n, k) (eq 35)."""
+        return self._binary("act_jacobian", X, p)
+
+    def adjoint(self, X: torch.Tensor) -> torch.Tensor:
+        """Adj_X (..., k, k), with Adj_X a = vee(X hat(a) X^-1) (eq 17)."""
+        return self._unary("adjoint", X, _ops.check_matrix)
+
+    def adjoint_apply(self, X: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Adj_X a without forming the batch of k x k matrices."""
+        return self._binary("adjoint_apply", X, a)
+
+    def adjoint_transpose_apply(self, X: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        """Adj_X^T g (moves a gradient/wrench between frames)."""
+        return self._binary("adjoint_transpose_apply", X, g)
+
+    # ------------------------------------------------------------------ Jacobians of exp
+    def _jac(self, kind, v):
+        if not native(v):
+            _ops.check_tangent(self.info, kind, v)
+        if _needs_grad(v):
+            return self._fn[kind].apply(v)
+        if native(v):
+            return self._ops.jacobian(v, JACOBIAN_KINDS.index(kind))
+        return getattr(ref, kind)(self.info, v)
+
+    def jl(self, v):
+        """Left Jacobian: exp(v + d) ~ exp(jl(v) d) exp(v)."""
+        return self._jac("jl", v)
+
+    def jr(self, v):
+        """Right Jacobian: exp(v + d) ~ exp(v) exp(jr(v) d); jr(v) = jl(-v)."""
+        return self._jac("jr", v)
+
+    def jl_inv(self, v):
+        """Inverse of the left Jacobian."""
+        return self._jac("jl_inv", v)
+
+    def jr_inv(self, v):
+        """Inverse of the right Jacobian."""
+        return self._jac("jr_inv", v)
+
+    # ------------------------------------------------------------------ derived operations
+    def retract(self, X: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """exp(d) X (left update, the convention of act_jacobian)."""
+        return self.compose(self.exp(d), X)
+
+    def interpolate(self, X: torch.Tensor, Y: torch.Tensor, t) -> torch.Tensor:
+        """exp(t log(Y X^-1)) X (eq 7); t a float or a tensor broadcasting over the batch."""
+        d = self.log(self.compose(Y, self.inv(X)))
+        if isinstance(t, torch.Tensor):
+            t = t.to(d.dtype).unsqueeze(-1)
+        return self.compose(self.exp(d * t), X)
+
+    # ------------------------------------------------------------------ elements
+    def identity(self, *batch, dtype=None, device=None) -> torch.Tensor:
+        batch = _batch_tuple(batch)
+        n = self.matrix_size
+        eye = torch.eye(n, dtype=dtype or torch.get_default_dtype(), device=device)
+        return eye.expand(batch + (n, n)).clone()
+
+    def random(self, *batch, generator: Optional[torch.Generator] = None, dtype=None, device=None) -> torch.Tensor:
+        """Random valid elements. Rotations are uniform (Haar) on SO(2)/SO(3); translations
+        ~ N(0, I); log-scales lambda ~ N(0, 0.5^2); Aff2 and SL3 are exp of N(0, 0.25^2 I)
+        tangents (so they have a real principal logarithm)."""
+        return _random(self, _batch_tuple(batch), generator, dtype or torch.get_default_dtype(), device)
+
+    def is_valid(self, X: torch.Tensor, atol: Optional[float] = None) -> torch.Tensor:
+        """Bool tensor over the batch: X is on the group within atol (orthogonality and
+        det = +1 of the rotation block, det = 1 for SL3, det > 0 for Aff2, structural rows)."""
+        _ops.check_matrix(self.info, "is_valid", X)
+        return _checking.validity(self.info, X, atol)[0]
+
+    def project(self, M: torch.Tensor) -> torch.Tensor:
+        """Nearest valid element: rotation block by SVD (det +1), structural rows restored,
+        SL3 by scaling to det 1 (either sign of det)."""
+        _ops.check_matrix(self.info, "project", M, "matrix")
+        return _project(self, M)
+
+
+def _batch_tuple(batch):
+    if len(batch) == 1 and isinstance(batch[0], (tuple, list, torch.Size)):
+        batch = tuple(batch[0])
+    return tuple(int(b) for b in batch)
+
+
+def _rotation_block(g: GroupInfo):
+    return {"SO2": 2, "SE2": 2, "Sim2": 2, "SO3": 3, "SE3": 3, "Sim3": 3}.get(g.name, 0)
+
+
+def _random(G: LieGroup, batch, generator, dtype, device):
+    g = G.info
+    n, r = g.matrix_size, _rotation_block(g)
+    kw = dict(generator=generator, dtype=dtype, device=device)
+    if g.name in ("Aff2", "SL3"):
+        return G.exp(0.25 * torch.randn(batch + (g.dof,), **kw))
+    X = torch.zeros(batch + (n, n), dtype=dtype, device=device)
+    if r == 2:
+        th = (2 * torch.rand(batch, **kw) - 1) * math.pi
+        c, s = torch.cos(th), torch.sin(th)
+        X[..., 0, 0], X[..., 0, 1], X[..., 1, 0], X[..., 1, 1] = c, -s, s, c
+    else:
+        q = torch.randn(batch + (4,), **kw)
+        q = q / q.norm(dim=-1, keepdim=True)
+        w, x, y, z = q.unbind(-1)
+        X[..., 0, 0], X[..., 0, 1], X[..., 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+        X[..., 1, 0], X[..., 1, 1], X[..., 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+        X[..., 2, 0], X[..., 2, 1], X[..., 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    if n > r:
+        X[..., :r, r] = torch.randn(batch + (r,), **kw)
+        X[..., r, r] = 1
+        if g.name in ("Sim2", "Sim3"):
+            X[..., r, r] = torch.exp(-0.5 * torch.randn(batch, **kw))
+    return X
+
+
+def _project(G: LieGroup, M):
+    g = G.info
+    n, r = g.matrix_size, _rotation_block(g)
+    if g.name == "SL3":
+        det = torch.linalg.det(M)
+        scale = det.sign() * det.abs().pow(1.0 / 3)
+        return M / scale[..., None, None]
+    X = M.clone()
+    if r:
+        U, _, Vh = torch.linalg.svd(M[..., :r, :r])
+        d = torch.linalg.det(U @ Vh)
+        D = torch.ones(M.shape[:-2] + (r,), dtype=M.dtype, device=M.device)
+        D[..., -1] = d
+        X[..., :r, :r] = U @ (D[..., :, None] * Vh)
+    if n > 2 and g.name != "SO3":
+        X[..., n - 1, : n - 1] = 0
+        if g.name in ("Sim2", "Sim3"):
+            X[..., n - 1, n - 1] = M[..., n - 1, n - 1].abs().clamp_min(torch.finfo(M.dtype).tiny)
+        else:
+            X[..., n - 1, n - 1] = 1
+    return X
