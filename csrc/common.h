@@ -206,6 +206,27 @@ inline real expm1f_(real x) { return std::abs(x) < kExpSeriesX ? remainder_serie
 inline real expm2f_(real x) { return std::abs(x) < kExpSeriesX ? remainder_series(x, 2, 1) : (std::expm1(-x) + x) / (x * x); }
 inline real expm3f_(real x) { return std::abs(x) < kExpSeriesX ? remainder_series(x, 3, 1) : (0.5 - expm2f_(x)) / x; }
 
+// A = trig1, B = trig2, C = trig3 (and optionally D = trig4, E = trig5) sharing one sin/cos.
+struct RotCoeffs {
+  real A, B, C, D, E;
+};
+inline RotCoeffs rot_coeffs(real t2, bool higher = false) {
+  RotCoeffs k;
+  if (t2 < kTrigSeriesT2) {
+    k.A = remainder_series(t2, 1, 2);
+    k.B = remainder_series(t2, 2, 2);
+    k.C = remainder_series(t2, 3, 2);
+    if (higher) k.D = remainder_series(t2, 4, 2), k.E = remainder_series(t2, 5, 2);
+    return k;
+  }
+  const real t = std::sqrt(t2), s = std::sin(t), c = std::cos(t);
+  k.A = s / t;
+  k.B = (1 - c) / t2;  // t >= 1: no cancellation
+  k.C = (t - s) / (t2 * t);
+  if (higher) k.D = (0.5 - k.B) / t2, k.E = (1.0 / 6 - k.C) / t2;
+  return k;
+}
+
 // Coefficients of the Sim(2)/Sim(3) translation map V = int_0^1 e^{-lambda(1-s)} exp(s w_x) ds
 // (eq 59-68, 136-151): with F_k(lambda) = expm_k(lambda),
 //   W_a(theta, lambda) = sum_{j,m>=0} (-lambda)^m (-theta^2)^j / (2j+m+a)!

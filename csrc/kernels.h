@@ -8,7 +8,6 @@
 #pragma once
 
 #include <ATen/ATen.h>
-#include <ATen/Dispatch.h>
 #include <ATen/ExpandUtils.h>
 #include <ATen/Parallel.h>
 
@@ -151,9 +150,29 @@ inline int64_t numel_of(at::IntArrayRef batch) {
   return n;
 }
 
+// Widen one element (n scalars of dtype st at p) into a double buffer, and back. The
+// per-element math is instantiated once, for double, whatever the tensor dtype: only these two
+// small functions depend on it (a well-predicted switch), which keeps the build fast.
+inline void load_elem(at::ScalarType st, const void* p, int64_t off, int64_t n, real* out) {
+  switch (st) {
+    case at::kDouble: { const double* s = static_cast<const double*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = s[e]; break; }
+    case at::kFloat: { const float* s = static_cast<const float*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = s[e]; break; }
+    case at::kHalf: { const at::Half* s = static_cast<const at::Half*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = static_cast<float>(s[e]); break; }
+    default: { const at::BFloat16* s = static_cast<const at::BFloat16*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = static_cast<float>(s[e]); break; }
+  }
+}
+inline void store_elem(at::ScalarType st, void* p, int64_t off, int64_t n, const real* in) {
+  switch (st) {
+    case at::kDouble: { double* d = static_cast<double*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = in[e]; break; }
+    case at::kFloat: { float* d = static_cast<float*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = static_cast<float>(in[e]); break; }
+    case at::kHalf: { at::Half* d = static_cast<at::Half*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = static_cast<at::Half>(static_cast<float>(in[e])); break; }
+    default: { at::BFloat16* d = static_cast<at::BFloat16*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = static_cast<at::BFloat16>(static_cast<float>(in[e])); break; }
+  }
+}
+
 // Run f(in, out) over the broadcast batch. in[i] / out[j] are double buffers of the operand's
-// trailing numel. Inputs must be contiguous (their batch dims may be broadcast); outputs are
-// fresh contiguous tensors of shape batch + trailing.
+// trailing numel. Inputs must be contiguous (their batch dims may be broadcast) and of one
+// dtype; outputs are fresh contiguous tensors of shape batch + trailing.
 template <int NIN, int NOUT, class F>
 void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
                  at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
@@ -163,26 +182,19 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
   for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
   std::array<int64_t, NOUT> out_elem;
   for (int j = 0; j < NOUT; ++j) out_elem[j] = outs[j].numel() / B;
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, ins[0].scalar_type(), "torchlie", [&] {
-    std::array<const scalar_t*, NIN> ip;
-    std::array<scalar_t*, NOUT> op;
-    for (int i = 0; i < NIN; ++i) ip[i] = ins[i].template const_data_ptr<scalar_t>();
-    for (int j = 0; j < NOUT; ++j) op[j] = outs[j].template mutable_data_ptr<scalar_t>();
-    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-      real inb[NIN][kMaxElem];
-      real outb[NOUT > 0 ? NOUT : 1][kMaxElem];
-      for (int64_t b = b0; b < b1; ++b) {
-        for (int i = 0; i < NIN; ++i) {
-          const scalar_t* src = ip[i] + idx[i].offset(b);
-          for (int64_t e = 0; e < idx[i].elem; ++e) inb[i][e] = static_cast<real>(src[e]);
-        }
-        f(inb, outb);
-        for (int j = 0; j < NOUT; ++j) {
-          scalar_t* dst = op[j] + b * out_elem[j];
-          for (int64_t e = 0; e < out_elem[j]; ++e) dst[e] = static_cast<scalar_t>(outb[j][e]);
-        }
-      }
-    });
+  const at::ScalarType st = ins[0].scalar_type();
+  std::array<const void*, NIN> ip;
+  std::array<void*, NOUT> op;
+  for (int i = 0; i < NIN; ++i) ip[i] = ins[i].const_data_ptr();
+  for (int j = 0; j < NOUT; ++j) op[j] = outs[j].mutable_data_ptr();
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    real inb[NIN][kMaxElem];
+    real outb[NOUT][kMaxElem];
+    for (int64_t b = b0; b < b1; ++b) {
+      for (int i = 0; i < NIN; ++i) load_elem(st, ip[i], idx[i].offset(b), idx[i].elem, inb[i]);
+      f(inb, outb);
+      for (int j = 0; j < NOUT; ++j) store_elem(st, op[j], b * out_elem[j], out_elem[j], outb[j]);
+    }
   });
 }
 
@@ -217,7 +229,10 @@ struct Ops {
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
     run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                       [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
-                        Gen::exp_backward(in[0], in[1], in[2], o[0]);
+                        if constexpr (requires { G::exp_backward(in[0], in[1], in[2], o[0]); })
+                          G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                        else
+                          Gen::exp_backward(in[0], in[1], in[2], o[0]);
                       });
     return out[0];
   }
@@ -241,7 +256,10 @@ struct Ops {
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
     run_batched<3, 1>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
-                        Gen::log_backward(in[0], in[1], in[2], o[0]);
+                        if constexpr (requires { G::log_backward(in[0], in[1], in[2], o[0]); })
+                          G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                        else
+                          Gen::log_backward(in[0], in[1], in[2], o[0]);
                       });
     return out[0];
   }

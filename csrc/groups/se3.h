@@ -21,11 +21,10 @@ struct SE3 {
   static void exp(const real* v, real* X) {  // eq 123-124
     const real* u = v;
     const real* w = v + 3;
-    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
-    const real A = trig1(t2, t), B = trig2(t2, t), C = trig3(t2, t);
+    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
     real R[9], V[9];
-    poly_skew(1, A, B, w, R);
-    poly_skew(1, B, C, w, V);
+    poly_skew(1, k.A, k.B, w, R);
+    poly_skew(1, k.B, k.C, w, V);
     for (int i = 0; i < 3; ++i) {
       X[i * 4 + 0] = R[i * 3 + 0], X[i * 4 + 1] = R[i * 3 + 1], X[i * 4 + 2] = R[i * 3 + 2];
       X[i * 4 + 3] = V[i * 3 + 0] * u[0] + V[i * 3 + 1] * u[1] + V[i * 3 + 2] * u[2];
@@ -90,6 +89,75 @@ struct SE3 {
       Q[i] = 0.5 * U[i] + C1 * (WU[i] + UW[i] + WUW[i]) + C2 * (WWU[i] + UWW[i] - 3 * WUW[i]) +
              C3 * (WUWW[i] + WWUW[i]);
   }
+  // Q(u, w)^T y without forming Q, by cross products (U = u_x, W = w_x, U^T = -U, W^T = -W):
+  // Q^T = -U/2 + C1 (UW + WU - WUW) + C2 (3 WUW - UWW - WWU) + C3 (WWUW + WUWW)
+  static void q_transpose_apply(const real* u, const real* w, const real* y, real* out) {
+    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true);
+    const real C1 = k.C, C2 = k.D, C3 = 0.5 * (k.D - 3 * k.E);
+    real Uy[3], Wy[3], UWy[3], WUy[3], WUWy[3], WWy[3], UWWy[3], WWUy[3], WWUWy[3], WUWWy[3];
+    cross(u, y, Uy);
+    cross(w, y, Wy);
+    cross(u, Wy, UWy);
+    cross(w, Uy, WUy);
+    cross(w, UWy, WUWy);
+    cross(w, Wy, WWy);
+    cross(u, WWy, UWWy);
+    cross(w, WUy, WWUy);
+    cross(w, WUWy, WWUWy);
+    cross(w, UWWy, WUWWy);
+    for (int i = 0; i < 3; ++i)
+      out[i] = -0.5 * Uy[i] + C1 * (UWy[i] + WUy[i] - WUWy[i]) + C2 * (3 * WUWy[i] - UWWy[i] - WWUy[i]) +
+               C3 * (WWUWy[i] + WUWWy[i]);
+  }
+
+  // gv = jr(v)^T gamma (the generic formula, group_generic.h) with jr(v) = jl(-v) =
+  // [[J(-w), Q(-u,-w)], [0, J(-w)]] and J(-w)^T = J(w): only matrix-vector products.
+  static void exp_backward(const real* v, const real* X, const real* gX, real* gv) {
+    const real* w = v + 3;
+    // gamma = <G_i, X^T gX>: gamma_u = R^T g_t, gamma_w = skew part of R^T g_R
+    real gu[3], gw[3];
+    for (int i = 0; i < 3; ++i) gu[i] = X[0 + i] * gX[3] + X[4 + i] * gX[7] + X[8 + i] * gX[11];
+    real M[9];  // R^T gR
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) M[i * 3 + j] = X[0 + i] * gX[0 + j] + X[4 + i] * gX[4 + j] + X[8 + i] * gX[8 + j];
+    gw[0] = M[7] - M[5], gw[1] = M[2] - M[6], gw[2] = M[3] - M[1];
+    real J[9], mu[3], mw[3], q[3];
+    SO3::jl(w, J);
+    for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
+    q_transpose_apply(mu, mw, gu, q);
+    for (int i = 0; i < 3; ++i) {
+      gv[i] = J[i * 3] * gu[0] + J[i * 3 + 1] * gu[1] + J[i * 3 + 2] * gu[2];
+      gv[i + 3] = q[i] + J[i * 3] * gw[0] + J[i * 3 + 1] * gw[1] + J[i * 3 + 2] * gw[2];
+    }
+  }
+
+  // gX = X^-T vee_star(jr_inv(v)^T gv) (the generic formula) with
+  // jr_inv = [[Ji, -Ji Qr Ji], [0, Ji]], Ji = J(-w)^-1, Qr = Q(-u, -w), Ji^T = J(w)^-1.
+  static void log_backward(const real* X, const real* v, const real* gv, real* gX) {
+    const real* w = v + 3;
+    real Jit[9], wu[3], tmp[3], q[3], ww[3], mu[3], mw[3];
+    SO3::jl_inv(w, Jit);
+    matmul<3, 3, 1>(Jit, gv, wu);
+    for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
+    q_transpose_apply(mu, mw, wu, q);
+    for (int i = 0; i < 3; ++i) tmp[i] = gv[3 + i] - q[i];
+    matmul<3, 3, 1>(Jit, tmp, ww);
+    // vee_star(w) = [ww_x / 2, wu; 0, 0]; X^-T = [R, 0; -t^T R, 1]
+    const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
+    real S[9], RS[9], Rw[3];
+    const real hw[3] = {0.5 * ww[0], 0.5 * ww[1], 0.5 * ww[2]};
+    skew(hw, S);
+    matmul<3, 3, 3>(R, S, RS);
+    matmul<3, 3, 1>(R, wu, Rw);
+    const real t[3] = {X[3], X[7], X[11]};
+    for (int i = 0; i < 3; ++i) {
+      gX[i * 4 + 0] = RS[i * 3 + 0], gX[i * 4 + 1] = RS[i * 3 + 1], gX[i * 4 + 2] = RS[i * 3 + 2];
+      gX[i * 4 + 3] = Rw[i];
+    }
+    for (int j = 0; j < 3; ++j) gX[12 + j] = -(t[0] * RS[j] + t[1] * RS[3 + j] + t[2] * RS[6 + j]);
+    gX[15] = -(t[0] * Rw[0] + t[1] * Rw[1] + t[2] * Rw[2]);
+  }
+
   static void jl(const real* v, real* J) {
     real Jr[9], Q[9];
     SO3::jl(v + 3, Jr);

@@ -13,8 +13,8 @@ struct SO3 {
       {0, -1, 0, 1, 0, 0, 0, 0, 0}};
 
   static void exp(const real* w, real* R) {  // eq 103 (Rodrigues), Taylor eq 155, 157
-    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
-    poly_skew(1, trig1(t2, t), trig2(t2, t), w, R);
+    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    poly_skew(1, k.A, k.B, w, R);
   }
 
   // Unit quaternion (w >= 0) of a rotation by Shepperd's method: the largest of
@@ -65,8 +65,8 @@ struct SO3 {
   }
   // jl = I + B w_x + C w_x^2 (= V of eq 124); jl^-1 = I - w_x/2 + c w_x^2 (eq 125)
   static void jl(const real* w, real* J) {
-    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
-    poly_skew(1, trig2(t2, t), trig3(t2, t), w, J);
+    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    poly_skew(1, k.B, k.C, w, J);
   }
   static void jl_inv(const real* w, real* J) {
     const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
