@@ -1,0 +1,345 @@
+"""Shared fixtures and independent references for the torchlie test-suite.
+
+Everything here is written from the reference note (Eade, "Lie Groups for Computer
+Vision") and does NOT use the implementation: generators are transcribed from the note,
+group elements are built as torch.linalg.matrix_exp(hat(v)) in float64, inverses with
+torch.linalg.inv, adjoints by conjugation (eq 17), and the hard-case tangents are curated
+the way Sophus' LieGroupTests does (identity, tiny, ordinary, near pi, large translation,
+large scale).
+"""
+from __future__ import annotations
+
+import math
+import os
+from typing import Dict, List, Tuple
+
+import pytest
+import torch
+
+
+
+# The suite uses tiny tensors: intra-op threads only add overhead (and thrash on a loaded
+# 2-core machine). test_groups.py::test_large_batch_multithreaded re-enables them.
+torch.set_num_threads(int(os.environ.get("TORCHLIE_TEST_THREADS", "1")))
+
+GROUP_NAMES = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3"]
+
+# (dof k, matrix size n, point dim d)
+DIMS = {
+    "SO2": (1, 2, 2),
+    "SE2": (3, 3, 2),
+    "Sim2": (4, 3, 2),
+    "Aff2": (6, 3, 2),
+    "SL3": (8, 3, 2),
+    "SO3": (3, 3, 3),
+    "SE3": (6, 4, 3),
+    "Sim3": (7, 4, 3),
+}
+
+# Which tangent coordinates are translation / rotation / log-scale (lambda).
+TRANS = {"SE2": [0, 1], "Sim2": [0, 1], "Aff2": [0, 1], "SL3": [0, 1],
+         "SE3": [0, 1, 2], "Sim3": [0, 1, 2]}
+ROT = {"SO2": [0], "SE2": [2], "Sim2": [2], "SO3": [0, 1, 2], "SE3": [3, 4, 5],
+       "Sim3": [3, 4, 5]}
+SCALE = {"Sim2": 3, "Sim3": 6, "Aff2": 3, "SL3": 3}
+ROTATION_GROUPS = ["SO2", "SE2", "Sim2", "SO3", "SE3", "Sim3"]
+
+
+# --------------------------------------------------------------------------------------
+# Generators, transcribed from the note (eq 38, 49, 58, 73-74, 85-87, 95, 115 + 118, 133 + 151)
+# --------------------------------------------------------------------------------------
+def _m(rows):
+    return torch.tensor(rows, dtype=torch.float64)
+
+
+def _skew3(a, b, c):
+    # eq 98: alg(a, b, c) = [[0, -c, b], [c, 0, -a], [-b, a, 0]]
+    return [[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]]
+
+
+def _embed(block, n):
+    out = torch.zeros(n, n, dtype=torch.float64)
+    b = _m(block)
+    out[: b.shape[0], : b.shape[1]] = b
+    return out
+
+
+def _E(n, i, j, val=1.0):
+    out = torch.zeros(n, n, dtype=torch.float64)
+    out[i, j] = val
+    return out
+
+
+def _note_generators(name: str) -> torch.Tensor:
+    R2 = [[0.0, -1.0], [1.0, 0.0]]
+    if name == "SO2":
+        g = [_m(R2)]
+    elif name == "SE2":
+        g = [_E(3, 0, 2), _E(3, 1, 2), _embed(R2, 3)]
+    elif name == "Sim2":
+        g = [_E(3, 0, 2), _E(3, 1, 2), _embed(R2, 3), _E(3, 2, 2, -1.0)]
+    elif name == "Aff2":
+        g = [_E(3, 0, 2), _E(3, 1, 2), _embed(R2, 3),
+             _embed([[1.0, 0.0], [0.0, 1.0]], 3),
+             _embed([[1.0, 0.0], [0.0, -1.0]], 3),
+             _embed([[0.0, 1.0], [1.0, 0.0]], 3)]
+    elif name == "SL3":
+        g = [_E(3, 0, 2), _E(3, 1, 2), _embed(R2, 3),
+             _m([[1.0, 0, 0], [0, 1.0, 0], [0, 0, -2.0]]),
+             _embed([[1.0, 0.0], [0.0, -1.0]], 3),
+             _embed([[0.0, 1.0], [1.0, 0.0]], 3),
+             _E(3, 2, 0), _E(3, 2, 1)]
+    elif name == "SO3":
+        g = [_m(_skew3(1, 0, 0)), _m(_skew3(0, 1, 0)), _m(_skew3(0, 0, 1))]
+    elif name in ("SE3", "Sim3"):
+        # eq 118: alg(u, w) = [w_x, u; 0, 0]  (eq 151 adds -lambda at (3,3) for Sim3)
+        g = [_E(4, 0, 3), _E(4, 1, 3), _E(4, 2, 3),
+             _embed(_skew3(1, 0, 0), 4), _embed(_skew3(0, 1, 0), 4), _embed(_skew3(0, 0, 1), 4)]
+        if name == "Sim3":
+            g.append(_E(4, 3, 3, -1.0))
+    else:  # pragma: no cover
+        raise KeyError(name)
+    return torch.stack(g)
+
+
+NOTE_GENERATORS = {name: _note_generators(name) for name in GROUP_NAMES}
+
+
+def gens(name, dtype=torch.float64):
+    return NOTE_GENERATORS[name].to(dtype)
+
+
+def hat_ref(name, v):
+    G = gens(name, v.dtype).to(v.device)
+    return torch.einsum("...i,ijk->...jk", v, G)
+
+
+def vee_ref(name, M):
+    G = gens(name, M.dtype).to(M.device)
+    num = torch.einsum("ijk,...jk->...i", G, M)
+    den = (G * G).sum((-1, -2))
+    return num / den
+
+
+def exp_ref(name, v):
+    """The definition: matrix exponential of alg(v)."""
+    return torch.linalg.matrix_exp(hat_ref(name, v))
+
+
+def inv_ref(X):
+    return torch.linalg.inv(X)
+
+
+def adjoint_ref(name, X):
+    """Adj_X by conjugation (eq 17): column j = vee(X G_j X^-1)."""
+    G = gens(name, X.dtype)
+    Xi = torch.linalg.inv(X)
+    cols = [vee_ref(name, X @ G[j] @ Xi) for j in range(G.shape[0])]
+    return torch.stack(cols, dim=-1)
+
+
+def act_ref(name, X, p):
+    """Homogeneous definition of the action."""
+    k, n, d = DIMS[name]
+    if p.shape[-1] == n:
+        return (X @ p.unsqueeze(-1)).squeeze(-1)
+    ph = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)
+    q = (X @ ph.unsqueeze(-1)).squeeze(-1)
+    return q[..., :d] / q[..., d:]
+
+
+def rel_err(a, b):
+    """Frobenius relative error per batch element (over the trailing matrix/vector dims)."""
+    a = a.to(torch.float64)
+    b = b.to(torch.float64)
+    diff = (a - b).flatten(start_dim=a.dim() - (2 if a.dim() >= 2 else 1))
+    ref = b.flatten(start_dim=b.dim() - (2 if b.dim() >= 2 else 1))
+    return diff.norm(dim=-1) / ref.norm(dim=-1).clamp_min(1e-300)
+
+
+def max_rel(a, b):
+    """Whole-tensor Frobenius relative error."""
+    a = a.to(torch.float64)
+    b = b.to(torch.float64)
+    return ((a - b).norm() / b.norm().clamp_min(1e-300)).item()
+
+
+def max_abs(a, b):
+    return (a.to(torch.float64) - b.to(torch.float64)).abs().max().item() if a.numel() else 0.0
+
+
+# --------------------------------------------------------------------------------------
+# Curated hard tangents (Sophus-style)
+# --------------------------------------------------------------------------------------
+def _rng(seed):
+    g = torch.Generator().manual_seed(seed)
+    return g
+
+
+def _unit(k, seed):
+    g = _rng(seed)
+    v = torch.randn(k, generator=g, dtype=torch.float64)
+    return v / v.norm()
+
+
+def _ordinary(name, seed=0, scale=0.5):
+    k = DIMS[name][0]
+    g = _rng(1000 + seed + 17 * GROUP_NAMES.index(name))
+    v = scale * torch.randn(k, generator=g, dtype=torch.float64)
+    return v
+
+
+def _set_rot_angle(name, v, angle, seed=0):
+    v = v.clone()
+    idx = ROT[name]
+    if len(idx) == 1:
+        v[idx[0]] = angle
+    else:
+        axis = _unit(3, 77 + seed)
+        v[idx] = angle * axis
+    return v
+
+
+def curated_tangents(name) -> List[Tuple[str, torch.Tensor]]:
+    """(label, tangent float64 (k,)) pairs: the hard elements for `name`."""
+    k = DIMS[name][0]
+    out = [
+        ("zero", torch.zeros(k, dtype=torch.float64)),
+        ("tiny1e-8", 1e-8 * _unit(k, 1)),
+        ("small1e-4", 1e-4 * _unit(k, 2)),
+        ("ordinary", _ordinary(name, 0)),
+        ("ordinary2", _ordinary(name, 1)),
+    ]
+    if name in ROT:
+        base = _ordinary(name, 2)
+        out.append(("near_pi", _set_rot_angle(name, base, math.pi - 1e-6)))
+        out.append(("near_neg_pi" if len(ROT[name]) == 1 else "near_pi_b",
+                    _set_rot_angle(name, base, -(math.pi - 1e-6), seed=1)))
+        if name not in ("SO2", "SO3"):
+            # pure rotation and rotation-free elements
+            v = torch.zeros(k, dtype=torch.float64)
+            out.append(("pure_rotation", _set_rot_angle(name, v, 1.1)))
+            v = _ordinary(name, 3)
+            v[ROT[name]] = 0.0
+            out.append(("no_rotation", v))
+            v = _ordinary(name, 4)
+            v[ROT[name]] = 1e-9 * _unit(len(ROT[name]), 5)
+            out.append(("tiny_rotation", v))
+    if name in TRANS:
+        v = _ordinary(name, 5)
+        if name == "SL3":
+            v[6:] = 0.0  # perspective terms would make exp astronomically ill-conditioned
+        v[TRANS[name]] = 1e3 * _unit(len(TRANS[name]), 6)
+        out.append(("large_trans", v))
+    if name in SCALE:
+        for lam in (2.0, -2.0):
+            v = _ordinary(name, 6)
+            v[SCALE[name]] = lam
+            out.append((f"scale{lam:+g}", v))
+        if name in ("Sim2", "Sim3"):
+            v = torch.zeros(k, dtype=torch.float64)
+            v[TRANS[name]] = _ordinary(name, 7)[TRANS[name]]
+            v[SCALE[name]] = 0.7
+            out.append(("scale_no_rotation", v))
+            v = _ordinary(name, 8)
+            v[SCALE[name]] = 1e-9
+            out.append(("tiny_scale", v))
+            v = _ordinary(name, 9) * 1e-3
+            v[SCALE[name]] = 1e-6
+            out.append(("tiny_scale_small_rot", v))
+    return out
+
+
+CURATED: Dict[str, List[Tuple[str, torch.Tensor]]] = {n: curated_tangents(n) for n in GROUP_NAMES}
+
+
+def curated_params(groups=GROUP_NAMES, exclude=()):
+    """pytest params (name, label, v) with readable ids."""
+    out = []
+    for name in groups:
+        for label, v in CURATED[name]:
+            if label in exclude:
+                continue
+            out.append(pytest.param(name, label, v, id=f"{name}-{label}"))
+    return out
+
+
+def curated_batch(name, exclude=()):
+    """(labels, V (m,k), X (m,n,n)) for all curated tangents of `name`."""
+    items = [(l, v) for l, v in CURATED[name] if l not in exclude]
+    labels = [l for l, _ in items]
+    V = torch.stack([v for _, v in items])
+    return labels, V, exp_ref(name, V)
+
+
+def random_tangents(name, *batch, scale=0.5, seed=0):
+    k = DIMS[name][0]
+    g = _rng(seed + 31 * GROUP_NAMES.index(name))
+    return scale * torch.randn(*batch, k, generator=g, dtype=torch.float64)
+
+
+def random_elements(name, *batch, scale=0.5, seed=0):
+    return exp_ref(name, random_tangents(name, *batch, scale=scale, seed=seed))
+
+
+def random_points(name, *batch, homogeneous=False, seed=0):
+    k, n, d = DIMS[name]
+    g = _rng(500 + seed)
+    m = n if homogeneous else d
+    p = torch.randn(*batch, m, generator=g, dtype=torch.float64)
+    if name == "SL3" and not homogeneous:
+        # keep the homography's last homogeneous coordinate away from 0 (well-conditioned)
+        p = 0.3 * p
+    return p
+
+
+def rotation_angle(name, v):
+    idx = ROT.get(name)
+    if idx is None:
+        return 0.0
+    return float(v[idx].norm())
+
+
+# --------------------------------------------------------------------------------------
+# mpmath high-precision matrix exponential (independent reference for hard cases)
+# --------------------------------------------------------------------------------------
+def expm_mp(name, v, dps=40):
+    import mpmath
+
+    with mpmath.workdps(dps):
+        G = gens(name)
+        k, n, _ = DIMS[name]
+        vs = [mpmath.mpf(float(x)) for x in v.tolist()]
+        A = mpmath.zeros(n, n)
+        for i in range(k):
+            for r in range(n):
+                for c in range(n):
+                    if G[i, r, c] != 0:
+                        A[r, c] += vs[i] * mpmath.mpf(float(G[i, r, c]))
+        E = mpmath.expm(A)
+        return torch.tensor([[float(E[r, c]) for c in range(n)] for r in range(n)],
+                            dtype=torch.float64)
+
+
+# --------------------------------------------------------------------------------------
+# implementation access
+# --------------------------------------------------------------------------------------
+def _import_torchlie():
+    # a broken build must fail the suite loudly, never skip it
+    try:
+        import torchlie  # noqa: F401
+        getattr(torchlie, "SE3")
+        return torchlie
+    except Exception as e:  # pragma: no cover
+        pytest.fail(f"torchlie does not import (build it with `pip install -e . "
+                    f"--no-build-isolation`): {e!r}", pytrace=False)
+
+
+def group(name):
+    tl = _import_torchlie()
+    return getattr(tl, name)
+
+
+@pytest.fixture
+def torchlie_mod():
+    return _import_torchlie()

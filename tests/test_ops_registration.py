@@ -1,0 +1,189 @@
+"""The registered C++ ops torch.ops.torchlie.*: opcheck every one of them (forward and
+backward ops, with the arguments the public API really passes), torch.compile with
+fullgraph=True, and their names in the profiler."""
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from conftest import DIMS, GROUP_NAMES, exp_ref, group, random_points, random_tangents
+
+F64 = torch.float64
+OPCHECK_UTILS = ("test_schema", "test_faketensor", "test_aot_dispatch_dynamic")
+
+API_OPS = ["exp", "log", "inv", "compose", "act", "act_h", "adjoint", "adjoint_apply",
+           "adjoint_transpose_apply", "act_jacobian", "act_jacobian_h", "jl", "jr", "jl_inv",
+           "jr_inv", "interpolate", "retract"]
+# (hat, vee, project, is_valid are pure PyTorch compositions: they dispatch no torchlie op)
+
+
+def registered_ops():
+    names = [n for n in torch._C._dispatch_get_all_op_names() if n.startswith("torchlie::")]
+    return sorted(set(names))
+
+
+class _Recorder(TorchDispatchMode):
+    def __init__(self):
+        super().__init__()
+        self.calls = {}
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if func.namespace == "torchlie":
+            key = func.name()  # "torchlie::se3_exp" / with overload
+            if key not in self.calls:
+                clone = lambda x: x.detach().clone() if isinstance(x, torch.Tensor) else x  # noqa
+                self.calls[key] = (func, torch.utils._pytree.tree_map(clone, args),
+                                   torch.utils._pytree.tree_map(clone, kwargs))
+        return func(*args, **kwargs)
+
+
+def _inputs(name, op, batch=3):
+    k, n, d = DIMS[name]
+    X = exp_ref(name, random_tangents(name, batch, scale=0.6, seed=1))
+    Y = exp_ref(name, random_tangents(name, batch, scale=0.6, seed=2))
+    v = random_tangents(name, batch, scale=0.6, seed=3)
+    p = random_points(name, batch)
+    ph = random_points(name, batch, homogeneous=True)
+    return {
+        "exp": (v,), "log": (X,), "inv": (X,), "compose": (X, Y), "act": (X, p),
+        "act_h": (X, ph), "adjoint": (X,), "adjoint_apply": (X, v),
+        "adjoint_transpose_apply": (X, v), "act_jacobian": (X, p), "act_jacobian_h": (X, ph),
+        "jl": (v,), "jr": (v,), "jl_inv": (v,), "jr_inv": (v,), "interpolate": (X, Y),
+        "retract": (X, v), "hat": (v,), "vee": (X,), "project": (X + 1e-3,), "is_valid": (X,),
+    }[op]
+
+
+def _call(G, op, *args):
+    if op == "interpolate":
+        return G.interpolate(*args, 0.3)
+    return getattr(G, op[:-2] if op.endswith("_h") else op)(*args)
+
+
+@functools.lru_cache(maxsize=None)
+def record(name, op):
+    """Run op forward and first-order backward; return {op_name: (overload, args, kwargs)}."""
+    G = group(name)
+    args = [a.clone().requires_grad_() for a in _inputs(name, op)]
+    rec = _Recorder()
+    with rec:
+        out = _call(G, op, *args)
+        if out.dtype.is_floating_point and out.requires_grad:
+            g = torch.ones_like(out)
+            torch.autograd.grad(out, [a for a in args], g, allow_unused=True)
+    # float32 and a second batch shape so the fake kernels see more than one case
+    return rec.calls
+
+
+_CHECKED = set()
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+@pytest.mark.parametrize("op", API_OPS)
+def test_opcheck(name, op):
+    k, n, d = DIMS[name]
+    if op.endswith("_h") and n == d:
+        pytest.skip("d == n")
+    calls = record(name, op)
+    if not calls:
+        pytest.skip(f"{name}.{op} dispatches no torchlie op (pure PyTorch composition)")
+    for key, (func, args, kwargs) in sorted(calls.items()):
+        if key in _CHECKED:  # already opchecked through another public op (e.g. interpolate)
+            continue
+        _CHECKED.add(key)
+        torch.library.opcheck(func, args, kwargs, test_utils=OPCHECK_UTILS)
+        # and on float32 copies of the same arguments
+        cast = lambda x: x.float() if isinstance(x, torch.Tensor) and x.is_floating_point() else x  # noqa
+        args32 = torch.utils._pytree.tree_map(cast, args)
+        kwargs32 = torch.utils._pytree.tree_map(cast, kwargs)
+        torch.library.opcheck(func, args32, kwargs32, test_utils=OPCHECK_UTILS)
+
+
+def test_every_registered_op_is_exercised_and_opchecked():
+    ops = registered_ops()
+    assert ops, "no torch.ops.torchlie.* registered"
+    seen = set()
+    for name in GROUP_NAMES:
+        for op in API_OPS:
+            k, n, d = DIMS[name]
+            if op.endswith("_h") and n == d:
+                continue
+            seen |= {key.split(".")[0] for key in record(name, op)}
+    missing = [o for o in ops if o not in seen]
+    assert not missing, f"registered ops never reached through the public API: {missing}"
+    # every group has forward and backward C++ ops
+    for name in GROUP_NAMES:
+        key = name.lower()
+        for base in ("exp", "log"):
+            assert f"torchlie::{key}_{base}" in ops, f"missing torchlie::{key}_{base}"
+            assert f"torchlie::{key}_{base}_backward" in ops, f"missing {key}_{base}_backward"
+
+
+def test_ops_namespace_callable():
+    v = torch.zeros(2, 6, dtype=F64)
+    X = torch.ops.torchlie.se3_exp(v)
+    assert torch.equal(X, torch.eye(4, dtype=F64).expand(2, 4, 4))
+
+
+# --------------------------------------------------------------------------------------
+# torch.compile
+# --------------------------------------------------------------------------------------
+def _pipeline(G):
+    def f(v, w, p):
+        X = G.exp(v)
+        Y = G.exp(w)
+        Z = G.compose(X, Y)
+        q = G.act(Z, p)
+        lg = G.log(Z)
+        return q, lg
+
+    return f
+
+
+def _compare_compiled(name, backend):
+    G = group(name)
+    f = _pipeline(G)
+    v = random_tangents(name, 4, scale=0.5, seed=1)
+    w = random_tangents(name, 4, scale=0.5, seed=2)
+    p = random_points(name, 4)
+    torch._dynamo.reset()
+    cf = torch.compile(f, fullgraph=True, backend=backend)
+    ins_e = [x.clone().requires_grad_() for x in (v, w, p)]
+    ins_c = [x.clone().requires_grad_() for x in (v, w, p)]
+    qe, le = f(*ins_e)
+    qc, lc = cf(*ins_c)
+    torch.testing.assert_close(qc, qe, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(lc, le, rtol=1e-12, atol=1e-12)
+    gq = torch.randn(qe.shape, dtype=F64, generator=torch.Generator().manual_seed(0))
+    gl = torch.randn(le.shape, dtype=F64, generator=torch.Generator().manual_seed(1))
+    ge = torch.autograd.grad((qe, le), ins_e, (gq, gl))
+    gc = torch.autograd.grad((qc, lc), ins_c, (gq, gl))
+    for a, b in zip(gc, ge):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_compile_fullgraph_aot_eager(name):
+    _compare_compiled(name, "aot_eager")
+
+
+@pytest.mark.parametrize("name", ["SE3"])
+def test_compile_fullgraph_inductor(name):
+    _compare_compiled(name, "inductor")
+
+
+def test_ops_visible_in_profiler():
+    G = group("SE3")
+    v = random_tangents("SE3", 3).requires_grad_()
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        X = G.exp(v)
+        out = G.log(X)
+        out.sum().backward()
+    names = {e.name for e in prof.events()}
+    assert "torchlie::se3_exp" in names, sorted(n for n in names if "lie" in n)
+    assert "torchlie::se3_log" in names
+    assert any(n.startswith("torchlie::se3_exp_backward") or n == "torchlie::se3_exp_backward"
+               for n in names), sorted(n for n in names if "torchlie" in n)
