@@ -160,6 +160,30 @@ class LieGroup:
         """Adj_X^T g (moves a gradient/wrench between frames)."""
         return self._binary("adjoint_transpose_apply", X, g)
 
+    def act_normal_equations(self, X: torch.Tensor, p: torch.Tensor, target: torch.Tensor,
+                             weight: Optional[torch.Tensor] = None):
+        """Gauss-Newton normal equations of the point action, summed over each problem's points.
+
+        X (..., n, n), p and target (..., P, d) Euclidean points, weight (..., P) (default 1).
+        With r_i = act(X, p_i) - target_i and J_i = act_jacobian(X, p_i):
+        returns (sum w_i J_i^T J_i (..., k, k), sum w_i J_i^T r_i (..., k), sum w_i |r_i|^2 (...)).
+        The step delta = -solve(JtWJ, JtWr) is applied as retract(X, delta).
+
+        On CPU without autograd this is one fused C++ pass (no (..., P, d, k) Jacobian
+        buffer); when gradients are required it is composed of act/act_jacobian, so it is
+        differentiable like every other op.
+        """
+        if weight is None:
+            weight = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device)
+        if native(X) and not _needs_grad(X, p, target, weight) and X.dtype in (torch.float32, torch.float64):
+            return self._ops.act_normal_equations(X, p, target, weight)
+        Xb = X.unsqueeze(-3)
+        r = self.act(Xb, p) - target
+        J = self.act_jacobian(Xb, p)
+        wJ = weight[..., None, None] * J
+        return (torch.einsum("...pak,...pal->...kl", wJ, J), torch.einsum("...pak,...pa->...k", wJ, r),
+                (weight[..., None] * r * r).sum((-1, -2)))
+
     # ------------------------------------------------------------------ Jacobians of exp
     def _jac(self, kind, v):
         if not native(v):

@@ -173,6 +173,12 @@ def _register_fakes(g: GroupInfo):
     def _(v, grad, kind):
         return v.new_empty(v.shape)
 
+    @fake("act_normal_equations")
+    def _(X, p, target, weight):
+        check_matrix(g, "act_normal_equations", X)
+        batch = X.shape[:-2]
+        return X.new_empty(batch + (k, k)), X.new_empty(batch + (k,)), X.new_empty(batch)
+
 
 class OpTable:
     """The registered OpOverloads of one group, looked up once (no per-call attribute walk)."""
@@ -185,6 +191,7 @@ class OpTable:
         for name in self.NAMES:
             setattr(self, name, getattr(ns, f"{g.key}_{name}").default)
             setattr(self, name + "_backward", getattr(ns, f"{g.key}_{name}_backward").default)
+        self.act_normal_equations = getattr(ns, f"{g.key}_act_normal_equations").default
 
 
 def native(t: torch.Tensor) -> bool:

@@ -13,7 +13,11 @@ struct SO2 {
     const real c = std::cos(v[0]), s = std::sin(v[0]);
     X[0] = c, X[1] = -s, X[2] = s, X[3] = c;
   }
-  static void log(const real* X, real* v) { v[0] = std::atan2(X[2] - X[1], X[0] + X[3]); }  // in (-pi, pi]
+  static void log(const real* X, real* v) {  // in (-pi, pi]; atan2 would map an Inf entry to a finite angle
+    const real t = std::atan2(X[2] - X[1], X[0] + X[3]);
+    // atan2(-0.0, x < 0) = -pi: map it to +pi, the principal range is (-pi, pi]
+    v[0] = std::isfinite(X[0] + X[1] + X[2] + X[3]) ? (t == -M_PI ? M_PI : t) : std::numeric_limits<real>::quiet_NaN();
+  }
   static void inv(const real* X, real* Y) { transpose<2, 2>(X, Y); }  // eq 37
   static void adjoint(const real*, real* A) { A[0] = 1; }            // eq 44
   static void jl(const real*, real* J) { J[0] = 1; }

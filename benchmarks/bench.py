@@ -1,0 +1,1197 @@
+#!/usr/bin/env python
+"""torchlie CPU benchmark against what a user would pick instead.
+
+    python benchmarks/bench.py            # full run  -> docs/benchmarks.md + docs/benchmarks.png
+    python benchmarks/bench.py --quick    # < 1 min smoke run (fewer sizes / ops / repeats)
+    python benchmarks/bench.py --quick --out /tmp/b.md   # PNG goes next to the markdown
+
+Everything runs in one process on the same inputs, with torch's default thread count
+(except the explicit thread-scaling section). Each number is the median over repeats of the
+wall time of one call, after warm-up; tiny calls are looped so that one sample lasts at least
+1 ms (0.2 ms with --quick). "fwd" runs under torch.no_grad() (inputs without requires_grad) for every
+library; "fwd+bwd" is forward plus torch.autograd.grad of sum(output * W) with fixed random
+weights W, w.r.t. every differentiable input.
+
+Peers (each wrapped: a failing peer shows "n/a" with the reason in a footnote):
+  * Theseus' torchlie (PyPI `torchlie`, which clashes with our import name): install it with
+      pip install --no-deps --target /tmp/theseus_torchlie torchlie
+    It is loaded under the module name `theseus_torchlie` from that directory only (--theseus-path).
+  * kornia.geometry.liegroup (So2, Se2, So3, Se3), PyPose (so3/se3/sim3 Exp, Log, @, Act),
+  * torch: torch.linalg.matrix_exp(hat(v)) for every exp; X @ Y, R p + t and the hand-written
+    [I, -(Xp)^] for compose / act / act_jacobian,
+  * scipy.linalg.logm in a Python loop (log, every group) and cv2.Rodrigues in a loop (SO3 exp):
+    measured only for B <= --loop-max, extrapolated linearly per element above (marked "~").
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime
+import gc
+import importlib
+import math
+import os
+import pathlib
+import platform
+import statistics
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Optional
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+# Python-loop peers (scipy logm on 3x3 / 4x4 matrices) gain nothing from BLAS threads and, on a
+# busy machine, lose 10x to OpenBLAS thread hand-offs: keep numpy's BLAS single-threaded.
+# (torch does not use numpy's OpenBLAS, so this does not change torch's threads.)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import torchlie  # noqa: E402  (ours, from the repository)
+
+warnings.filterwarnings("ignore")
+
+# ----------------------------------------------------------------------------------------------
+# peers
+# ----------------------------------------------------------------------------------------------
+PEER_ERR: Dict[str, str] = {}     # column -> import failure reason
+kornia_lg = pp = theseus = cv2 = scipy_linalg = None
+
+
+def _short(e: BaseException, n=160) -> str:
+    s = f"{type(e).__name__}: {e}".replace("\n", " ").replace("|", "/")
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+def load_theseus(path: str):
+    """Import Theseus' torchlie from `path` as `theseus_torchlie` without touching ours.
+
+    Its modules use absolute `torchlie.*` imports at import time, so our torchlie modules are
+    taken out of sys.modules for the duration of the import and put back afterwards; the
+    imported modules are re-registered under `theseus_torchlie.*`.
+    """
+    if not os.path.isdir(os.path.join(path, "torchlie")):
+        raise ImportError(f"not installed at {path} "
+                          f"(pip install --no-deps --target {path} torchlie)")
+    is_ours = lambda k: k == "torchlie" or k.startswith("torchlie.")  # noqa: E731
+    saved = {k: v for k, v in sys.modules.items() if is_ours(k)}
+    for k in saved:
+        del sys.modules[k]
+    sys.path.insert(0, path)
+    loaded = {}
+    try:
+        mod = importlib.import_module("torchlie")
+        importlib.import_module("torchlie.functional")
+        if not os.path.abspath(mod.__file__).startswith(os.path.abspath(path)):
+            raise ImportError(f"imported {mod.__file__}, not the copy under {path}")
+        loaded = {k: v for k, v in sys.modules.items() if is_ours(k)}
+    finally:
+        sys.path.remove(path)
+        for k in [k for k in sys.modules if is_ours(k)]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+    for k, v in loaded.items():
+        sys.modules["theseus_torchlie" + k[len("torchlie"):]] = v
+    assert sys.modules["torchlie"] is torchlie
+    return mod
+
+
+def load_peers(theseus_path: str):
+    global kornia_lg, pp, theseus, cv2, scipy_linalg
+    try:
+        import kornia
+        import kornia.geometry.liegroup as kl
+        from kornia.geometry.quaternion import Quaternion
+        kl.Quaternion = Quaternion
+        kl.version = kornia.__version__
+        kornia_lg = kl
+    except Exception as e:  # pragma: no cover - depends on the environment
+        PEER_ERR["kornia"] = "import failed: " + _short(e)
+    try:
+        import pypose
+        pp = pypose
+    except Exception as e:
+        PEER_ERR["PyPose"] = "import failed: " + _short(e)
+    try:
+        theseus = load_theseus(theseus_path)
+    except Exception as e:
+        PEER_ERR["Theseus"] = "import failed: " + _short(e)
+    try:
+        import cv2 as _cv2
+        cv2 = _cv2
+    except Exception as e:
+        PEER_ERR["cv2 loop"] = "import failed: " + _short(e)
+    try:
+        import scipy
+        import scipy.linalg as sl
+        sl.version = scipy.__version__
+        scipy_linalg = sl
+    except Exception as e:
+        PEER_ERR["scipy loop"] = "import failed: " + _short(e)
+
+
+COLUMNS = ["torchlie", "Theseus", "kornia", "PyPose", "torch", "scipy loop", "cv2 loop"]
+PEERS = COLUMNS[1:]
+
+# ----------------------------------------------------------------------------------------------
+# ops and inputs
+# ----------------------------------------------------------------------------------------------
+G = {g.name: g for g in torchlie.ALL_GROUPS}
+
+
+@dataclass(frozen=True)
+class Spec:
+    op: str        # exp | log | compose | act | act_jacobian
+    group: str
+
+    @property
+    def G(self):
+        return G[self.group]
+
+    @property
+    def key(self):
+        return f"{self.op}/{self.group}"
+
+    def traffic(self):
+        """(read, written) elements per batch element of the forward op."""
+        g = self.G
+        k, n, d = g.dof, g.matrix_size, g.point_dim
+        return {"exp": (k, n * n), "log": (n * n, k), "compose": (2 * n * n, n * n),
+                "act": (n * n + d, d), "act_jacobian": (n * n + d, d * k)}[self.op]
+
+
+ALL_GROUP_NAMES = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3"]
+
+
+def make_inputs(spec: Spec, B: int, dtype, seed=0):
+    """Base inputs in torchlie's form (tangents, matrices, points), generated in float64."""
+    gen = torch.Generator().manual_seed(seed)
+    g = spec.G
+    scale = 0.4   # rotation angles mostly < 1.5 rad, scales / shears well conditioned
+
+    def tangent():
+        return torch.randn(B, g.dof, generator=gen, dtype=torch.float64) * scale
+
+    def element():
+        return g.exp(tangent())
+
+    out = {}
+    if spec.op == "exp":
+        out["v"] = tangent()
+    elif spec.op == "log":
+        out["X"] = element()
+    elif spec.op == "compose":
+        out["X"], out["Y"] = element(), element()
+    else:
+        out["X"] = element()
+        out["p"] = torch.randn(B, g.point_dim, generator=gen, dtype=torch.float64)
+    return {k: v.to(dtype).contiguous() for k, v in out.items()}
+
+
+def _leaf(t, rg):
+    t = t.detach().clone()
+    return t.requires_grad_() if rg and (t.is_floating_point() or t.is_complex()) else t
+
+
+@dataclass
+class Impl:
+    """build(inp, rg) -> (run, leaves). run() -> output (tensor / tuple / peer object);
+    leaves: name -> tensor to differentiate (names of base inputs when the impl consumes the
+    base tensor itself, '_'-prefixed for native copies). to_common(out) -> tensor in torchlie's
+    form (for the numerical check); ref_map(torchlie_out) optionally maps torchlie's output
+    onto the peer's convention instead."""
+    build: Callable
+    to_common: Callable = None
+    ref_map: Callable = None
+    grad: bool = True
+    loop: bool = False
+    note: str = ""
+
+
+def _skew(q):
+    x, y, z = q.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([o, -z, y, z, o, -x, -y, x, o], -1).unflatten(-1, (3, 3))
+
+
+def _pad34(M):   # Theseus (..., 3, 4) -> (..., 4, 4)
+    bottom = torch.zeros(M.shape[:-2] + (1, 4), dtype=M.dtype)
+    bottom[..., 0, 3] = 1
+    return torch.cat([M, bottom], -2)
+
+
+def torchlie_impl(spec: Spec) -> Impl:
+    g = spec.G
+    fn = getattr(g, spec.op)
+
+    def build(inp, rg):
+        leaves = {k: _leaf(v, rg) for k, v in inp.items()}
+        args = list(leaves.values())
+        return (lambda: fn(*args)), leaves
+    return Impl(build)
+
+
+def peer_impls(spec: Spec) -> Dict[str, object]:
+    """column -> Impl, or a string (why n/a). Columns absent from the dict: not applicable."""
+    op, name, g = spec.op, spec.group, spec.G
+    res: Dict[str, object] = {}
+
+    # ---------------- torch
+    if op == "exp":
+        def build(inp, rg):
+            v = _leaf(inp["v"], rg)
+            gens = g.generators(dtype=v.dtype)
+            return (lambda: torch.linalg.matrix_exp(torch.einsum("...k,kij->...ij", v, gens))), {"v": v}
+        res["torch"] = Impl(build, note="torch: torch.linalg.matrix_exp(einsum(v, generators)).")
+    elif name == "SE3" and op == "compose":
+        def build(inp, rg):
+            X, Y = _leaf(inp["X"], rg), _leaf(inp["Y"], rg)
+            return (lambda: X @ Y), {"X": X, "Y": Y}
+        res["torch"] = Impl(build, note="torch: X @ Y.")
+    elif name == "SE3" and op in ("act", "act_jacobian"):
+        def build(inp, rg):
+            X, p = _leaf(inp["X"], rg), _leaf(inp["p"], rg)
+
+            def act():
+                return (X[..., :3, :3] @ p[..., None])[..., 0] + X[..., :3, 3]
+            if op == "act":
+                return act, {"X": X, "p": p}
+
+            def jac():
+                q = act()
+                eye = torch.eye(3, dtype=q.dtype).expand(q.shape[:-1] + (3, 3))
+                return torch.cat([eye, -_skew(q)], -1)
+            return jac, {"X": X, "p": p}
+        res["torch"] = Impl(build, note="torch: R p + t, and [I, -(R p + t)^] for act_jacobian (hand-written).")
+
+    # ---------------- scipy logm loop / cv2 Rodrigues loop
+    if op == "log":
+        if scipy_linalg is None:
+            res["scipy loop"] = PEER_ERR.get("scipy loop", "scipy missing")
+        else:
+            def build(inp, rg):
+                Xn = inp["X"].numpy()
+                gens = g.generators(dtype=torch.float64).numpy()
+                norms = (gens * gens).sum((1, 2))
+                logm = scipy_linalg.logm
+
+                def run():
+                    L = np.stack([np.real(logm(m)) for m in Xn])
+                    return torch.from_numpy(np.einsum("bij,kij->bk", L, gens) / norms)
+                return run, {}
+            res["scipy loop"] = Impl(build, grad=False, loop=True,
+                                     note="scipy loop: [vee(scipy.linalg.logm(X_b)) for b] on numpy, forward only.")
+    if op == "exp" and name == "SO3":
+        if cv2 is None:
+            res["cv2 loop"] = PEER_ERR.get("cv2 loop", "cv2 missing")
+        else:
+            def build(inp, rg):
+                vn = inp["v"].numpy()
+                rod = cv2.Rodrigues
+
+                def run():
+                    return torch.from_numpy(np.stack([rod(r)[0] for r in vn]))
+                return run, {}
+            res["cv2 loop"] = Impl(build, grad=False, loop=True,
+                                   note="cv2 loop: [cv2.Rodrigues(v_b)[0] for b] on numpy, forward only.")
+
+    # ---------------- kornia
+    if name in ("SO2", "SE2", "SO3", "SE3") and op in ("exp", "log") or (name == "SE3" and op in ("compose", "act")):
+        if kornia_lg is None:
+            res["kornia"] = PEER_ERR.get("kornia", "kornia missing")
+        else:
+            K = kornia_lg
+            cls = {"SO2": K.So2, "SE2": K.Se2, "SO3": K.So3, "SE3": K.Se3}[name]
+
+            def k_native(X, rg, tag):
+                """kornia object from matrices (not timed) with fresh leaf tensors."""
+                with torch.no_grad():
+                    o = cls.from_matrix(X)
+                if name == "SO2":
+                    z = _leaf(o.z, rg)
+                    return K.So2(z), {"_z" + tag: z}
+                if name == "SE2":
+                    z, t = _leaf(o.r.z, rg), _leaf(o.t, rg)
+                    return K.Se2(K.So2(z), t), {"_z" + tag: z, "_t" + tag: t}
+                if name == "SO3":
+                    q = _leaf(o.q.data, rg)
+                    return K.So3(K.Quaternion(q)), {"_q" + tag: q}
+                q, t = _leaf(o.r.q.data, rg), _leaf(o.t, rg)
+                return K.Se3(K.So3(K.Quaternion(q)), t), {"_q" + tag: q, "_t" + tag: t}
+
+            if op == "exp":
+                def build(inp, rg):
+                    v = _leaf(inp["v"], rg)
+                    if name == "SO2":
+                        return (lambda: K.So2.exp(v[..., 0]).matrix()), {"v": v}
+                    return (lambda: cls.exp(v).matrix()), {"v": v}
+                res["kornia"] = Impl(build)
+            elif op == "log":
+                def build(inp, rg):
+                    o, leaves = k_native(inp["X"], rg, "X")
+                    if name == "SO2":
+                        return (lambda: o.log()[..., None]), leaves
+                    return o.log, leaves
+                res["kornia"] = Impl(build)
+            elif op == "compose":
+                def build(inp, rg):
+                    a, la = k_native(inp["X"], rg, "X")
+                    b, lb = k_native(inp["Y"], rg, "Y")
+
+                    def run():
+                        c = a * b
+                        return c.r.q.data, c.t
+                    return run, {**la, **lb}
+                res["kornia"] = Impl(build, to_common=lambda out: kornia_lg.Se3(
+                    kornia_lg.So3(kornia_lg.Quaternion(out[0])), out[1]).matrix())
+            else:  # act
+                def build(inp, rg):
+                    a, la = k_native(inp["X"], rg, "X")
+                    p = _leaf(inp["p"], rg)
+                    return (lambda: a * p), {**la, "p": p}
+                res["kornia"] = Impl(build)
+
+    # ---------------- PyPose
+    if name in ("SO3", "SE3", "Sim3") and op in ("exp", "log") or (name == "SE3" and op in ("compose", "act")):
+        if pp is None:
+            res["PyPose"] = PEER_ERR.get("PyPose", "pypose missing")
+        else:
+            alg = {"SO3": pp.so3, "SE3": pp.se3, "Sim3": pp.sim3}[name]
+            mat2 = {"SO3": pp.mat2SO3, "SE3": pp.mat2SE3, "Sim3": pp.mat2Sim3}[name]
+
+            def pp_native(X, rg):
+                with torch.no_grad():
+                    Xn = X / X[..., 3:, 3:] if name == "Sim3" else X
+                    o = mat2(Xn).tensor().clone()
+                lt = {"SO3": pp.SO3, "SE3": pp.SE3, "Sim3": pp.Sim3}[name](o)
+                if rg:
+                    lt.requires_grad_(True)
+                return lt
+
+            if op == "exp":
+                def build(inp, rg):
+                    v = _leaf(inp["v"], rg)
+                    return (lambda: alg(v).Exp().matrix()), {"v": v}
+                # PyPose's Sim3 matrix is [sR, st; 0, 1] = e^lambda * torchlie's [R, t; 0, e^-lambda]
+                ref_map = (lambda X: X / X[..., 3:, 3:]) if name == "Sim3" else None
+                res["PyPose"] = Impl(build, ref_map=ref_map,
+                                     note="PyPose Sim3: its matrix is e^lambda times torchlie's "
+                                          "[R, t; 0, e^-lambda] (same tangent (u, omega, lambda)); compared after "
+                                          "normalising the bottom-right entry to 1." if name == "Sim3" else "")
+            elif op == "log":
+                def build(inp, rg):
+                    o = pp_native(inp["X"], rg)
+                    return (lambda: o.Log().tensor()), {"_native": o}
+                res["PyPose"] = Impl(build)
+            elif op == "compose":
+                def build(inp, rg):
+                    a, b = pp_native(inp["X"], rg), pp_native(inp["Y"], rg)
+                    return (lambda: (a @ b).tensor()), {"_X": a, "_Y": b}
+                res["PyPose"] = Impl(build, to_common=lambda out: pp.SE3(out).matrix())
+            else:
+                def build(inp, rg):
+                    a = pp_native(inp["X"], rg)
+                    p = _leaf(inp["p"], rg)
+                    return (lambda: a.Act(p)), {"_X": a, "p": p}
+                res["PyPose"] = Impl(build)
+
+    # ---------------- Theseus torchlie
+    if name in ("SO3", "SE3") and op in ("exp", "log") or (name == "SE3" and op in ("compose", "act", "act_jacobian")):
+        if theseus is None:
+            res["Theseus"] = PEER_ERR.get("Theseus", "theseus missing")
+        else:
+            F = getattr(theseus.functional, name)
+            pad = _pad34 if name == "SE3" else (lambda M: M)
+
+            def th_native(X, rg, tag):
+                M = _leaf(X[..., :3, :].contiguous() if name == "SE3" else X, rg)
+                return M, {"_" + tag: M}
+
+            if op == "exp":
+                def build(inp, rg):
+                    v = _leaf(inp["v"], rg)
+                    return (lambda: F.exp(v)), {"v": v}
+                res["Theseus"] = Impl(build, to_common=pad)
+            elif op == "log":
+                def build(inp, rg):
+                    M, leaves = th_native(inp["X"], rg, "X")
+                    return (lambda: F.log(M)), leaves
+                res["Theseus"] = Impl(build)
+            elif op == "compose":
+                def build(inp, rg):
+                    A, la = th_native(inp["X"], rg, "X")
+                    Bm, lb = th_native(inp["Y"], rg, "Y")
+                    return (lambda: F.compose(A, Bm)), {**la, **lb}
+                res["Theseus"] = Impl(build, to_common=pad)
+            elif op == "act":
+                def build(inp, rg):
+                    A, la = th_native(inp["X"], rg, "X")
+                    p = _leaf(inp["p"], rg)
+                    return (lambda: F.transform(A, p)), {**la, "p": p}
+                res["Theseus"] = Impl(build)
+            else:
+                def build(inp, rg):
+                    A, la = th_native(inp["X"], rg, "X")
+                    p = _leaf(inp["p"], rg)
+                    return (lambda: F.jtransform(A, p)[0][0]), {**la, "p": p}
+                # Theseus returns the right-perturbation Jacobian d/dd (X exp(d)) p = J_left Adj_X
+                res["Theseus"] = Impl(build, note="Theseus act_jacobian: `jtransform` returns the right-perturbation "
+                                           "Jacobian d(X exp(d) p)/dd = (torchlie's left one) @ Adj_X; compared "
+                                           "that way. It also returns d/dp and the point (same call).")
+    return res
+
+
+# ----------------------------------------------------------------------------------------------
+# timing helpers
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class Cfg:
+    sizes: List[int]
+    dtypes: List[torch.dtype]
+    specs: List[Spec]
+    min_time: float = 0.2       # seconds of samples per measurement
+    min_reps: int = 5
+    max_reps: int = 100
+    sample_s: float = 1e-3      # one sample lasts at least this long (tiny calls are looped)
+    max_call_s: float = 2.0     # skip a peer at a size where its extrapolated call exceeds this
+    loop_max: int = 64          # python-loop peers measured up to this batch size
+    mem_limit: float = 8e9      # skip a peer at a size where its extrapolated peak exceeds this
+    quick: bool = False
+
+
+def flat_tensors(out) -> List[torch.Tensor]:
+    if isinstance(out, torch.Tensor):
+        return [out.tensor() if hasattr(out, "ltype") else out]
+    if isinstance(out, (tuple, list)):
+        return [t for o in out for t in flat_tensors(o)]
+    raise TypeError(f"unexpected output type {type(out)}")
+
+
+_W_CACHE: Dict = {}
+
+
+def weights_like(t: torch.Tensor):
+    key = (tuple(t.shape), t.dtype)
+    if key not in _W_CACHE:
+        gen = torch.Generator().manual_seed(1234 + sum(t.shape) * 7 + len(t.shape))
+        _W_CACHE[key] = torch.randn(t.shape, generator=gen, dtype=torch.float64).to(t.dtype)
+    return _W_CACHE[key]
+
+
+def make_callable(impl: Impl, inp, mode: str):
+    """Returns a zero-arg callable running one forward (mode 'fwd') or forward+backward."""
+    run, leaves = impl.build(inp, mode == "fwd+bwd")
+    if mode == "fwd":
+        def f():
+            with torch.no_grad():
+                return run()
+        return f
+    if not impl.grad:
+        raise NotImplementedError("no autograd")
+    lv = [t for t in leaves.values() if getattr(t, "requires_grad", False)]
+    out = flat_tensors(run())
+    ws = [weights_like(o) for o in out]
+    del out
+
+    def f():
+        outs = flat_tensors(run())
+        loss = sum((o * w).sum() for o, w in zip(outs, ws))
+        return torch.autograd.grad(loss, lv, allow_unused=True)
+    return f
+
+
+def time_fn(fn, cfg: Cfg) -> float:
+    """Median seconds per call."""
+    t0 = time.perf_counter()
+    fn()                                        # warm-up (allocator, caches, lazy init)
+    t_warm = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fn()
+    t1 = time.perf_counter() - t0
+    if t_warm > 1.0 and t1 > 1.0:
+        # a multi-second call (huge batches): warm-up effects are noise here; median of 3 calls
+        t0 = time.perf_counter()
+        fn()
+        return statistics.median([t_warm, t1, time.perf_counter() - t0])
+    number = max(1, int(cfg.sample_s / max(t1, 1e-8)))
+    reps = int(min(cfg.max_reps, max(cfg.min_reps, cfg.min_time / max(t1 * number, 1e-9))))
+    samples = []
+    if number == 1 and reps == cfg.min_reps:
+        samples.append(t1)          # a slow call: the probe (2nd call) is a sample too
+        reps = (3 if t1 > 0.25 else reps) - 1   # very slow (huge batches): median of 3
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            for _ in range(number):
+                fn()
+            samples.append((time.perf_counter() - t0) / number)
+    finally:
+        if gc_was:
+            gc.enable()
+    return statistics.median(samples)
+
+
+def peak_alloc_bytes(fn) -> int:
+    """Peak bytes allocated by the CPU allocator during fn(), via torch.profiler(profile_memory)."""
+    from torch.profiler import ProfilerActivity, profile
+    fn()
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        res = fn()
+        del res
+    allocs = []
+
+    def walk(node):
+        ef = node.extra_fields
+        if type(ef).__name__ == "_ExtraFields_Allocation":
+            allocs.append((node.start_time_ns, ef.alloc_size, ef.total_allocated))
+        for c in node.children:
+            walk(c)
+    for root in prof.profiler.kineto_results.experimental_event_tree():
+        walk(root)
+    if not allocs:
+        return 0
+    allocs.sort(key=lambda a: a[0])
+    base = allocs[0][2] - allocs[0][1]
+    return int(max(a[2] for a in allocs) - base)
+
+
+@contextlib.contextmanager
+def quiet_stdio():
+    """Silence the profiler's C++ log lines written straight to fd 1/2."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+def fmt_t(s: Optional[float]) -> str:
+    if s is None:
+        return ""
+    if s < 1e-3:
+        return f"{s * 1e6:.3g} µs"
+    if s < 1:
+        return f"{s * 1e3:.3g} ms"
+    return f"{s:.3g} s"
+
+
+# ----------------------------------------------------------------------------------------------
+# footnotes
+# ----------------------------------------------------------------------------------------------
+class Notes:
+    def __init__(self):
+        self.items: List[str] = []
+
+    def ref(self, text: str) -> str:
+        if text not in self.items:
+            self.items.append(text)
+        return f"[^{self.items.index(text) + 1}]"
+
+    def render(self) -> str:
+        return "\n".join(f"[^{i + 1}]: {t}" for i, t in enumerate(self.items))
+
+
+# ----------------------------------------------------------------------------------------------
+# numerical verification
+# ----------------------------------------------------------------------------------------------
+def verify(specs: List[Spec], B=8):
+    rows = []
+    dtype = torch.float64
+    for spec in specs:
+        inp = make_inputs(spec, B, dtype, seed=7)
+        ref = torchlie_impl(spec)
+        for col, impl in peer_impls(spec).items():
+            if isinstance(impl, str):
+                rows.append((spec.key, col, "n/a", "n/a", impl))
+                continue
+            try:
+                run_r, leaves_r = ref.build(inp, True)
+                run_p, leaves_p = impl.build(inp, impl.grad)
+                out_p = run_p()
+                c_p = (impl.to_common or (lambda o: o))(out_p)
+                out_r = run_r()
+                c_r = (impl.ref_map or (lambda o: o))(out_r)
+                if spec.op == "act_jacobian" and col == "Theseus":
+                    c_r = out_r @ spec.G.adjoint(inp["X"])
+                c_p = c_p.to(c_r.dtype).reshape(c_r.shape)
+                dv = (c_p - c_r).abs().max().item()
+                dg, names = "—", []
+                if impl.grad:
+                    w = weights_like(c_r)
+                    names = [k for k in leaves_p if not k.startswith("_") and k in leaves_r]
+                    if names:
+                        gp = torch.autograd.grad((c_p * w).sum(), [leaves_p[k] for k in names], retain_graph=True)
+                        gr = torch.autograd.grad((c_r * w).sum(), [leaves_r[k] for k in names])
+                        if spec.op in ("act", "act_jacobian"):
+                            # torchlie's act dehomogenises (q[:3] / q[3]), so dL/dX has a bottom row; the
+                            # peers' R p + t has none: compare the top 3 rows (and dL/dp)
+                            gp = [a[..., :3, :] if k == "X" else a for a, k in zip(gp, names)]
+                            gr = [a[..., :3, :] if k == "X" else a for a, k in zip(gr, names)]
+                        dgv = max((a - b).abs().max().item() for a, b in zip(gp, gr))
+                        shown = [f"d/d{k}[:3, :]" if k == "X" and spec.op.startswith("act") else f"d/d{k}" for k in names]
+                        dg = f"{dgv:.1e} ({', '.join(shown)})"
+                        if dgv > 1e-8 and spec.op == "exp" and col != "torch":
+                            # who is right? autograd through torch.linalg.matrix_exp as the arbiter
+                            tm = peer_impls(spec)["torch"]
+                            run_m, leaves_m = tm.build(inp, True)
+                            c_m = (impl.ref_map or (lambda o: o))(run_m())
+                            gm = torch.autograd.grad((c_m * w).sum(), leaves_m["v"])[0]
+                            dg += (f" MISMATCH: peer vs autograd-through-matrix_exp {(gp[0] - gm).abs().max().item():.1e}, "
+                                   f"torchlie vs it {(gr[0] - gm).abs().max().item():.1e}")
+                    else:
+                        # native inputs only: check that the backward runs and is finite
+                        f = make_callable(impl, inp, "fwd+bwd")
+                        ok = all(t is None or torch.isfinite(t).all() for t in f())
+                        dg = "backward runs, finite" if ok else "NON-FINITE"
+                        dg += " (inputs are native, no common gradient)"
+                flag = "" if dv < 1e-9 else " MISMATCH"
+                rows.append((spec.key, col, f"{dv:.1e}{flag}", dg, impl.note))
+            except Exception as e:
+                rows.append((spec.key, col, "n/a", "n/a", "failed: " + _short(e)))
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# main grid
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class Cell:
+    t: Optional[float] = None      # seconds (measured or extrapolated)
+    text: str = ""                 # if set, overrides (n/a, skip, —)
+    extrap: bool = False
+
+
+def run_grid(cfg: Cfg, notes: Notes, log=print):
+    results = {}                   # (op/group, mode, dtype, B) -> {col: Cell}
+    last: Dict = {}                # (key, col, dtype, mode) -> (B, t)
+    mem_est: Dict = {}             # (key, col, dtype, mode) -> bytes per element
+    modes = ["fwd", "fwd+bwd"]
+    need_mem = max(cfg.sizes) >= (1 << 20)
+    for dtype in cfg.dtypes:
+        dname = str(dtype).replace("torch.", "")
+        for spec in cfg.specs:
+            impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
+            R, W = spec.traffic()
+            for B in cfg.sizes:
+                inp = make_inputs(spec, B, dtype)
+                for mode in modes:
+                    row = {}
+                    for col, impl in impls.items():
+                        lk = (spec.key, col, dname, mode)
+                        if isinstance(impl, str):
+                            row[col] = Cell(text="n/a" + notes.ref(f"{col}: {impl}"))
+                            continue
+                        if mode == "fwd+bwd" and not impl.grad:
+                            row[col] = Cell(text="—" + notes.ref(f"{col}: no autograd (forward only)."))
+                            continue
+                        if impl.loop and B > cfg.loop_max:
+                            if lk in last:
+                                b0, t0 = last[lk]
+                                row[col] = Cell(t=t0 * B / b0, extrap=True)
+                            else:
+                                row[col] = Cell(text="skip")
+                            continue
+                        if lk in last and col != "torchlie" and last[lk][0] >= 4096:
+                            # (small batches are overhead-bound: extrapolate only from B >= 4096)
+                            b0, t0 = last[lk]
+                            est = t0 * B / b0
+                            if est > cfg.max_call_s:
+                                row[col] = Cell(text="skip" + notes.ref(
+                                    f"skip (slow): the call extrapolated from the previous size exceeds "
+                                    f"{cfg.max_call_s:g} s; not run."))
+                                last[lk] = (B, est)
+                                continue
+                        try:
+                            if need_mem and B >= (1 << 20):
+                                if lk not in mem_est:
+                                    small = make_inputs(spec, 4096, dtype)
+                                    with quiet_stdio():
+                                        mem_est[lk] = peak_alloc_bytes(make_callable(impl, small, mode)) / 4096
+                                est_b = mem_est[lk] * B
+                                if est_b > cfg.mem_limit:
+                                    row[col] = Cell(text="skip" + notes.ref(
+                                        f"skip (memory): peak allocation extrapolated from B=4096 exceeds "
+                                        f"{cfg.mem_limit / 1e9:.1f} GB (--mem-limit-gb); not run."))
+                                    continue
+                            f = make_callable(impl, inp, mode)
+                            t = time_fn(f, cfg)
+                            del f
+                            row[col] = Cell(t=t)
+                            last[lk] = (B, t)
+                        except Exception as e:
+                            row[col] = Cell(text="n/a" + notes.ref(f"{col} ({spec.key}, {mode}): {_short(e)}"))
+                        if B >= (1 << 20):
+                            gc.collect()    # (~0.1 s with these modules loaded: huge batches only)
+                    # floor: clone of as many elements as the op moves / 2 (a clone reads and writes)
+                    moved = (R + W) * (2 if mode == "fwd+bwd" else 1) * B
+                    src = torch.empty(max(1, (moved + 1) // 2), dtype=dtype).normal_()
+                    row["floor"] = Cell(t=time_fn(lambda: src.clone(), cfg))
+                    del src
+                    results[(spec.key, mode, dname, B)] = row
+                    tl = row["torchlie"].t
+                    log(f"  {spec.key:18s} {mode:8s} {dname:8s} B={B:<8d} torchlie {fmt_t(tl):>10s}  " + "  ".join(
+                        f"{c} {fmt_t(r.t) if r.t else r.text.split('[')[0]}" for c, r in row.items()
+                        if c != "torchlie"), flush=True)
+                del inp
+                _W_CACHE.clear()        # (regenerated identically from the shape-seeded generator)
+    return results
+
+
+def speedup(row):
+    tl = row.get("torchlie")
+    if tl is None or tl.t is None:
+        return ""
+    best = None
+    for c in PEERS:
+        r = row.get(c)
+        if r is not None and r.t is not None and not r.extrap and (best is None or r.t < best[1]):
+            best = (c, r.t)
+    if best is None:
+        return "— (peers skipped)" if any(row.get(c) is not None and row[c].text.startswith("skip")
+                                          for c in PEERS) else "—"
+    return f"{best[1] / tl.t:.2g}× vs {best[0]}"
+
+
+def render_grid(results, notes: Notes):
+    used = [c for c in COLUMNS if any(c in row for row in results.values())]
+    head = ["op", "group", "mode", "dtype", "B"] + used + ["floor", "speedup vs fastest peer"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 5 + ["---:"] * (len(head) - 5)) + "|"]
+    ext_text = ("~: extrapolated linearly per element from the largest measured batch "
+                "(Python-loop peers are only run for small batches); not used for the speedup.")
+    for (key, mode, dname, B), row in results.items():
+        op, grp = key.split("/")
+        cells = []
+        for c in used:
+            r = row.get(c)
+            if r is None:
+                cells.append("—")
+            elif r.text:
+                cells.append(r.text)
+            elif r.extrap:
+                cells.append(f"~{fmt_t(r.t)}{notes.ref(ext_text)}")
+            else:
+                cells.append(fmt_t(r.t))
+        lines.append("| " + " | ".join([op, grp, mode, dname, str(B)] + cells
+                                       + [fmt_t(row["floor"].t), speedup(row)]) + " |")
+    return "\n".join(lines)
+
+
+def plot(results, path, dtype_name):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    keys = []
+    for (key, mode, dname, B) in results:
+        if key not in keys:
+            keys.append(key)
+    ncol = min(4, len(keys))
+    nrow = math.ceil(len(keys) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.3 * nrow), squeeze=False)
+    colors = {c: f"C{i}" for i, c in enumerate(COLUMNS + ["floor"])}
+    colors["floor"] = "0.5"
+    for ax, key in zip(axes.flat, keys):
+        for mode, ls in (("fwd", "-"), ("fwd+bwd", "--")):
+            for c in COLUMNS + ["floor"]:
+                pts = [(B, row[c].t / B) for (k, m, d, B), row in results.items()
+                       if k == key and m == mode and d == dtype_name and c in row
+                       and row[c].t is not None and not row[c].extrap]
+                if pts:
+                    xs, ys = zip(*pts)
+                    ax.plot(xs, [y * 1e9 for y in ys], ls, color=colors[c], marker=".",
+                            label=f"{c} {mode}", lw=2.2 if c == "torchlie" else 1.2)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(key, fontsize=10)
+        ax.set_xlabel("batch size B")
+        ax.set_ylabel("ns / element")
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis("off")
+    handles, labels = {}, {}
+    for ax in axes.flat:
+        for h, l in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(l, h)
+    fig.legend(list(handles.values()), list(handles.keys()), loc="lower center",
+               ncol=min(8, len(handles)), fontsize=8, bbox_to_anchor=(0.5, 0.0))
+    fig.suptitle(f"time per element vs batch size ({dtype_name}; solid fwd, dashed fwd+bwd; "
+                 f"gray = memory-copy floor)", fontsize=11)
+    fig.tight_layout(rect=(0, 0.06 + 0.02 * (len(handles) > 8), 1, 0.97))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------------------------
+# extra sections
+# ----------------------------------------------------------------------------------------------
+class _CloneFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x):
+        return x.clone()
+
+    @staticmethod
+    def backward(ctx, g):
+        return g
+
+
+def section_overhead(cfg: Cfg, notes: Notes):
+    spec = Spec("exp", "SE3")
+    inp = make_inputs(spec, 1, torch.float32)
+    impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
+    lines = ["| library | fwd per call | fwd + sum + bwd per call |", "|---|---:|---:|"]
+    ocfg = Cfg(**{**cfg.__dict__, "min_time": max(cfg.min_time, 0.05), "sample_s": max(cfg.sample_s, 2e-3)})
+    for col, impl in impls.items():
+        if isinstance(impl, str):
+            lines.append(f"| {col} | n/a{notes.ref(col + ': ' + impl)} | |")
+            continue
+        cells = []
+        for mode in ("fwd", "sum"):
+            try:
+                if mode == "fwd":
+                    cells.append(fmt_t(time_fn(make_callable(impl, inp, "fwd"), ocfg)))
+                elif not impl.grad:
+                    cells.append("—")
+                else:
+                    run, leaves = impl.build(inp, True)
+                    lv = [t for t in leaves.values() if t.requires_grad]
+
+                    def f():
+                        return torch.autograd.grad(sum(o.sum() for o in flat_tensors(run())), lv)
+                    cells.append(fmt_t(time_fn(f, ocfg)))
+            except Exception as e:
+                cells.append("n/a" + notes.ref(f"{col} (B=1 overhead): {_short(e)}"))
+        lines.append(f"| {col} | {cells[0]} | {cells[1]} |")
+    x = torch.randn(1, 6)
+    xg = x.clone().requires_grad_()
+    t_triv_f = time_fn(lambda: _CloneFn.apply(x), ocfg)
+    t_triv_b = time_fn(lambda: torch.autograd.grad(_CloneFn.apply(xg).sum(), xg), ocfg)
+    lines.append(f"| trivial autograd.Function (clone fwd, identity bwd) on (1, 6) | {fmt_t(t_triv_f)} | {fmt_t(t_triv_b)} |")
+    lines.append(f"| plain `x.clone()` of (1, 6) | {fmt_t(time_fn(lambda: x.clone(), ocfg))} | |")
+    return "\n".join(lines)
+
+
+def section_threads(cfg: Cfg, notes: Notes, B):
+    spec = Spec("exp", "SE3")
+    inp = make_inputs(spec, B, torch.float32)
+    default = torch.get_num_threads()
+    counts = sorted({1, 2, default})
+    impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
+    impls = {c: i for c, i in impls.items() if not isinstance(i, str) and not i.loop
+             and (not cfg.quick or c in ("torchlie", "Theseus"))}
+    R, W = spec.traffic()
+    rows = []
+    for mode in ("fwd", "fwd+bwd"):
+        for col in list(impls) + ["floor"]:
+            times = []
+            for n in counts:
+                if times and times[0] is not None and times[0] > cfg.max_call_s:
+                    times.append(None)      # too slow: measure one thread count only
+                    continue
+                torch.set_num_threads(n)
+                try:
+                    if col == "floor":
+                        src = torch.empty((R + W) * B * (2 if mode == "fwd+bwd" else 1) // 2).normal_()
+                        f = lambda: src.clone()  # noqa: E731
+                    else:
+                        f = make_callable(impls[col], inp, mode)
+                    times.append(time_fn(f, cfg))
+                except Exception as e:
+                    times.append(None)
+                    notes.ref(f"{col} (threads): {_short(e)}")
+                finally:
+                    torch.set_num_threads(default)
+            ratio = (f"{times[0] / times[-1]:.2f}×" if times[0] and times[-1] else "")
+            rows.append(f"| {col} | {mode} | " + " | ".join(fmt_t(t) if t else "skip" for t in times) + f" | {ratio} |")
+    head = (f"| library | mode | " + " | ".join(f"{n} thread{'s' if n > 1 else ''}" for n in counts)
+            + f" | speedup {counts[0]}→{counts[-1]} |")
+    return "\n".join([head, "|---|---|" + "---:|" * (len(counts) + 1)] + rows), counts
+
+
+def section_memory(cfg: Cfg, notes: Notes, B):
+    spec = Spec("exp", "SE3")
+    dtype = torch.float32
+    inp = make_inputs(spec, B, dtype)
+    es = torch.finfo(dtype).bits // 8
+    ideal = (6 + 16 + 16 + 6) * B * es   # v, X, dL/dX, dL/dv
+    fresh = (16 + 16 + 6) * B * es       # what the call itself must allocate: X, dL/dX, dL/dv
+    impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
+    lines = [f"| library | peak allocated during fwd+bwd | / (inputs+outputs+grads = {ideal / 2**20:.0f} MiB) "
+             f"| / (X + dL/dX + dL/dv = {fresh / 2**20:.0f} MiB, the call's unavoidable allocations) |",
+             "|---|---:|---:|---:|"]
+    for col, impl in impls.items():
+        if isinstance(impl, str) or impl.loop:
+            continue
+        if cfg.quick and col not in ("torchlie", "Theseus"):
+            lines.append(f"| {col} | skip (--quick) | | |")
+            continue
+        try:
+            small = make_inputs(spec, 4096, dtype)
+            with quiet_stdio():
+                est = peak_alloc_bytes(make_callable(impl, small, "fwd+bwd")) / 4096 * B
+            if est > cfg.mem_limit:
+                lines.append(f"| {col} | skip (memory: ~{est / 2**30:.1f} GiB extrapolated from B=4096) | | |")
+                continue
+            f = make_callable(impl, inp, "fwd+bwd")
+            with quiet_stdio():
+                peak = peak_alloc_bytes(f)
+            del f
+            lines.append(f"| {col} | {peak / 2**20:.0f} MiB | {peak / ideal:.2f} | {peak / fresh:.2f} |")
+        except Exception as e:
+            lines.append(f"| {col} | n/a{notes.ref(f'{col} (memory): {_short(e)}')} | | |")
+        gc.collect()
+    return "\n".join(lines), ideal
+
+
+def section_compile(cfg: Cfg, notes: Notes, sizes, dtypes):
+    Gs = torchlie.SE3
+
+    def f(v1, v2, p, w1, w2):
+        X = Gs.exp(v1)
+        Y = Gs.exp(v2)
+        Z = Gs.compose(X, Y)
+        q = Gs.act(Z, p)
+        l = Gs.log(Z)
+        return (q * w1).sum() + (l * w2).sum()
+
+    lines = ["| dtype | B | eager fwd+bwd | compiled fwd+bwd | speedup | first call (compile) | "
+             "max abs diff loss | max abs diff grads |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for dtype in dtypes:
+        for B in sizes:
+            try:
+                gen = torch.Generator().manual_seed(3)
+                mk = lambda *s, sc=1.0: (torch.randn(*s, generator=gen, dtype=torch.float64) * sc).to(dtype)  # noqa
+                v1, v2, p = mk(B, 6, sc=0.4), mk(B, 6, sc=0.4), mk(B, 3)
+                w1, w2 = mk(B, 3), mk(B, 6)
+                leaves = [t.requires_grad_() for t in (v1, v2, p)]
+
+                def step(fn):
+                    loss = fn(v1, v2, p, w1, w2)
+                    return (loss,) + torch.autograd.grad(loss, leaves)
+                torch._dynamo.reset()
+                cf = torch.compile(f, fullgraph=True, dynamic=False)
+                t0 = time.perf_counter()
+                out_c = step(cf)
+                t_first = time.perf_counter() - t0
+                out_e = step(f)
+                dl = (out_c[0] - out_e[0]).abs().item()
+                rel = dl / max(out_e[0].abs().item(), 1e-30)
+                dg = max((a - b).abs().max().item() for a, b in zip(out_c[1:], out_e[1:]))
+                te = time_fn(lambda: step(f), cfg)
+                tc = time_fn(lambda: step(cf), cfg)
+                lines.append(f"| {str(dtype)[6:]} | {B} | {fmt_t(te)} | {fmt_t(tc)} | {te / tc:.2f}× | "
+                             f"{fmt_t(t_first)} | {dl:.1e} (rel {rel:.1e}) | {dg:.1e} |")
+            except Exception as e:
+                lines.append(f"| {str(dtype)[6:]} | {B} | n/a{notes.ref('torch.compile: ' + _short(e, 300))} | | | | | |")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+def mem_available():
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 16e9
+
+
+def cpu_name():
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="under a minute: fewer sizes / ops / repeats")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"), help="markdown path (PNG next to it)")
+    ap.add_argument("--theseus-path", default="/tmp/theseus_torchlie")
+    ap.add_argument("--sizes", type=lambda s: [int(x) for x in s.split(",")], default=None)
+    ap.add_argument("--dtypes", default=None, help="e.g. float32,float64")
+    ap.add_argument("--ops", default=None, help="comma list of op/group, e.g. exp/SE3,log/SO3")
+    ap.add_argument("--mem-limit-gb", type=float, default=None,
+                    help="skip a peer where its extrapolated peak exceeds this (default 40%% of MemAvailable)")
+    ap.add_argument("--loop-max", type=int, default=64,
+                    help="largest batch the Python-loop peers (scipy, cv2) are run at; extrapolated above")
+    ap.add_argument("--max-call-s", type=float, default=None,
+                    help="skip a peer where its call, extrapolated from the previous size, exceeds this "
+                         "(default 2 s, 0.05 s with --quick)")
+    ap.add_argument("--no-extras", action="store_true", help="only the main grid")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="torch.set_num_threads for the whole run (default: torch's default); for "
+                         "development on a busy machine only")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    stamp = lambda: f"[{time.perf_counter() - t_start:5.0f} s] "  # noqa: E731
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    load_peers(args.theseus_path)
+    if args.quick:
+        sizes = [1, 64, 4096, 65536]
+        dtypes = [torch.float32]
+        specs = ([Spec("exp", g) for g in ("SE2", "SO3", "SE3", "Sim3", "SL3")]
+                 + [Spec("log", g) for g in ("SO3", "SE3", "SL3")]
+                 + [Spec(o, "SE3") for o in ("compose", "act", "act_jacobian")])
+        cfg = Cfg(sizes, dtypes, specs, min_time=0.01, min_reps=3, max_reps=15, sample_s=2e-4,
+                  max_call_s=0.05, loop_max=64, quick=True)
+    else:
+        sizes = [1, 64, 4096, 262144, 4194304]
+        dtypes = [torch.float32, torch.float64]
+        specs = ([Spec(o, g) for o in ("exp", "log") for g in ALL_GROUP_NAMES]
+                 + [Spec(o, "SE3") for o in ("compose", "act", "act_jacobian")])
+        cfg = Cfg(sizes, dtypes, specs)
+    if args.sizes:
+        cfg.sizes = args.sizes
+    if args.dtypes:
+        cfg.dtypes = [getattr(torch, d) for d in args.dtypes.split(",")]
+    if args.ops:
+        cfg.specs = [Spec(*s.split("/")) for s in args.ops.split(",")]
+    cfg.loop_max = args.loop_max
+    if args.max_call_s:
+        cfg.max_call_s = args.max_call_s
+    cfg.mem_limit = args.mem_limit_gb * 1e9 if args.mem_limit_gb else 0.4 * mem_available()
+
+    notes = Notes()
+    print(f"torchlie benchmark ({'quick' if args.quick else 'full'}); torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads; peers unavailable: {PEER_ERR or 'none'}", flush=True)
+
+    print("verifying peers against torchlie (B=8, float64) ...", flush=True)
+    ver = verify(cfg.specs)
+    print(stamp() + "timing ...", flush=True)
+    results = run_grid(cfg, notes)
+
+    extras = {}
+    if not args.no_extras:
+        print(stamp() + "B=1 overhead ...", flush=True)
+        extras["overhead"] = section_overhead(cfg, notes)
+        tB = 65536 if args.quick else 262144
+        print(stamp() + f"thread scaling (B={tB}) ...", flush=True)
+        extras["threads"] = section_threads(cfg, notes, tB) + (tB,)
+        mB = 1048576
+        print(stamp() + f"memory (B={mB}) ...", flush=True)
+        extras["memory"] = section_memory(cfg, notes, mB) + (mB,)
+        print(stamp() + "torch.compile ...", flush=True)
+        csz, cdt = ([4096], [torch.float32]) if args.quick else ([4096, 262144], [torch.float32, torch.float64])
+        extras["compile"] = section_compile(cfg, notes, csz, cdt)
+
+    out = pathlib.Path(args.out)
+    png = out.with_suffix(".png")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dname0 = str(cfg.dtypes[0]).replace("torch.", "")
+    try:
+        plot(results, png, dname0)
+        png_ok = True
+    except Exception as e:
+        png_ok = False
+        print("plot failed:", _short(e))
+    elapsed = time.perf_counter() - t_start
+
+    versions = [f"torch {torch.__version__}", f"numpy {np.__version__}"]
+    if kornia_lg is not None:
+        versions.append(f"kornia {kornia_lg.version}")
+    if pp is not None:
+        versions.append(f"pypose {pp.__version__}")
+    if theseus is not None:
+        versions.append(f"Theseus torchlie {theseus.__version__} (from {args.theseus_path})")
+    if scipy_linalg is not None:
+        versions.append(f"scipy {scipy_linalg.version}")
+    if cv2 is not None:
+        versions.append(f"cv2 {cv2.__version__}")
+    for c, e in PEER_ERR.items():
+        versions.append(f"{c}: {e}")
+
+    md = [f"# torchlie CPU benchmarks{' (--quick)' if args.quick else ''}", "",
+          f"Generated by `python benchmarks/bench.py {' '.join(sys.argv[1:] if argv is None else argv)}` on "
+          f"{datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}, {cpu_name()}, {os.cpu_count()} logical CPUs, "
+          f"torch threads = {torch.get_num_threads()} ({'set by --threads' if args.threads else 'default'}); "
+          f"run took {elapsed:.0f} s.", "",
+          "Versions: " + "; ".join(versions) + ".", "",
+          "## Method", "",
+          "* One process, the same inputs for every library (tangents ~ N(0, 0.4²) per coordinate, elements "
+          "= torchlie exp of such tangents, points ~ N(0, 1)); each library gets them converted to its own "
+          "storage outside the timed region (kornia: quaternion + translation, PyPose: LieTensor, Theseus: "
+          "3×4 / 3×3 matrices).",
+          "* Each time is the median of repeated calls after warm-up (tiny calls are looped so a sample lasts "
+          f"≥ {cfg.sample_s * 1e3:g} ms); torch's default thread count.",
+          "* **fwd**: the op under `torch.no_grad()` for every library. **fwd+bwd**: forward, then "
+          "`torch.autograd.grad(sum(out * W), inputs)` with fixed random weights W, w.r.t. all differentiable "
+          "inputs (for kornia/PyPose/Theseus their native tensors).",
+          "* exp outputs matrices for every library (kornia/PyPose: `.matrix()` of the result); log reads each "
+          "library's native storage (kornia/PyPose start from a quaternion, which favours them); compose/act "
+          "outputs are native.",
+          "* **floor**: `clone()` of a tensor of (read + written elements)/2 of the same dtype, i.e. the same "
+          "number of bytes moved as the op's compulsory traffic (fwd: inputs + outputs; fwd+bwd: inputs + "
+          "outputs + output grads + input grads), measured in the same run.",
+          "* **speedup** = fastest measured peer time / torchlie time (>1: torchlie faster); extrapolated "
+          "cells are not used.",
+          f"* Peers are skipped at a size where the call extrapolated from the previous size exceeds "
+          f"{cfg.max_call_s:g} s, or its peak memory extrapolated from B=4096 exceeds "
+          f"{cfg.mem_limit / 1e9:.1f} GB (cells say `skip`). `—`: not applicable (the peer has no such "
+          "group/op), `n/a`: failed, see the footnote.", "",
+          "## Numerical check (B=8, float64, once)", "",
+          "Max abs difference between each peer's result (mapped to torchlie's form) and torchlie's, and of "
+          "the gradients of the same weighted sum w.r.t. the inputs both consume directly.", "",
+          "| op/group | peer | max abs diff (value) | max abs diff (grad) | note |", "|---|---|---:|---|---|"]
+    md += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in ver]
+    md += ["", "## Timings (per call)", "", render_grid(results, notes), ""]
+    if png_ok:
+        md += [f"![time per element vs batch size]({png.name})", "",
+               f"Plot: {dname0}, time per element (ns) vs batch size, log-log.", ""]
+    if extras:
+        tt, counts, tB = extras["threads"]
+        mt, ideal, mB = extras["memory"]
+        md += ["## Per-call overhead at B=1 (SE3 exp, float32)", "",
+               "Forward per call, and forward + `.sum()` + `autograd.grad`, against a trivial "
+               "`torch.autograd.Function` (clone forward, identity backward) doing the same, same run.", "",
+               extras["overhead"], "",
+               f"## Thread scaling (SE3 exp, B={tB}, float32)", "",
+               f"`torch.set_num_threads(n)` for n in {counts} (default {torch.get_num_threads()}, "
+               f"{os.cpu_count()} logical CPUs).", "", tt, "",
+               f"## Memory (SE3 exp fwd+bwd, B={mB}, float32)", "",
+               "Peak bytes allocated by the CPU allocator during one forward+backward, from "
+               "`torch.profiler.profile(profile_memory=True)` allocation events (inputs and weights allocated "
+               "beforehand are not counted), against the bytes of inputs + outputs + output grads + input "
+               "grads (6 + 16 + 16 + 6 floats per element).", "", mt, "",
+               "## torch.compile (fullgraph=True)", "",
+               "`f(v1, v2, p) = sum(act(compose(exp(v1), exp(v2)), p) * w1) + sum(log(compose(...)) * w2)` with "
+               "torchlie.SE3, compiled with `torch.compile(f, fullgraph=True, dynamic=False)`; timed "
+               "forward + `autograd.grad` w.r.t. v1, v2, p, compared with eager.", "", extras["compile"], ""]
+    if notes.items:
+        md += ["## Notes", "", notes.render(), ""]
+    text = "\n".join(md)
+    out.write_text(text)
+    print()
+    print(render_grid(results, notes))
+    print()
+    if extras:
+        print(extras["overhead"], "", extras["threads"][0], "", extras["memory"][0], "", extras["compile"], sep="\n")
+    print()
+    print(notes.render())
+    print(f"\nwrote {out}" + (f" and {png}" if png_ok else "") + f" in {elapsed:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
