@@ -335,7 +335,17 @@ inline bool has_nonpositive_real_eigenvalue3(const real* A) {
   const real a = -c2, b = c1, c = -c0;
   const real p = b - a * a / 3, q = 2 * a * a * a / 27 - a * b / 3 + c;
   const real disc = q * q / 4 + p * p * p / 27;
-  if (disc > 0) return false;  // one real root; det > 0 with a complex pair -> it is positive
+  if (disc > 0) {
+    // one real root (positive: det > 0 and |pair|^2 > 0) and a complex pair
+    // re +- i im. A repeated negative eigenvalue (e.g. a rotation by pi) is split by rounding
+    // into such a pair with |im| ~ sqrt(eps) |re|: treat a pair that close to the negative
+    // real axis as on it (its arg is within 1e-7 of pi; the logarithm would be
+    // ill-conditioned anyway).
+    const real sd = std::sqrt(disc);
+    const real u = std::cbrt(-q / 2 + sd), w = std::cbrt(-q / 2 - sd);
+    const real re = -(u + w) / 2 - a / 3, im = 0.8660254037844386 * std::abs(u - w);
+    return re <= 0 && im <= 1e-7 * std::abs(re);
+  }
   // three real roots (trigonometric form); det > 0 -> zero or two of them are negative
   const real r = std::sqrt(std::max(real(0), -p / 3));
   if (r == 0) return (-a / 3) <= 0;
@@ -343,9 +353,6 @@ inline bool has_nonpositive_real_eigenvalue3(const real* A) {
   const real phi = std::acos(arg) / 3;
   real mn = std::numeric_limits<real>::infinity();
   for (int k = 0; k < 3; ++k) mn = std::min(mn, 2 * r * std::cos(phi - 2 * M_PI * k / 3) - a / 3);
-  // a tolerance relative to the spectrum's size: a repeated negative eigenvalue pair can be
-  // perturbed into a complex pair with tiny imaginary part by rounding (handled by disc > 0
-  // above only when clearly complex)
   return mn <= 0;
 }
 

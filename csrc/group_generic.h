@@ -200,7 +200,7 @@ struct Generic {
   }
 
   static void act(const real* X, const real* p, int pd, real* out) {
-    real ph[N], q[N];
+    real ph[N] = {}, q[N];
     lift(p, pd, ph);
     matmul<N, N, 1>(X, ph, q);
     if (euclidean(pd)) {
@@ -221,7 +221,7 @@ struct Generic {
   }
 
   static void act_backward(const real* X, const real* p, const real* g, int pd, real* gX, real* gp) {
-    real ph[N], q[N], gq[N];
+    real ph[N] = {}, q[N], gq[N];
     lift(p, pd, ph);
     matmul<N, N, 1>(X, ph, q);
     if (euclidean(pd)) {
@@ -237,7 +237,7 @@ struct Generic {
 
   // d act(exp(delta) X, p) / d delta at 0 (eq 35 composed with the dehomogenisation)
   static void act_jacobian(const real* X, const real* p, int pd, real* J) {
-    real ph[N], q[N], r[K][N];
+    real ph[N] = {}, q[N], r[K][N];
     lift(p, pd, ph);
     matmul<N, N, 1>(X, ph, q);
     for (int k = 0; k < K; ++k) matmul<N, N, 1>(G::gens[k], q, r[k]);
@@ -252,7 +252,7 @@ struct Generic {
   }
 
   static void act_jacobian_backward(const real* X, const real* p, const real* gJ, int pd, real* gX, real* gp) {
-    real ph[N], q[N], r[K][N], gr[N], gq[N];
+    real ph[N] = {}, q[N], r[K][N], gr[N], gq[N];
     lift(p, pd, ph);
     matmul<N, N, 1>(X, ph, q);
     for (int k = 0; k < K; ++k) matmul<N, N, 1>(G::gens[k], q, r[k]);

@@ -8,6 +8,7 @@
 #pragma once
 
 #include <ATen/ATen.h>
+#include <ATen/Dispatch.h>
 #include <ATen/ExpandUtils.h>
 #include <ATen/Parallel.h>
 
@@ -479,6 +480,90 @@ struct Ops {
   }
 };
 
+// Fused Gauss-Newton normal equations of the point action, one problem per batch element:
+// r_i = act(X, p_i) - target_i, J_i = act_jacobian(X, p_i) (d x k),
+//   JtWJ = sum_i w_i J_i^T J_i,  JtWr = sum_i w_i J_i^T r_i,  wrss = sum_i w_i |r_i|^2.
+// X (..., n, n), p and target (..., P, d), weight (..., P). Forward only (a solver's inner
+// loop); the Python wrapper composes differentiable ops when gradients are required.
+template <class G>
+std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Tensor& X_, const at::Tensor& p_,
+                                                                    const at::Tensor& t_, const at::Tensor& w_) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  const char* op = "act_normal_equations";
+  check_matrix<G>(op, X_);
+  TORCH_CHECK_TYPE(X_.scalar_type() == at::kFloat || X_.scalar_type() == at::kDouble, G::name, ".", op,
+                   ": expected float32 or float64, got ", X_.scalar_type());
+  for (const at::Tensor* t : {&p_, &t_, &w_}) check_same_dtype(G::name, op, X_, *t);
+  const auto batch = batch_of(X_, 2);
+  TORCH_CHECK_VALUE(p_.dim() == X_.dim() && p_.size(-1) == D && batch_of(p_, 2).equals(batch), G::name, ".", op,
+                    ": expected points of shape (..., P, ", D, ") with the batch shape of X ", shape_str(X_.sizes()),
+                    ", got ", shape_str(p_.sizes()));
+  TORCH_CHECK_VALUE(t_.sizes().equals(p_.sizes()), G::name, ".", op, ": targets must have the shape of the points ",
+                    shape_str(p_.sizes()), ", got ", shape_str(t_.sizes()));
+  TORCH_CHECK_VALUE(w_.sizes().equals(p_.sizes().slice(0, p_.dim() - 1)), G::name, ".", op,
+                    ": weights must have shape ", shape_str(p_.sizes().slice(0, p_.dim() - 1)), ", got ",
+                    shape_str(w_.sizes()));
+  const auto X = X_.contiguous(), p = p_.contiguous(), t = t_.contiguous(), w = w_.contiguous();
+  const int64_t B = numel_of(batch), P = p.size(-2);
+  auto A = at::empty(concat(batch, {K, K}), X.options());
+  auto g = at::empty(concat(batch, {K}), X.options());
+  auto c = at::empty(batch, X.options());
+  if (B == 0) return {A, g, c};
+  AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "act_normal_equations", [&] {
+    const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *pp = p.const_data_ptr<scalar_t>(),
+                   *tp = t.const_data_ptr<scalar_t>(), *wp = w.const_data_ptr<scalar_t>();
+    scalar_t *Ap = A.mutable_data_ptr<scalar_t>(), *gp = g.mutable_data_ptr<scalar_t>(),
+             *cp = c.mutable_data_ptr<scalar_t>();
+    at::parallel_for(0, B, std::max<int64_t>(1, 8192 / std::max<int64_t>(P, 1)), [&](int64_t b0, int64_t b1) {
+      for (int64_t b = b0; b < b1; ++b) {
+        real Xe[N * N], acc[K * K] = {}, gacc[K] = {}, cost = 0;
+        for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e];
+        for (int64_t i = 0; i < P; ++i) {
+          const int64_t pi = b * P + i;
+          real ph[N], q[N], r[D], J[D * K];
+          for (int a = 0; a < D; ++a) ph[a] = pp[pi * D + a];
+          if (D < N) ph[D] = 1;
+          matmul<N, N, 1>(Xe, ph, q);
+          // J = Dh(q) [G_1 q | ... | G_k q] (eq 35 with the dehomogenisation), computed from q
+          real Gq[K][N];
+          for (int k = 0; k < K; ++k) matmul<N, N, 1>(G::gens[k], q, Gq[k]);
+          const real we = wp[pi];
+          if constexpr (D < N) {
+            const real iw = 1 / q[D];
+            for (int a = 0; a < D; ++a) {
+              const real xa = q[a] * iw;
+              r[a] = xa - tp[pi * D + a];
+              for (int k = 0; k < K; ++k) J[a * K + k] = (Gq[k][a] - xa * Gq[k][D]) * iw;
+            }
+          } else {
+            for (int a = 0; a < D; ++a) {
+              r[a] = q[a] - tp[pi * D + a];
+              for (int k = 0; k < K; ++k) J[a * K + k] = Gq[k][a];
+            }
+          }
+          for (int a = 0; a < D; ++a) {
+            const real* Ja = J + a * K;
+            const real wr = we * r[a];
+            cost += wr * r[a];
+            for (int k = 0; k < K; ++k) {
+              gacc[k] += Ja[k] * wr;
+              const real wj = we * Ja[k];
+              for (int l = k; l < K; ++l) acc[k * K + l] += wj * Ja[l];
+            }
+          }
+        }
+        for (int k = 0; k < K; ++k) {
+          for (int l = 0; l < k; ++l) acc[k * K + l] = acc[l * K + k];
+          gp[b * K + k] = static_cast<scalar_t>(gacc[k]);
+        }
+        for (int e = 0; e < K * K; ++e) Ap[b * K * K + e] = static_cast<scalar_t>(acc[e]);
+        cp[b] = static_cast<scalar_t>(cost);
+      }
+    });
+  });
+  return {A, g, c};
+}
+
 // Register the CPU kernels of group G under the op names "<key>_<op>".
 template <class G>
 void register_cpu_kernels(torch::Library& m, const std::string& key) {
@@ -504,6 +589,7 @@ void register_cpu_kernels(torch::Library& m, const std::string& key) {
   m.impl(n("adjoint_transpose_apply_backward").c_str(), TORCH_FN(O::adjoint_transpose_apply_backward));
   m.impl(n("jacobian").c_str(), TORCH_FN(O::jacobian));
   m.impl(n("jacobian_backward").c_str(), TORCH_FN(O::jacobian_backward));
+  m.impl(n("act_normal_equations").c_str(), TORCH_FN(act_normal_equations<G>));
 }
 
 }  // namespace torchlie

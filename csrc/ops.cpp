@@ -32,6 +32,7 @@ const char* kSignatures[][2] = {
     {"adjoint_transpose_apply_backward", "(Tensor X, Tensor w, Tensor grad) -> (Tensor, Tensor)"},
     {"jacobian", "(Tensor v, int kind) -> Tensor"},
     {"jacobian_backward", "(Tensor v, Tensor grad, int kind) -> Tensor"},
+    {"act_normal_equations", "(Tensor X, Tensor p, Tensor target, Tensor weight) -> (Tensor, Tensor, Tensor)"},
 };
 
 }  // namespace

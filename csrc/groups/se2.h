@@ -1,6 +1,6 @@
 // SE(2), section 4 of the note: tangent (x, y, theta), elements [R t; 0 1].
 #pragma once
-#include "../group_generic.h"
+#include "so2.h"
 
 namespace torchlie {
 
@@ -28,7 +28,9 @@ struct SE2 {
     X[6] = 0, X[7] = 0, X[8] = 1;
   }
   static void log(const real* X, real* v) {
-    const real t = std::atan2(X[3] - X[1], X[0] + X[4]);
+    const real R[4] = {X[0], X[1], X[3], X[4]};
+    real t;
+    SO2::log(R, &t);
     real a, b;
     v_coeffs(t, a, b);
     const real f = 1 / (a * a + b * b);  // V^-1 = [[a, b], [-b, a]] / (a^2 + b^2)

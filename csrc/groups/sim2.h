@@ -1,7 +1,7 @@
 // Sim(2), section 5 of the note: tangent (x, y, theta, lambda), elements [R t; 0 1/s],
 // s = e^lambda.
 #pragma once
-#include "../group_generic.h"
+#include "so2.h"
 
 namespace torchlie {
 
@@ -30,7 +30,9 @@ struct Sim2 {
     X[6] = 0, X[7] = 0, X[8] = std::exp(-lam);
   }
   static void log(const real* X, real* v) {
-    const real t = std::atan2(X[3] - X[1], X[0] + X[4]);
+    const real R[4] = {X[0], X[1], X[3], X[4]};
+    real t;
+    SO2::log(R, &t);
     const real lam = -std::log(X[8]);
     real a, b;
     v_coeffs(t, lam, a, b);
