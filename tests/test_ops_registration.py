@@ -16,7 +16,7 @@ OPCHECK_UTILS = ("test_schema", "test_faketensor", "test_aot_dispatch_dynamic")
 
 API_OPS = ["exp", "log", "inv", "compose", "act", "act_h", "adjoint", "adjoint_apply",
            "adjoint_transpose_apply", "act_jacobian", "act_jacobian_h", "jl", "jr", "jl_inv",
-           "jr_inv", "interpolate", "retract"]
+           "jr_inv", "interpolate", "retract", "act_normal_equations"]
 # (hat, vee, project, is_valid are pure PyTorch compositions: they dispatch no torchlie op)
 
 
@@ -53,8 +53,17 @@ def _inputs(name, op, batch=3):
         "act_h": (X, ph), "adjoint": (X,), "adjoint_apply": (X, v),
         "adjoint_transpose_apply": (X, v), "act_jacobian": (X, p), "act_jacobian_h": (X, ph),
         "jl": (v,), "jr": (v,), "jl_inv": (v,), "jr_inv": (v,), "interpolate": (X, Y),
-        "retract": (X, v), "hat": (v,), "vee": (X,), "project": (X + 1e-3,), "is_valid": (X,),
+        "retract": (X, v), "act_normal_equations": _normal_equation_inputs(name, X),
+        "hat": (v,), "vee": (X,), "project": (X + 1e-3,), "is_valid": (X,),
     }[op]
+
+
+def _normal_equation_inputs(name, X, points=5):
+    # (B, P, d) points per problem and their targets, (B, P) weights
+    p = torch.stack([random_points(name, points, seed=i) for i in range(X.shape[0])])
+    t = p + 0.01 * torch.randn(p.shape, dtype=p.dtype, generator=torch.Generator().manual_seed(4))
+    w = torch.linspace(0.5, 1.5, p.shape[0] * p.shape[1], dtype=p.dtype).reshape(p.shape[:-1])
+    return (X, p, t, w)
 
 
 def _call(G, op, *args):
@@ -67,11 +76,14 @@ def _call(G, op, *args):
 def record(name, op):
     """Run op forward and first-order backward; return {op_name: (overload, args, kwargs)}."""
     G = group(name)
-    args = [a.clone().requires_grad_() for a in _inputs(name, op)]
+    # act_normal_equations is a forward-only fused op (a solver's inner loop): without autograd
+    # it dispatches torchlie::<key>_act_normal_equations, with autograd it composes act/act_jacobian
+    fused = op == "act_normal_equations"
+    args = [a.clone() if fused else a.clone().requires_grad_() for a in _inputs(name, op)]
     rec = _Recorder()
     with rec:
         out = _call(G, op, *args)
-        if out.dtype.is_floating_point and out.requires_grad:
+        if isinstance(out, torch.Tensor) and out.dtype.is_floating_point and out.requires_grad:
             g = torch.ones_like(out)
             torch.autograd.grad(out, [a for a in args], g, allow_unused=True)
     # float32 and a second batch shape so the fake kernels see more than one case

@@ -80,7 +80,8 @@ def check_elements(g: GroupInfo, op: str, X: torch.Tensor) -> None:
     ok, reasons = validity(g, X)
     if bool(ok.all()):
         return
-    for what, bad in reasons:
-        if bool(bad.any()):
-            idx = tuple(int(i) for i in torch.nonzero(bad)[0]) if bad.dim() else ()
-            raise ValueError(f"{g.name}.{op}: input is not a valid {g.name} element at batch index {idx}: it has {what}")
+    # the first offending element in batch (row-major) order, with everything wrong with it
+    first = tuple(int(i) for i in torch.nonzero(~ok)[0]) if ok.dim() else ()
+    whats = [what for what, bad in reasons if bool(bad[first])]
+    raise ValueError(f"{g.name}.{op}: input is not a valid {g.name} element at batch index {first}: "
+                     f"it has {' and '.join(whats)}")

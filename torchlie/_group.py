@@ -293,7 +293,7 @@ def _project(G: LieGroup, M):
         return M / scale[..., None, None]
     # a non-finite element stays non-finite in its own slot and does not abort the batched SVD
     finite = torch.isfinite(M).all(dim=(-2, -1), keepdim=True)
-    if not bool(finite.all()):
+    if M.device.type != "meta" and not bool(finite.all()):
         eye = torch.eye(n, dtype=M.dtype, device=M.device)
         return torch.where(finite, _project(G, torch.where(finite, M, eye)), M.new_tensor(float("nan")))
     X = M.clone()

@@ -166,7 +166,7 @@ def _register_fakes(g: GroupInfo):
 
     @fake("jacobian")
     def _(v, kind):
-        check_tangent(g, "jacobian", v)
+        check_tangent(g, JACOBIAN_KINDS[kind] if 0 <= kind < 4 else "jacobian", v)
         return v.new_empty(v.shape[:-1] + (k, k))
 
     @fake("jacobian_backward")

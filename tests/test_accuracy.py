@@ -1,0 +1,276 @@
+"""Accuracy against 40-digit mpmath references (a fast subset of benchmarks/accuracy.py).
+
+Sweeps of the rotation angle theta in {0, 1e-15, ..., pi - 1e-8, pi} (plus points either side of
+the C++ series/closed-form switch theta^2 = 1, |lambda| = 1) along one or two directions per
+group; Sim2/Sim3 also sweep lambda (both signs); Aff2/SL3 sweep the tangent norm.
+Error = max over entries |got - ref| / max(1, |ref|).
+
+Targets:
+* exp: float64 <= 4e-15 at every sweep point; float32 <= 6e-7 (the float32 result of the
+  float32-rounded input against the mpmath value of that rounded input);
+* log (float64): input X = mpmath expm(hat(v)) correctly rounded, error against v (or, at theta
+  = pi, the other exact logarithm) <= 1e-12 + 2e-15 / (pi - theta): the second term is the
+  conditioning of the axis of a rounded rotation near pi;
+* jl, jr, jl_inv, jr_inv (float64): <= 1e-12; float32: <= 6e-7;
+* act: float64 <= 4e-15, float32 <= 6e-7;
+* values and gradients (torch.autograd.grad of a weighted sum) finite at every sweep point,
+  including exactly 0 and exactly pi; log at pi returns the angle pi, with a finite gradient.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+
+import mpmath
+import numpy as np
+import pytest
+import torch
+
+from conftest import GROUP_NAMES, group
+
+_BENCH = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "benchmarks", "accuracy.py")
+_spec = importlib.util.spec_from_file_location("torchlie_benchmarks_accuracy", _BENCH)
+acc = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(acc)
+
+THETAS = sorted(set(acc.THETAS + [1.0 - 1e-9, 1.0 + 1e-9]))  # both sides of theta^2 = 1
+NDIRS = 2  # directions per group (SO2: +-theta)
+
+EXP64, EXP32 = 4e-15, 6e-7
+JAC64, JAC32 = 1e-12, 6e-7
+ACT64, ACT32 = 4e-15, 6e-7
+
+REFS = acc.Refs()  # mpmath results shared by the tests of this module
+
+
+def _points(name):
+    """The theta (or norm) sweep along NDIRS directions; for Sim2/Sim3 also the lambda sweep
+    at theta = 0.3 (both signs), with lambda either side of |lambda| = 1 added."""
+    pts = [p for p in acc.sweep(name, NDIRS, THETAS) if p.sweep != "lambda" or p.direction == 1]
+    if name in acc.LAMBDA:
+        extra = []
+        for p in pts:
+            if p.sweep == "lambda" and p.lam == 1.0:
+                for lam in (1.0 - 1e-9, 1.0 + 1e-9, -1.0 + 1e-9, -1.0 - 1e-9):
+                    v = p.v.copy()
+                    v[acc.LAMBDA[name]] = lam
+                    extra.append(acc.Point(name, "lambda", p.theta, lam, p.direction, v))
+        pts = pts + extra
+    return pts
+
+
+_POINTS = {}
+
+
+def points(name):
+    if name not in _POINTS:
+        _POINTS[name] = _points(name)
+    return _POINTS[name]
+
+
+def _report(name, pts, errs, bound):
+    bound = np.broadcast_to(np.asarray(bound, dtype=float), errs.shape)
+    bad = [f"{pts[i].label()}: {errs[i]:.2e} > {bound[i]:.1e}" for i in range(len(pts)) if not errs[i] <= bound[i]]
+    return f"{name}: {len(bad)} of {len(pts)} points over the bound: " + "; ".join(bad[:8])
+
+
+def _measure(name, dtype, ops):
+    pts = points(name)
+    data = acc.prepare(name, pts, dtype, REFS, ops=ops)
+    outs = acc.torchlie_outputs(name, data, dtype, ops=ops)
+    return pts, data, acc.errors_for(name, pts, data, outs, ops)
+
+
+# ------------------------------------------------------------------------------------------
+# exp, jacobians, act against mpmath
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_exp_float64(name):
+    pts, _, e = _measure(name, torch.float64, ["exp"])
+    assert np.all(e["exp"] <= EXP64), _report(name, pts, e["exp"], EXP64)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_exp_float32(name):
+    pts, _, e = _measure(name, torch.float32, ["exp"])
+    assert np.all(e["exp"] <= EXP32), _report(name, pts, e["exp"], EXP32)
+
+
+@pytest.mark.parametrize("kind", ["jl", "jr", "jl_inv", "jr_inv"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_jacobians_float64(name, kind):
+    pts, _, e = _measure(name, torch.float64, [kind])
+    assert np.all(e[kind] <= JAC64), _report(name, pts, e[kind], JAC64)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_jacobians_float32(name):
+    kinds = ["jl", "jr", "jl_inv", "jr_inv"]
+    pts, _, e = _measure(name, torch.float32, kinds)
+    for kind in kinds:
+        assert np.all(e[kind] <= JAC32), f"{kind}: " + _report(name, pts, e[kind], JAC32)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_act(name, dtype):
+    bound = ACT64 if dtype == torch.float64 else ACT32
+    pts, _, e = _measure(name, dtype, ["act"])
+    assert np.all(e["act"] <= bound), _report(name, pts, e["act"], bound)
+
+
+def test_jacobian_reference_is_consistent():
+    """The mpmath Jacobians satisfy exp(v + d) = exp(jl d) exp(v) to first order (a check of
+    the reference itself, with a 40-digit finite difference)."""
+    name = "SE3"
+    v = [0.3, -0.2, 0.5, 0.4, -0.7, 1.1]
+    J = acc.mp_jacobians(name, v)
+    with mpmath.workdps(40):
+        h = mpmath.mpf(10) ** -20
+        X = mpmath.expm(acc.mp_hat(name, acc.mp_vec(v)))
+        for j in range(6):
+            vp = acc.mp_vec(v)
+            vp[j] += h
+            D = mpmath.logm(mpmath.expm(acc.mp_hat(name, vp)) * mpmath.inverse(X))
+            col = [c / h for c in acc.mp_vee(name, D)]
+            for i in range(6):
+                assert abs(col[i] - J["jl"][i, j]) < 1e-15
+
+
+# ------------------------------------------------------------------------------------------
+# log
+# ------------------------------------------------------------------------------------------
+def _rotation_angle(name, v):
+    idx = acc.ROT.get(name)
+    if idx is None:
+        return None
+    return math.sqrt(sum(float(v[i]) ** 2 for i in idx))
+
+
+def _log_bound(name, p):
+    th = _rotation_angle(name, p.v)
+    if th is None:
+        return 1e-12
+    with mpmath.workdps(40):
+        gap = abs(float(mpmath.pi - mpmath.mpf(th)))
+    return 1e-12 + (2e-15 / gap if gap > 0 else math.inf)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_log_float64(name):
+    G = group(name)
+    pts = points(name)
+    X = np.stack([acc.to_float(REFS.exp(name, p.v)) for p in pts])
+    got = G.log(torch.tensor(X)).numpy()
+    errs = np.array([acc.log_err(got[i], acc.mp_log_candidates(name, p.v)) for i, p in enumerate(pts)])
+    bounds = np.array([_log_bound(name, p) for p in pts])
+    assert np.all(errs <= bounds), _report(name, pts, errs, bounds)
+
+
+ROTATION_GROUPS = [n for n in GROUP_NAMES if n in acc.ROT]
+
+
+def _pi_elements(name):
+    """Elements with rotation angle exactly pi (as exactly as float64 allows), built three
+    ways: torchlie's exp of a tangent with angle float(pi), the correctly rounded mpmath
+    exp, and by hand (R = 2 a a^T - I, or -I in 2-D, with signed zeros both ways)."""
+    G = group(name)
+    k, n = G.dof, G.matrix_size
+    out = []
+    for d, axis in enumerate([np.array([1.0, 0.0, 0.0]), np.array([1.0, 2.0, 3.0]) / math.sqrt(14.0),
+                              np.array([0.0, 0.0, 1.0])]):
+        v = np.zeros(k)
+        idx = acc.ROT[name]
+        v[idx] = math.pi if len(idx) == 1 else math.pi * axis
+        if name in acc.TRANS:
+            v[acc.TRANS[name]] = np.array([0.4, -0.9, 1.3])[: len(acc.TRANS[name])]
+        if name in acc.LAMBDA:
+            v[acc.LAMBDA[name]] = 0.3
+        out.append((f"exp-dir{d}", G.exp(torch.tensor(v))))
+        out.append((f"mp-dir{d}", torch.tensor(acc.to_float(REFS.exp(name, v)))))
+        X = torch.eye(n, dtype=torch.float64)
+        if len(idx) == 1:
+            if d == 0:  # -I with every combination of signed zeros off the diagonal
+                for z01 in (0.0, -0.0):
+                    for z10 in (0.0, -0.0):
+                        Xh = X.clone()
+                        Xh[0, 0], Xh[1, 1], Xh[0, 1], Xh[1, 0] = -1.0, -1.0, z01, z10
+                        out.append((f"hand-[[-1,{z01}],[{z10},-1]]", Xh))
+            continue
+        else:
+            a = torch.tensor(axis, dtype=torch.float64)
+            Xh = X.clone()
+            Xh[:3, :3] = 2 * torch.outer(a, a) - torch.eye(3, dtype=torch.float64)
+            out.append((f"hand-dir{d}", Xh))
+    return out
+
+
+@pytest.mark.parametrize("name", ROTATION_GROUPS)
+def test_log_at_pi(name):
+    """log at rotation angle pi: the angle is pi (SO2-type: +pi, the principal range is
+    (-pi, pi]), exp(log X) == X, and the gradient of a weighted sum of log is finite."""
+    G = group(name)
+    idx = acc.ROT[name]
+    problems = []
+    for label, X in _pi_elements(name):
+        Xr = X.clone().requires_grad_(True)
+        w = G.log(Xr)
+        wd = w.detach()
+        ang = float(wd[idx[0]]) if len(idx) == 1 else float(wd[idx].norm())
+        if not abs(ang - math.pi) <= 4e-15:
+            problems.append(f"{label}: angle {ang!r}")
+        back = G.exp(w.detach())
+        if not (back - X).abs().max() <= 1e-14:
+            problems.append(f"{label}: exp(log X) - X = {(back - X).abs().max().item():.2e}")
+        wt = torch.linspace(0.5, 1.5, w.numel(), dtype=w.dtype)
+        (g,) = torch.autograd.grad((w * wt).sum(), Xr)
+        if not torch.isfinite(g).all():
+            problems.append(f"{label}: gradient {g.tolist()}")
+    assert not problems, f"{name}.log at pi: " + "; ".join(problems)
+
+
+# ------------------------------------------------------------------------------------------
+# finiteness of values and gradients on the whole sweep
+# ------------------------------------------------------------------------------------------
+FINITE_OPS = ["exp", "log", "jl", "jr", "jl_inv", "jr_inv", "act", "act_jacobian", "inv", "adjoint",
+              "adjoint_apply", "adjoint_transpose_apply", "compose", "interpolate"]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("op", FINITE_OPS)
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_values_and_gradients_finite(name, op, dtype):
+    G = group(name)
+    pts = points(name)
+    V = torch.tensor(np.stack([p.v for p in pts])).to(dtype)
+    X = torch.tensor(np.stack([acc.to_float(REFS.exp(name, p.v)) for p in pts])).to(dtype)
+    P = torch.tensor(acc.act_point(name)).to(dtype).expand(len(pts), -1).contiguous()
+    a = torch.tensor(np.linspace(-1, 1, G.dof)).to(dtype).expand(len(pts), -1).contiguous()
+
+    def run(*args):
+        if op == "exp" or op in ("jl", "jr", "jl_inv", "jr_inv"):
+            return getattr(G, op)(args[0]), (0,)
+        if op in ("log", "inv", "adjoint"):
+            return getattr(G, op)(args[1]), (1,)
+        if op in ("act", "act_jacobian"):
+            return getattr(G, op)(args[1], args[2]), (1, 2)
+        if op in ("adjoint_apply", "adjoint_transpose_apply"):
+            return getattr(G, op)(args[1], args[3]), (1, 3)
+        if op == "compose":
+            return G.compose(args[1], G.exp(args[0])), (0, 1)
+        if op == "interpolate":
+            return G.interpolate(G.identity(len(pts), dtype=dtype), args[1], 0.3), (1,)
+        raise KeyError(op)
+
+    ins = [t.clone().requires_grad_(True) for t in (V, X, P, a)]
+    out, used = run(*ins)
+    bad = ~torch.isfinite(out).reshape(len(pts), -1).all(-1)
+    assert not bad.any(), f"{name}.{op}: non-finite values at " + "; ".join(
+        pts[i].label() for i in torch.nonzero(bad).flatten().tolist()[:6])
+    w = torch.linspace(0.5, 1.5, out.numel(), dtype=out.dtype).reshape(out.shape)
+    grads = torch.autograd.grad((out * w).sum(), [ins[i] for i in used])
+    for i, g in zip(used, grads):
+        badg = ~torch.isfinite(g).reshape(len(pts), -1).all(-1)
+        assert not badg.any(), f"{name}.{op}: non-finite gradient wrt arg {i} at " + "; ".join(
+            pts[j].label() for j in torch.nonzero(badg).flatten().tolist()[:6])

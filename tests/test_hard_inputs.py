@@ -1,0 +1,270 @@
+"""Hard inputs: non-finite entries and matrices without a real principal logarithm.
+
+* NaN or +-Inf in one entry of one batch element: the output of that element is non-finite
+  (whenever the op depends on that entry at all, see ``_depends``), and every other element is
+  bit-for-bit the output of the clean run; also for the gradients of the clean elements.
+* SL3 / Aff2 log of a matrix without a real principal logarithm (a real negative eigenvalue)
+  is NaN, never a wrong finite answer; and for a sample of arbitrary matrices log is either
+  NaN or a logarithm (exp(log X) == X).
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import GROUP_NAMES, group
+
+B = 4          # batch size of the poisoning tests
+BAD_INDEX = 1  # the poisoned batch element
+CLEAN = [i for i in range(B) if i != BAD_INDEX]
+
+# op -> argument kinds (v tangent, X/Y elements, p Euclidean point, ph homogeneous point)
+OPS = {
+    "exp": ("v",), "log": ("X",), "inv": ("X",), "adjoint": ("X",),
+    "jl": ("v",), "jr": ("v",), "jl_inv": ("v",), "jr_inv": ("v",),
+    "compose": ("X", "Y"), "act": ("X", "p"), "act_homogeneous": ("X", "ph"),
+    "act_jacobian": ("X", "p"), "act_jacobian_homogeneous": ("X", "ph"),
+    "adjoint_apply": ("X", "v"), "adjoint_transpose_apply": ("X", "v"),
+}
+BADS = {"nan": float("nan"), "+inf": float("inf"), "-inf": float("-inf")}
+
+
+def _fn(G, op):
+    return getattr(G, op.replace("_homogeneous", ""))
+
+
+def _inputs(name, seed=0):
+    G = group(name)
+    k, n, d = G.dof, G.matrix_size, G.point_dim
+    g = torch.Generator().manual_seed(seed + 7 * GROUP_NAMES.index(name))
+    r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
+    return {
+        "v": 0.4 * r(B, k),
+        "X": G.exp(0.4 * r(B, k)),
+        "Y": G.exp(0.4 * r(B, k)),
+        "p": 0.3 * r(B, d),
+        "ph": r(B, n),
+    }
+
+
+def _call(G, op, env, args, replace=None):
+    a = [env[x] for x in args]
+    if replace is not None:
+        i, t = replace
+        a[i] = t
+    return _fn(G, op)(*a)
+
+
+def _depends(G, op, env, args, ai, pos):
+    """Whether the op's output for BAD_INDEX changes when that entry moves (by two finite
+    perturbations): an op that does not read an entry (SO2.adjoint is identically 1) need
+    not propagate a NaN placed there."""
+    clean = _call(G, op, env, args)[BAD_INDEX]
+    for delta in (0.1, -0.37):
+        t = env[args[ai]].clone()
+        t[(BAD_INDEX,) + pos] += delta
+        if not torch.equal(_call(G, op, env, args, (ai, t))[BAD_INDEX], clean):
+            return True
+    return False
+
+
+def _cases():
+    out = []
+    for name in GROUP_NAMES:
+        for op, args in OPS.items():
+            if op.endswith("_homogeneous") and group(name).point_dim == group(name).matrix_size:
+                continue  # SO2/SO3: points are already "homogeneous"
+            out.append(pytest.param(name, op, id=f"{name}-{op}"))
+    return out
+
+
+def _entries(t):
+    return list(itertools.product(*[range(s) for s in t.shape[1:]]))
+
+
+@pytest.mark.parametrize("bad", list(BADS), ids=list(BADS))
+@pytest.mark.parametrize("name,op", _cases())
+def test_nonfinite_entry_is_isolated(name, op, bad):
+    """Poison each entry of each argument of one batch element in turn."""
+    G = group(name)
+    env = _inputs(name)
+    args = OPS[op]
+    clean = _call(G, op, env, args)
+    problems = []
+    for ai, a in enumerate(args):
+        for pos in _entries(env[a]):
+            t = env[a].clone()
+            t[(BAD_INDEX,) + pos] = BADS[bad]
+            out = _call(G, op, env, args, (ai, t))
+            assert out.shape == clean.shape
+            if not torch.equal(out[CLEAN], clean[CLEAN]):
+                problems.append(f"{a}{list(pos)}={bad}: the clean elements changed")
+            if torch.isfinite(out[BAD_INDEX]).all() and _depends(G, op, env, args, ai, pos):
+                problems.append(f"{a}{list(pos)}={bad}: finite output {out[BAD_INDEX].flatten().tolist()}")
+    assert not problems, f"{name}.{op}: " + "; ".join(problems)
+
+
+@pytest.mark.parametrize("name,op", _cases())
+def test_nonfinite_entry_does_not_leak_into_other_gradients(name, op):
+    """Gradients of the clean elements are those of the clean run (NaN in the first entry of
+    each argument of one element; both the C++ backward and its batching are exercised)."""
+    G = group(name)
+    env = _inputs(name)
+    args = OPS[op]
+
+    def grads(replace=None):
+        a = [env[x].clone().requires_grad_(True) for x in args]
+        if replace is not None:
+            i, t = replace
+            a[i] = t.clone().requires_grad_(True)
+        out = _fn(G, op)(*a)
+        w = torch.linspace(0.5, 1.5, out.numel(), dtype=out.dtype).reshape(out.shape)
+        return torch.autograd.grad((out * w).sum(), a)
+
+    clean = grads()
+    for ai, a in enumerate(args):
+        t = env[a].clone()
+        t[(BAD_INDEX,) + (0,) * (t.dim() - 1)] = float("nan")
+        got = grads((ai, t))
+        for j, (gc, gg) in enumerate(zip(clean, got)):
+            assert torch.equal(gg[CLEAN], gc[CLEAN]), f"{name}.{op}: NaN in {a} changed the gradient of arg {j}"
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_whole_nonfinite_element_is_isolated(name):
+    """A whole element of NaN (and of Inf) between clean ones, for exp and log."""
+    G = group(name)
+    env = _inputs(name)
+    for bad in BADS.values():
+        v = env["v"].clone()
+        v[BAD_INDEX] = bad
+        X = G.exp(v)
+        assert not torch.isfinite(X[BAD_INDEX]).all()
+        assert torch.equal(X[CLEAN], G.exp(env["v"])[CLEAN])
+        Xb = env["X"].clone()
+        Xb[BAD_INDEX] = bad
+        w = G.log(Xb)
+        assert not torch.isfinite(w[BAD_INDEX]).all()
+        assert torch.equal(w[CLEAN], G.log(env["X"])[CLEAN])
+
+
+# ------------------------------------------------------------------------------------------
+# SL3 / Aff2 log without a real principal logarithm
+# ------------------------------------------------------------------------------------------
+def _random_conjugator(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    while True:
+        P = torch.randn(n, n, generator=g, dtype=torch.float64)
+        if abs(float(torch.linalg.det(P))) > 0.3 and torch.linalg.cond(P) < 30:
+            return P
+
+
+def _sl3_no_log_cases():
+    out = []
+    for seed in range(4):
+        P = _random_conjugator(3, 100 + seed)
+        for label, D in (("diag(-1,-1,1)", [-1.0, -1.0, 1.0]), ("diag(-2,-0.5,1)", [-2.0, -0.5, 1.0]),
+                         ("diag(-3,-1,1/3)", [-3.0, -1.0, 1.0 / 3.0])):
+            X = P @ torch.diag(torch.tensor(D, dtype=torch.float64)) @ torch.linalg.inv(P)
+            X = X / torch.linalg.det(X).abs() ** (1.0 / 3)
+            out.append(pytest.param(X, id=f"{label}-seed{seed}"))
+    # a Jordan block with eigenvalue -1 (defective): [[-1, 1, 0], [0, -1, 0], [0, 0, 1]]
+    J = torch.tensor([[-1.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    P = _random_conjugator(3, 7)
+    out.append(pytest.param(P @ J @ torch.linalg.inv(P), id="jordan(-1)"))
+    return out
+
+
+@pytest.mark.parametrize("X", _sl3_no_log_cases())
+def test_sl3_log_without_real_principal_log_is_nan(X):
+    G = group("SL3")
+    assert abs(float(torch.linalg.det(X)) - 1) < 1e-12
+    batch = torch.stack([G.exp(torch.full((8,), 0.1, dtype=torch.float64)), X])
+    v = G.log(batch)
+    assert torch.isfinite(v[0]).all()
+    assert torch.isnan(v[1]).all(), f"SL3.log returned {v[1].tolist()} for a matrix with negative eigenvalues"
+    # the float32 path and the autograd path agree
+    assert torch.isnan(G.log(X.float())).all()
+    assert torch.isnan(G.log(X.clone().requires_grad_(True))).all()
+
+
+def _aff2_no_log_cases():
+    out = []
+    t = torch.tensor([0.7, -1.2], dtype=torch.float64)
+    for label, A in (("-I", -torch.eye(2, dtype=torch.float64)),
+                     ("-2I", -2 * torch.eye(2, dtype=torch.float64)),
+                     ("diag(-2,-0.5)", torch.diag(torch.tensor([-2.0, -0.5], dtype=torch.float64)))):
+        for seed in range(3):
+            P = _random_conjugator(2, 200 + seed)
+            L = P @ A @ torch.linalg.inv(P)
+            X = torch.eye(3, dtype=torch.float64)
+            X[:2, :2] = L
+            X[:2, 2] = t
+            out.append(pytest.param(X, id=f"{label}-seed{seed}"))
+    return out
+
+
+@pytest.mark.parametrize("X", _aff2_no_log_cases())
+def test_aff2_log_without_real_principal_log_is_nan(X):
+    G = group("Aff2")
+    assert float(torch.linalg.det(X[:2, :2])) > 0  # a valid Aff2 element (det > 0)
+    v = G.log(X)
+    assert torch.isnan(v).all(), f"Aff2.log returned {v.tolist()} for linear block {X[:2, :2].tolist()}"
+    assert torch.isnan(G.log(X.float())).all()
+    assert torch.isnan(G.log(X.clone().requires_grad_(True))).all()
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+def test_log_is_nan_or_a_logarithm(name):
+    """Random matrices of the group (many with negative or complex eigenvalues): log is all
+    NaN exactly when numpy finds a real eigenvalue <= 0 (clear cases only), otherwise
+    exp(log(X)) reproduces X: never a wrong finite answer."""
+    G = group(name)
+    g = torch.Generator().manual_seed(5)
+    M = torch.randn(400, 3, 3, generator=g, dtype=torch.float64)
+    if name == "SL3":
+        d = torch.linalg.det(M)
+        M = M * (d.sign() / d.abs() ** (1.0 / 3))[:, None, None]  # det +1
+    else:
+        M[:, 2, :] = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+        d = torch.linalg.det(M[:, :2, :2])
+        M[d < 0, :, 0] *= -1  # det of the linear block > 0
+    v = G.log(M)
+    ev = np.linalg.eigvals(M.numpy())
+    nan_rows = torch.isnan(v).all(-1)
+    assert torch.equal(nan_rows, torch.isnan(v).any(-1)), "log is partly NaN"
+    n_nan = 0
+    for i in range(M.shape[0]):
+        e = ev[i]
+        real = np.abs(e.imag) <= 1e-9 * np.abs(e)
+        clearly_bad = bool(np.any(real & (e.real < -1e-6)))
+        clearly_ok = not np.any((e.real < 0) & (np.abs(e.imag) < 1e-4 * np.abs(e)))
+        if nan_rows[i]:
+            n_nan += 1
+            assert not clearly_ok, f"{name}.log is NaN for a matrix with eigenvalues {e} (it has a principal log)"
+        else:
+            assert not clearly_bad, f"{name}.log returned {v[i].tolist()} for eigenvalues {e} (no real log)"
+            back = G.exp(v[i])
+            err = ((back - M[i]).abs() / M[i].abs().clamp_min(1)).max().item()
+            cond = float(np.linalg.cond(M[i].numpy()))
+            assert err < 1e-10 * cond, f"{name}: exp(log X) != X (err {err:.2e}) for eigenvalues {e}"
+    assert n_nan > 20  # the sample does contain matrices without a principal log
+
+
+def test_near_boundary_principal_log_is_finite_and_right():
+    """Complex pairs close to the negative axis (rotation angle pi - 1e-6) do have a principal
+    logarithm: Aff2/SL3 return it (not NaN)."""
+    for name in ("Aff2", "SL3"):
+        G = group(name)
+        k = G.dof
+        v = torch.zeros(k, dtype=torch.float64)
+        v[2] = math.pi - 1e-6  # the rotation generator
+        v[0], v[1] = 0.3, -0.2
+        X = G.exp(v)
+        w = G.log(X)
+        assert torch.isfinite(w).all(), f"{name}.log({v.tolist()}) = {w.tolist()}"
+        assert (w - v).abs().max() < 1e-7, (name, w.tolist())
