@@ -13,6 +13,7 @@
 #include <ATen/Parallel.h>
 
 #include <array>
+#include <type_traits>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -151,29 +152,60 @@ inline int64_t numel_of(at::IntArrayRef batch) {
   return n;
 }
 
-// Widen one element (n scalars of dtype st at p) into a double buffer, and back. The
-// per-element math is instantiated once, for double, whatever the tensor dtype: only these two
-// small functions depend on it (a well-predicted switch), which keeps the build fast.
-inline void load_elem(at::ScalarType st, const void* p, int64_t off, int64_t n, real* out) {
-  switch (st) {
-    case at::kDouble: { const double* s = static_cast<const double*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = s[e]; break; }
-    case at::kFloat: { const float* s = static_cast<const float*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = s[e]; break; }
-    case at::kHalf: { const at::Half* s = static_cast<const at::Half*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = static_cast<float>(s[e]); break; }
-    default: { const at::BFloat16* s = static_cast<const at::BFloat16*>(p) + off; for (int64_t e = 0; e < n; ++e) out[e] = static_cast<float>(s[e]); break; }
-  }
-}
-inline void store_elem(at::ScalarType st, void* p, int64_t off, int64_t n, const real* in) {
-  switch (st) {
-    case at::kDouble: { double* d = static_cast<double*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = in[e]; break; }
-    case at::kFloat: { float* d = static_cast<float*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = static_cast<float>(in[e]); break; }
-    case at::kHalf: { at::Half* d = static_cast<at::Half*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = static_cast<at::Half>(static_cast<float>(in[e])); break; }
-    default: { at::BFloat16* d = static_cast<at::BFloat16*>(p) + off; for (int64_t e = 0; e < n; ++e) d[e] = static_cast<at::BFloat16>(static_cast<float>(in[e])); break; }
-  }
+// Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
+// elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
+// dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
+// pointers go straight into the tensors (no copies); other dtypes are widened into stack
+// buffers and rounded back on store.
+template <class T, int NIN, int NOUT, class F>
+void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
+               const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t B,
+               int64_t grain, F& f) {
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    constexpr bool direct = std::is_same_v<T, real>;
+    real inb[direct ? 1 : NIN][kMaxElem];
+    real outb[direct ? 1 : NOUT][kMaxElem];
+    const real* in[NIN];
+    real* out[NOUT];
+    for (int64_t b = b0; b < b1; ++b) {
+      // x * 0 is NaN exactly when x is NaN or +-Inf: one multiply-add per entry tells whether
+      // the element is finite. A non-finite input element gives an all-NaN output element
+      // (never a finite answer such as q / inf = 0), and leaves the rest of the batch alone.
+      real nonfinite = 0;
+      for (int i = 0; i < NIN; ++i) {
+        const T* src = static_cast<const T*>(ip[i]) + idx[i].offset(b);
+        if constexpr (direct) {
+          in[i] = src;
+          for (int64_t e = 0; e < idx[i].elem; ++e) nonfinite += src[e] * 0;
+        } else {
+          for (int64_t e = 0; e < idx[i].elem; ++e) {
+            inb[i][e] = static_cast<real>(static_cast<float>(src[e]));
+            nonfinite += inb[i][e] * 0;
+          }
+          in[i] = inb[i];
+        }
+      }
+      for (int j = 0; j < NOUT; ++j) {
+        if constexpr (direct)
+          out[j] = static_cast<T*>(op[j]) + b * out_elem[j];
+        else
+          out[j] = outb[j];
+      }
+      f(in, out);
+      if (nonfinite != 0 || nonfinite != nonfinite) {
+        for (int j = 0; j < NOUT; ++j)
+          for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
+      }
+      if constexpr (!direct) {
+        for (int j = 0; j < NOUT; ++j) {
+          T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
+          for (int64_t e = 0; e < out_elem[j]; ++e) dst[e] = static_cast<T>(static_cast<float>(outb[j][e]));
+        }
+      }
+    }
+  });
 }
 
-// Run f(in, out) over the broadcast batch. in[i] / out[j] are double buffers of the operand's
-// trailing numel. Inputs must be contiguous (their batch dims may be broadcast) and of one
-// dtype; outputs are fresh contiguous tensors of shape batch + trailing.
 template <int NIN, int NOUT, class F>
 void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
                  at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
@@ -183,20 +215,16 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
   for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
   std::array<int64_t, NOUT> out_elem;
   for (int j = 0; j < NOUT; ++j) out_elem[j] = outs[j].numel() / B;
-  const at::ScalarType st = ins[0].scalar_type();
   std::array<const void*, NIN> ip;
   std::array<void*, NOUT> op;
   for (int i = 0; i < NIN; ++i) ip[i] = ins[i].const_data_ptr();
   for (int j = 0; j < NOUT; ++j) op[j] = outs[j].mutable_data_ptr();
-  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-    real inb[NIN][kMaxElem];
-    real outb[NOUT][kMaxElem];
-    for (int64_t b = b0; b < b1; ++b) {
-      for (int i = 0; i < NIN; ++i) load_elem(st, ip[i], idx[i].offset(b), idx[i].elem, inb[i]);
-      f(inb, outb);
-      for (int j = 0; j < NOUT; ++j) store_elem(st, op[j], b * out_elem[j], out_elem[j], outb[j]);
-    }
-  });
+  switch (ins[0].scalar_type()) {
+    case at::kDouble: run_typed<double, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
+    case at::kFloat: run_typed<float, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
+    case at::kHalf: run_typed<at::Half, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
+    default: run_typed<at::BFloat16, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
+  }
 }
 
 // grain sizes: elements per task, so that a task is tens of microseconds
@@ -215,7 +243,7 @@ struct Ops {
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), v.options())};
     run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::exp(in[0], o[0]); });
+                      [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     return out[0];
   }
 
@@ -229,7 +257,7 @@ struct Ops {
                       ".exp_backward: batch shapes differ");
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
     run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [](const real* const* in, real* const* o) {
                         if constexpr (requires { G::exp_backward(in[0], in[1], in[2], o[0]); })
                           G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
                         else
@@ -244,7 +272,7 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
     run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::log(in[0], o[0]); });
+                      [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     return out[0];
   }
 
@@ -256,7 +284,7 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
     run_batched<3, 1>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [](const real* const* in, real* const* o) {
                         if constexpr (requires { G::log_backward(in[0], in[1], in[2], o[0]); })
                           G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
                         else
@@ -271,7 +299,7 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(X.sizes(), X.options())};
     run_batched<1, 1>("inv", {X}, {2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::inv(in[0], o[0]); });
+                      [](const real* const* in, real* const* o) { G::inv(in[0], o[0]); });
     return out[0];
   }
 
@@ -282,7 +310,7 @@ struct Ops {
     const auto batch = batch_of(Y, 2);
     std::array<at::Tensor, 1> out{at::empty(Y.sizes(), Y.options())};
     run_batched<2, 1>("inv_backward", {Y, g}, {2, 2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { Gen::inv_backward(in[0], in[1], o[0]); });
+                      [](const real* const* in, real* const* o) { Gen::inv_backward(in[0], in[1], o[0]); });
     return out[0];
   }
 
@@ -294,7 +322,7 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "compose", batch_of(X, 2), batch_of(Y, 2), X_, Y_);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
     run_batched<2, 1>("compose", {X, Y}, {2, 2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { matmul<N, N, N>(in[0], in[1], o[0]); });
+                      [](const real* const* in, real* const* o) { matmul<N, N, N>(in[0], in[1], o[0]); });
     return out[0];
   }
 
@@ -307,7 +335,7 @@ struct Ops {
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{at::empty(g.sizes(), X.options()), at::empty(g.sizes(), X.options())};
     run_batched<3, 2>("compose_backward", {X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [](const real* const* in, real* const* o) {
                         matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
                         matmul_tn<N, N, N>(in[0], in[2], o[1]);  // X^T gZ
                       });
@@ -322,7 +350,7 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd}), X.options())};
     run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
-                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { Gen::act(in[0], in[1], pd, o[0]); });
+                      [pd](const real* const* in, real* const* o) { Gen::act(in[0], in[1], pd, o[0]); });
     return out[0];
   }
 
@@ -335,7 +363,7 @@ struct Ops {
     std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
                                   at::empty(concat(batch, {pd}), X.options())};
     run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
-                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [pd](const real* const* in, real* const* o) {
                         Gen::act_backward(in[0], in[1], in[2], pd, o[0], o[1]);
                       });
     return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
@@ -349,7 +377,7 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "act_jacobian", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd, K}), X.options())};
     run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
-                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [pd](const real* const* in, real* const* o) {
                         Gen::act_jacobian(in[0], in[1], pd, o[0]);
                       });
     return out[0];
@@ -364,7 +392,7 @@ struct Ops {
     std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
                                   at::empty(concat(batch, {pd}), X.options())};
     run_batched<3, 2>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
-                      [pd](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [pd](const real* const* in, real* const* o) {
                         Gen::act_jacobian_backward(in[0], in[1], in[2], pd, o[0], o[1]);
                       });
     return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
@@ -376,7 +404,7 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K, K}), X.options())};
     run_batched<1, 1>("adjoint", {X}, {2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) { G::adjoint(in[0], o[0]); });
+                      [](const real* const* in, real* const* o) { G::adjoint(in[0], o[0]); });
     return out[0];
   }
 
@@ -387,7 +415,7 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(X.sizes(), X.options())};
     run_batched<2, 1>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [](const real* const* in, real* const* o) {
                         Gen::adjoint_backward(in[0], in[1], o[0]);
                       });
     return out[0];
@@ -402,7 +430,7 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, op, batch_of(X, 2), batch_of(a, 1), X_, a_);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
     run_batched<2, 1>(op, {X, a}, {2, 1}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [](const real* const* in, real* const* o) {
                         if constexpr (Transpose)
                           Gen::adjoint_transpose_apply(in[0], in[1], o[0]);
                         else
@@ -421,7 +449,7 @@ struct Ops {
     std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
                                   at::empty(concat(batch, {K}), X.options())};
     run_batched<3, 2>(op, {X, a, g}, {2, 1, 1}, batch, out, kGrainLight,
-                      [](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [](const real* const* in, real* const* o) {
                         if constexpr (Transpose)
                           Gen::adjoint_transpose_apply_backward(in[0], in[1], in[2], o[0], o[1]);
                         else
@@ -446,14 +474,15 @@ struct Ops {
 
   // kind: 0 jl, 1 jr, 2 jl_inv, 3 jr_inv
   static at::Tensor jacobian(const at::Tensor& v_, int64_t kind) {
-    check_tangent<G>("jacobian", v_);
     TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian: kind must be 0 (jl), 1 (jr), 2 (jl_inv) or 3 (jr_inv)");
+    static const char* const names[] = {"jl", "jr", "jl_inv", "jr_inv"};
+    check_tangent<G>(names[kind], v_);
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K, K}), v.options())};
     const int k = static_cast<int>(kind);
     run_batched<1, 1>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
-                      [k](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [k](const real* const* in, real* const* o) {
                         switch (k) {
                           case 0: G::jl(in[0], o[0]); break;
                           case 1: Gen::jr(in[0], o[0]); break;
@@ -473,7 +502,7 @@ struct Ops {
     std::array<at::Tensor, 1> out{at::empty(v.sizes(), v.options())};
     const int k = static_cast<int>(kind);
     run_batched<2, 1>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
-                      [k](const real (*in)[kMaxElem], real (*o)[kMaxElem]) {
+                      [k](const real* const* in, real* const* o) {
                         Gen::jacobian_backward(in[0], in[1], k, o[0]);
                       });
     return out[0];
