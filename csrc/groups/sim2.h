@@ -55,8 +55,61 @@ struct Sim2 {
     A[8] = 0, A[9] = 0, A[10] = 1, A[11] = 0;
     A[12] = 0, A[13] = 0, A[14] = 0, A[15] = 1;
   }
-  static void jl(const real* v, real* J) { Generic<Sim2>::jl_series(v, J); }
-  static void jl_inv(const real* v, real* J) { Generic<Sim2>::jl_inv_by_inversion(v, J); }
+  static void jl(const real* v, real* J) { jl_closed(v, J); }
+
+  // ---- jl(v) = phi(ad_v) in closed form (not yet wired into jl).
+  // ad_v = [[lam I + theta J, -J t, -t], [0, 0, 0], [0, 0, 0]] (t = (x, y)), so
+  //   jl = [[phi1(P), phi2(P) [-J t, -t]], [0, I]],  P = lam I + theta J ~ z = lam + i theta,
+  // phi1(z) = (e^z - 1)/z, phi2(z) = (e^z - 1 - z)/z^2 (a + i b acts as a I + b J).
+  // |z| < 2: Taylor series sum z^n/(n+k)! (27 terms: first omitted < 1e-21 relative);
+  // otherwise the closed form with e^z - 1 = expm1(lam) cos(theta) - 2 sin^2(theta/2) + i e^lam sin(theta).
+  static void phi12(real lam, real th, real& a1, real& b1, real& a2, real& b2) {
+    const real r2 = lam * lam + th * th;
+    if (r2 < 4) {
+      constexpr int NT = 27;
+      real p1 = 0, q1 = 0, p2 = 0, q2 = 0;  // Horner in complex
+      for (int n = NT - 1; n >= 0; --n) {
+        real np = p1 * lam - q1 * th + inv_factorial(n + 1);
+        q1 = p1 * th + q1 * lam, p1 = np;
+        np = p2 * lam - q2 * th + inv_factorial(n + 2);
+        q2 = p2 * th + q2 * lam, p2 = np;
+      }
+      a1 = p1, b1 = q1, a2 = p2, b2 = q2;
+      return;
+    }
+    const real sh = std::sin(0.5 * th);
+    const real er = std::expm1(lam) * std::cos(th) - 2 * sh * sh, ei = std::exp(lam) * std::sin(th);
+    // divide by z: (er + i ei)(lam - i th)/r2
+    a1 = (er * lam + ei * th) / r2, b1 = (ei * lam - er * th) / r2;
+    const real fr = a1 - 1, fi = b1;
+    a2 = (fr * lam + fi * th) / r2, b2 = (fi * lam - fr * th) / r2;
+  }
+
+  static void jl_closed(const real* v, real* J) {
+    real a1, b1, a2, b2;
+    phi12(v[3], v[2], a1, b1, a2, b2);
+    const real x = v[0], y = v[1];
+    // columns: phi2 * (y, -x) and phi2 * (-x, -y)
+    J[0] = a1, J[1] = -b1, J[2] = a2 * y + b2 * x, J[3] = -a2 * x + b2 * y;
+    J[4] = b1, J[5] = a1, J[6] = b2 * y - a2 * x, J[7] = -b2 * x - a2 * y;
+    J[8] = 0, J[9] = 0, J[10] = 1, J[11] = 0;
+    J[12] = 0, J[13] = 0, J[14] = 0, J[15] = 1;
+  }
+
+  // jl^-1 = [[1/phi1(P), -(phi2/phi1)(P) [-J t, -t]], [0, I]]
+  static void jl_inv_closed(const real* v, real* J) {
+    real a1, b1, a2, b2;
+    phi12(v[3], v[2], a1, b1, a2, b2);
+    const real d = 1 / (a1 * a1 + b1 * b1);
+    const real ia = a1 * d, ib = -b1 * d;                          // 1/phi1
+    const real pa = -(a2 * ia - b2 * ib), pb = -(a2 * ib + b2 * ia);  // -phi2/phi1
+    const real x = v[0], y = v[1];
+    J[0] = ia, J[1] = -ib, J[2] = pa * y + pb * x, J[3] = -pa * x + pb * y;
+    J[4] = ib, J[5] = ia, J[6] = pb * y - pa * x, J[7] = -pb * x - pa * y;
+    J[8] = 0, J[9] = 0, J[10] = 1, J[11] = 0;
+    J[12] = 0, J[13] = 0, J[14] = 0, J[15] = 1;
+  }
+  static void jl_inv(const real* v, real* J) { jl_inv_closed(v, J); }
 };
 
 }  // namespace torchlie
