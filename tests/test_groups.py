@@ -381,7 +381,7 @@ def test_act_jacobian_vs_autograd_of_definition(name, homogeneous):
     G = group(name)
     k, n, d = DIMS[name]
     if homogeneous and n == d:
-        pytest.skip("d == n")
+        pytest.skip("d == n (SO2, SO3): Euclidean and homogeneous points coincide, covered by the Euclidean case")
     labels, V, X = _curated_X(name)
     p = random_points(name, X.shape[0], homogeneous=homogeneous, seed=3)
     got = G.act_jacobian(X, p)
@@ -598,7 +598,7 @@ def call(G, op, *args):
 def _skip_if_same(name, op):
     k, n, d = DIMS[name]
     if op.endswith("_h") and n == d:
-        pytest.skip("d == n")
+        pytest.skip("d == n (SO2, SO3): Euclidean and homogeneous points coincide, covered by the Euclidean case")
 
 
 @ALL

@@ -98,7 +98,7 @@ _CHECKED = set()
 def test_opcheck(name, op):
     k, n, d = DIMS[name]
     if op.endswith("_h") and n == d:
-        pytest.skip("d == n")
+        pytest.skip("d == n (SO2, SO3): Euclidean and homogeneous points coincide, covered by the Euclidean case")
     calls = record(name, op)
     if not calls:
         pytest.skip(f"{name}.{op} dispatches no torchlie op (pure PyTorch composition)")
