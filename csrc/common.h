@@ -266,6 +266,81 @@ inline void sim_coeffs(real t2, real t, real lam, real& W1, real& W2, real& W3) 
   W3 = (expm1f_(lam) - re) / t2;
 }
 
+// sim_coeffs together with the partial derivatives the closed-form Sim(3) Jacobian needs
+// (d/dlambda and d/d(theta^2) of F_1, W_2, W_3). With G_k = -dF_k/dlambda
+//   = sum_m (m+1) (-lambda)^m / (m+k+1)! = int_0^1 (1-s)^(k-1)/(k-1)! s e^{-lambda s} ds > 0,
+//   dW_a/dlambda = -sum_j (-theta^2)^j G_{2j+a},
+//   dW_a/d(theta^2) = -sum_j (j+1) (-theta^2)^j F_{2j+a+2}.
+// theta^2 < 1: these series, with F_k and G_k from recurrences that need no subtraction of
+// nearly equal terms (G_k = 1/(k+1)! - lambda (G_{k+1} + F_{k+2}) downward for |lambda| < 1;
+// upward from the closed forms F_1 = (1-e^-lambda)/lambda, G_1 = (1-e^-lambda (1+lambda))/lambda^2
+// otherwise). theta^2 >= 1: f = W_1 + i theta W_2 = (e^{i theta} - e^-lambda)/z, z = lambda + i theta,
+// differentiated in closed form: f_lambda = (e^-lambda - f)/z, f_theta = i (e^{i theta} - f)/z.
+struct SimCoeffsD {
+  real F1, W2, W3;     // V = F1 I + W2 w_x + W3 w_x^2
+  real F1l, W2l, W3l;  // d/dlambda
+  real W2t, W3t;       // d/d(theta^2)
+};
+inline real sim_g1(real lam) {  // G_1 = -dF_1/dlambda
+  if (std::abs(lam) < kExpSeriesX) {
+    real acc = 0;
+    for (int m = 19; m >= 0; --m) acc = (m + 1) * inv_factorial(m + 2) - lam * acc;
+    return acc;
+  }
+  return (1 - std::exp(-lam) * (1 + lam)) / (lam * lam);
+}
+inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
+  SimCoeffsD r;
+  if (t2 < kTrigSeriesT2) {
+    constexpr int J = 12, KF = 2 * J + 3, KG = 2 * J + 1;
+    real F[KF + 2], G[KG + 2];
+    if (std::abs(lam) < kExpSeriesX) {
+      F[KF + 1] = remainder_series(lam, KF + 1, 1);
+      for (int k = KF; k >= 1; --k) F[k] = inv_factorial(k) - lam * F[k + 1];
+      real acc = 0;
+      for (int m = 19; m >= 0; --m) acc = (m + 1) * inv_factorial(m + KG + 1) - lam * acc;
+      G[KG] = acc;
+      for (int k = KG - 1; k >= 1; --k) G[k] = inv_factorial(k + 1) - lam * (G[k + 1] + F[k + 2]);
+    } else {
+      F[1] = -std::expm1(-lam) / lam;
+      for (int k = 1; k <= KF; ++k) F[k + 1] = (inv_factorial(k) - F[k]) / lam;
+      G[1] = sim_g1(lam);
+      for (int k = 1; k < KG; ++k) G[k + 1] = (inv_factorial(k + 1) - G[k]) / lam - F[k + 2];
+    }
+    real w2 = 0, w3 = 0, w2l = 0, w3l = 0, w2t = 0, w3t = 0;
+    for (int j = J - 1; j >= 0; --j) {
+      w2 = F[2 * j + 2] - t2 * w2;
+      w3 = F[2 * j + 3] - t2 * w3;
+      w2l = G[2 * j + 2] - t2 * w2l;
+      w3l = G[2 * j + 3] - t2 * w3l;
+      w2t = (j + 1) * F[2 * j + 4] - t2 * w2t;
+      w3t = (j + 1) * F[2 * j + 5] - t2 * w3t;
+    }
+    r.F1 = F[1], r.W2 = w2, r.W3 = w3;
+    r.F1l = -G[1], r.W2l = -w2l, r.W3l = -w3l;
+    r.W2t = -w2t, r.W3t = -w3t;
+    return r;
+  }
+  const real el = std::exp(-lam), c = std::cos(t), s = std::sin(t);
+  const real den = lam * lam + t2;
+  const auto div_z = [&](real a, real b, real& re, real& im) {  // (a + i b) / z
+    re = (a * lam + b * t) / den, im = (b * lam - a * t) / den;
+  };
+  real fr, fi, flr, fli, ftr, fti;
+  div_z(c - el, s, fr, fi);
+  div_z(el - fr, -fi, flr, fli);
+  div_z(fi - s, c - fr, ftr, fti);  // i (e^{i theta} - f)
+  r.F1 = expm1f_(lam);
+  r.F1l = -sim_g1(lam);
+  r.W2 = fi / t;
+  r.W3 = (r.F1 - fr) / t2;
+  r.W2l = fli / t;
+  r.W3l = (r.F1l - flr) / t2;
+  r.W2t = (fti - r.W2) / (2 * t2);
+  r.W3t = -(ftr / (2 * t) + r.W3) / t2;
+  return r;
+}
+
 // (1 - (t/2) cot(t/2)) / t^2 (eq 125, 162), from the half-angle cosine c = cos(t/2) and
 // sine s = sin(t/2) so that it stays finite (= 1/pi^2) at t = pi.
 inline real vinv_coeff(real t2, real t) {

@@ -78,92 +78,52 @@ struct Sim3 {
   }
   static void jl(const real* v, real* J) { jl_closed(v, J); }
 
-  // ---- jl(v) = phi(ad_v) specialised to the block structure (not yet wired into jl).
-  // ad_v = [[W + lam I, U, -u], [0, W, 0], [0, 0, 0]] (W = w_x, U = u_x), block upper
-  // triangular, so phi(ad_v) = [[A, B, c], [0, J_so3(w), 0], [0, 0, 1]] with
-  //   A = phi(W + lam I) = int_0^1 e^{s lam} exp(sW) ds = a0 I + a1 W + a2 W^2,
-  //   [B c] = int int_{s+r<=1} e^{s lam} exp(sW) [U, -u] diag(exp(rW), 1) ds dr.
-  // With exp(sW) = sum_p g_p(s) W^p (g_0 = 1, g_1 = s trig1(s^2 t^2), g_2 = s^2 trig2) and
-  // G_q(x) = int_0^x g_q (G_0 = x, G_1 = g_2, G_2 = x^3 trig3(x^2 t^2)):
-  //   B = sum_{p,q<=2} c_pq W^p U W^q,  c = -(c00 u + c10 W u + c20 W^2 u),
-  //   c_pq = int_0^1 e^{s lam} g_p(s) G_q(1-s) ds,  a_p = int_0^1 e^{s lam} g_p(s) ds.
-  // The one-dimensional integrals are evaluated by 16-point Gauss-Legendre quadrature; the
-  // integrands are entire with bandwidth |lam| + 2 theta, so for |lam| + 2 theta <= kQuadBand
-  // the quadrature error is far below rounding, and for theta <= pi the integrands are
-  // nonnegative (no cancellation in the sums). Outside that band: the generic series.
-  static constexpr real kQuadBand = 11.0;
-  static constexpr int kGL = 16;
-  static constexpr real kGLNode[kGL][2] = {  // (node on [0,1], weight), symmetric: s_i + s_{15-i} = 1
-      {5.29953250417503369933e-03, 1.35762297058770474037e-02},
-      {2.77124884633837119548e-02, 3.11267619693239464178e-02},
-      {6.71843988060841280669e-02, 4.75792558412463924104e-02},
-      {1.22297795822498483055e-01, 6.23144856277669360245e-02},
-      {1.91061877798678125774e-01, 7.47979944082883660465e-02},
-      {2.70991611171386306812e-01, 8.45782596975012691256e-02},
-      {3.59198224610370543371e-01, 9.13017075224617944361e-02},
-      {4.52493745081181279906e-01, 9.47253052275342481302e-02},
-      {5.47506254918818720094e-01, 9.47253052275342481302e-02},
-      {6.40801775389629456629e-01, 9.13017075224617944361e-02},
-      {7.29008388828613693188e-01, 8.45782596975012691256e-02},
-      {8.08938122201321874226e-01, 7.47979944082883660465e-02},
-      {8.77702204177501516945e-01, 6.23144856277669360245e-02},
-      {9.32815601193915871960e-01, 4.75792558412463924104e-02},
-      {9.72287511536616288045e-01, 3.11267619693239464178e-02},
-      {9.94700467495824966328e-01, 1.35762297058770474037e-02}};
-
-  // blocks of jl: A (3x3), B (3x3), c (3), Jr = J_so3(w) (3x3); false if outside the band
-  static bool jl_blocks(const real* v, real* A, real* B, real* c, real* Jr) {
+  // ---- jl in closed form. From the definition exp(v + d) ~ exp(jl d) exp(v) with
+  // X = [R t; 0 1/s], t = V(w, lambda) u, s = e^lambda (eq 136-151):
+  //   exp(v + d) X^-1 = [R' R^T, s (t' - R' R^T t); 0, s/s'], so reading off the tangent
+  //   jl = [[s V, s (d(V u)/dw + t_x J_so3(w)), s (dV/dlambda) u], [0, J_so3(w), 0], [0, 0, 1]]
+  // (J_so3 the SO(3) left Jacobian, eq 122). With V = F_1 I + W_2 w_x + W_3 w_x^2:
+  //   d(V u)/dw = -W_2 u_x + W_3 ((w.u) I + w u^T - 2 u w^T)
+  //               + 2 (W_2' (w x u) + W_3' (w x (w x u))) w^T        (' = d/d(theta^2)),
+  //   (dV/dlambda) u = F_1,l u + W_2,l (w x u) + W_3,l (w x (w x u)).
+  // The eight coefficients come from sim_coeffs_d (series below theta^2 = 1, closed form
+  // above), finite and cancellation-free for every (theta, lambda): no 0/0 at the identity
+  // and no band limit (lambda of any size).
+  static void jl_blocks(const real* v, real* A, real* B, real* c, real* Jr) {
     const real* u = v;
     const real* w = v + 3;
     const real lam = v[6];
     const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
-    if (!(std::abs(lam) + 2 * t <= kQuadBand)) return false;
-    real h1[kGL], h2[kGL], h3[kGL], e[kGL];
-    for (int i = 0; i < kGL; ++i) {
-      const real s = kGLNode[i][0];
-      const RotCoeffs k = rot_coeffs(s * s * t2);
-      h1[i] = s * k.A, h2[i] = s * s * k.B, h3[i] = s * s * s * k.C;
-      e[i] = std::exp(s * lam) * kGLNode[i][1];
-    }
-    real a[3] = {0, 0, 0}, cq[3][3] = {};
-    for (int i = 0; i < kGL; ++i) {
-      const int j = kGL - 1 - i;  // s_j = 1 - s_i
-      const real g[3] = {e[i], e[i] * h1[i], e[i] * h2[i]};
-      const real G[3] = {kGLNode[j][0], h2[j], h3[j]};
-      for (int p = 0; p < 3; ++p) {
-        a[p] += g[p];
-        for (int q = 0; q < 3; ++q) cq[p][q] += g[p] * G[q];
-      }
-    }
-    poly_skew(a[0], a[1], a[2], w, A);
-    const RotCoeffs k = rot_coeffs(t2);
-    poly_skew(1, k.B, k.C, w, Jr);
-    // c = -(c00 u + c10 w x u + c20 w x (w x u))
-    real wu[3], wwu[3];
+    const SimCoeffsD k = sim_coeffs_d(t2, t, lam);
+    const real s = std::exp(lam);
+    real wu[3], wwu[3], tv[3];
     cross(w, u, wu);
     cross(w, wu, wwu);
-    for (int i = 0; i < 3; ++i) c[i] = -(cq[0][0] * u[i] + cq[1][0] * wu[i] + cq[2][0] * wwu[i]);
-    // B = U M0 + W (U M1) + W^2 (U M2), M_p = sum_q c_pq W^q
-    real U[9], W[9], M[9], T0[9], T1[9], T2[9], X[9];
+    for (int i = 0; i < 3; ++i) {
+      tv[i] = k.F1 * u[i] + k.W2 * wu[i] + k.W3 * wwu[i];
+      c[i] = s * (k.F1l * u[i] + k.W2l * wu[i] + k.W3l * wwu[i]);
+    }
+    poly_skew(s * k.F1, s * k.W2, s * k.W3, w, A);
+    const RotCoeffs r = rot_coeffs(t2);
+    poly_skew(1, r.B, r.C, w, Jr);
+    real T[9], TJ[9], U[9];
+    skew(tv, T);
+    matmul<3, 3, 3>(T, Jr, TJ);
     skew(u, U);
-    skew(w, W);
-    poly_skew(cq[0][0], cq[0][1], cq[0][2], w, M);
-    matmul<3, 3, 3>(U, M, T0);
-    poly_skew(cq[1][0], cq[1][1], cq[1][2], w, M);
-    matmul<3, 3, 3>(U, M, T1);
-    poly_skew(cq[2][0], cq[2][1], cq[2][2], w, M);
-    matmul<3, 3, 3>(U, M, T2);
-    // W (T1 + W T2)
-    matmul<3, 3, 3>(W, T2, X);
-    for (int i = 0; i < 9; ++i) X[i] += T1[i];
-    matmul<3, 3, 3>(W, X, T1);
-    for (int i = 0; i < 9; ++i) B[i] = T0[i] + T1[i];
-    return true;
+    const real wdu = w[0] * u[0] + w[1] * u[1] + w[2] * u[2];
+    real g[3];  // 2 (W_2' (w x u) + W_3' (w x (w x u)))
+    for (int i = 0; i < 3; ++i) g[i] = 2 * (k.W2t * wu[i] + k.W3t * wwu[i]);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        const real D = -k.W2 * U[i * 3 + j] +
+                       k.W3 * ((i == j ? wdu : 0) + w[i] * u[j] - 2 * u[i] * w[j]) + g[i] * w[j];
+        B[i * 3 + j] = s * (D + TJ[i * 3 + j]);
+      }
   }
 
   static void jl_closed(const real* v, real* J) {
     real A[9], B[9], c[3], Jr[9];
-    if (!jl_blocks(v, A, B, c, Jr)) return Generic<Sim3>::jl_series(v, J);
+    jl_blocks(v, A, B, c, Jr);
     for (int i = 0; i < 49; ++i) J[i] = 0;
     for (int i = 0; i < 3; ++i) {
       for (int j = 0; j < 3; ++j) {
@@ -179,7 +139,7 @@ struct Sim3 {
   // jl^-1 = [[A^-1, -A^-1 B Jr^-1, -A^-1 c], [0, Jr^-1, 0], [0, 0, 1]]
   static void jl_inv_closed(const real* v, real* J) {
     real A[9], B[9], c[3], Jr[9];
-    if (!jl_blocks(v, A, B, c, Jr)) return Generic<Sim3>::jl_inv_by_inversion(v, J);
+    jl_blocks(v, A, B, c, Jr);
     real Ai[9], Ji[9], T[9], X[9], y[3];
     inv3(A, Ai);
     SO3::jl_inv(v + 3, Ji);
