@@ -29,9 +29,9 @@ The same data are solved by
 and the reprojection RMSE against the *noisy observed* points (per problem:
 sqrt(mean_i ||H x_i - y_i||^2), inliers only when outliers are present) and the
 wall and CPU time of each (best of ``--repeat`` interleaved runs) are printed as a
-markdown table.  torch runs single-threaded by default (``--threads 1``), the
-same single core as the OpenCV loop; on a small shared machine more intra-op
-threads are usually slower, not faster.
+markdown table.  torch uses its default intra-op threads (all cores); the OpenCV
+loop is single-threaded, so the CPU-time column is the like-for-like single-core
+comparison (``--threads 1`` runs torchlie on one core too).
 
 Synthetic data (no downloads): a pinhole camera (640x480, random focal length)
 looks at a tilted plane n^T X = d and moves by (R, t); the induced homography is
@@ -185,17 +185,17 @@ def make_problems(B, N, sigma, outlier_frac, gen, dtype=torch.float64):
 # --------------------------------------------------------------------------------------
 def hartley(p):
     """Similarity T (B,3,3) with T p zero-mean and mean distance sqrt(2); returns (T, T p)."""
-    # (reductions over a trailing dim of size 2 are slow in torch: the x/y parts are written out)
-    mean = p.mean(dim=-2, keepdim=True)
-    c = p - mean
-    rad = (c[..., 0] * c[..., 0] + c[..., 1] * c[..., 1]).sqrt()
-    s = math.sqrt(2.0) / rad.mean(dim=-1).clamp_min(1e-12)
-    T = torch.zeros(*p.shape[:-2], 3, 3, dtype=p.dtype, device=p.device)
-    T[..., 0, 0] = s
-    T[..., 1, 1] = s
-    T[..., :2, 2] = -s[..., None] * mean[..., 0, :]
-    T[..., 2, 2] = 1.0
-    return T, c * s[..., None, None]
+    # coordinates-major (..., 2, N) layout: torch's elementwise kernels are slow on a trailing
+    # dimension of size 2 (and so are reductions over it), so x and y are handled as rows
+    pt = p.transpose(-1, -2).contiguous()
+    mean = pt.mean(dim=-1, keepdim=True)                     # (..., 2, 1)
+    c = pt - mean
+    x, y = c[..., 0, :], c[..., 1, :]
+    s = math.sqrt(2.0) / (x * x + y * y).sqrt().mean(dim=-1).clamp_min(1e-12)
+    z, o = torch.zeros_like(s), torch.ones_like(s)
+    mx, my = mean[..., 0, 0], mean[..., 1, 0]
+    T = torch.stack([s, z, -s * mx, z, s, -s * my, z, z, o], -1).reshape(*s.shape, 3, 3)
+    return T, (c * s[..., None, None]).transpose(-1, -2).contiguous()
 
 
 def _sim_inv(T):
@@ -243,6 +243,25 @@ class Profile:
         return _Ctx()
 
 
+_DLT_ASSEMBLY = {}
+
+
+def _dlt_assembly(dtype):
+    """Constant (24, 81) matrix taking the 4 x 6 moments to the 9x9 DLT normal matrix
+    [[S0, 0, -S1], [0, S0, -S2], [-S1, -S2, S3]] (S_a the symmetric 3x3 from 6 moments)."""
+    if dtype not in _DLT_ASSEMBLY:
+        sym = [[0, 1, 2], [1, 3, 4], [2, 4, 5]]
+        blocks = {(0, 0): (0, 1), (1, 1): (0, 1), (0, 2): (1, -1), (1, 2): (2, -1),
+                  (2, 0): (1, -1), (2, 1): (2, -1), (2, 2): (3, 1)}
+        A = torch.zeros(24, 81, dtype=dtype)
+        for (bi, bj), (a, sign) in blocks.items():
+            for i in range(3):
+                for j in range(3):
+                    A[a * 6 + sym[i][j], (3 * bi + i) * 9 + 3 * bj + j] = sign
+        _DLT_ASSEMBLY[dtype] = A
+    return _DLT_ASSEMBLY[dtype]
+
+
 def dlt_normalised(s_n, d_n, weights=None):
     """Batched (optionally weighted) DLT on Hartley-normalised points, h33 = 1 gauge -> (B,3,3).
 
@@ -259,16 +278,7 @@ def dlt_normalised(s_n, d_n, weights=None):
     if weights is not None:
         wts = wts * weights[:, None, :]
     m = wts @ mono.transpose(1, 2)                                           # (B,4,6) weighted moments
-    idx = torch.tensor([0, 1, 2, 1, 3, 4, 2, 4, 5])                          # symmetric 3x3 from 6 moments
-    S = m[..., idx].reshape(B, 4, 3, 3)
-    M = torch.zeros(B, 9, 9, dtype=s_n.dtype)
-    M[:, 0:3, 0:3] = S[:, 0]
-    M[:, 3:6, 3:6] = S[:, 0]
-    M[:, 0:3, 6:9] = -S[:, 1]
-    M[:, 3:6, 6:9] = -S[:, 2]
-    M[:, 6:9, 0:3] = -S[:, 1]
-    M[:, 6:9, 3:6] = -S[:, 2]
-    M[:, 6:9, 6:9] = S[:, 3]
+    M = (m.reshape(B, 24) @ _dlt_assembly(s_n.dtype)).reshape(B, 9, 9)      # one matmul places them
     L, _ = torch.linalg.cholesky_ex(M[:, :8, :8])
     h = torch.cholesky_solve(-M[:, :8, 8:], L)[..., 0]
     return normalise_det(torch.cat([h, torch.ones_like(h[:, :1])], -1).reshape(B, 3, 3))
@@ -304,11 +314,15 @@ def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_sta
         return gnc_start * (scale / gnc_start) ** a, a >= 1.0
 
     def cost_of(H, c):
+        if robust == "none":
+            # least squares: the fused pass gives the cost together with the normal equations
+            # at H, which the next iteration reuses if the step is accepted
+            with prof("normal_eqs"):
+                A_, g_, wrss = SL3.act_normal_equations(H, s_n, d_n, ones)
+            return (A_, g_), 0.5 * wrss, None
         with prof("act"):
             r = SL3.act(H[:, None], s_n) - d_n                     # (B,N,2)
         with prof("cost"):
-            if robust == "none":
-                return r, 0.5 * r.reshape(B, -1).square().sum(-1), None
             e2 = r[..., 0] * r[..., 0] + r[..., 1] * r[..., 1]    # (B,N)
             rho, w = robust_rho_weight(e2, robust, c)
             return r, rho.sum(-1), w
@@ -324,7 +338,10 @@ def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_sta
         with prof("normal_eqs"):
             # J^T W J (B,8,8) and J^T W r (B,8) in one fused C++ pass over the points: the
             # Jacobians J_i = SL3.act_jacobian(H, s_i) (2x8) are never materialised
-            A, g, _ = SL3.act_normal_equations(Hn, s_n, d_n, ones if w is None else w)
+            if robust == "none":
+                A, g = r                                # computed with the cost at Hn
+            else:
+                A, g, _ = SL3.act_normal_equations(Hn, s_n, d_n, w)
             g = g[..., None]
         with prof("solve"):
             damp = lam[:, None] * torch.diagonal(A, dim1=-2, dim2=-1) + 1e-12     # Marquardt: lam diag(A)
@@ -351,7 +368,10 @@ def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_sta
         with prof("bookkeeping"):
             accept = (cost_c < cost) & active
             Hn = torch.where(accept[:, None, None], Hc, Hn)
-            r = torch.where(accept[:, None, None], rc, r)
+            if robust == "none":
+                r = tuple(torch.where(accept.reshape(-1, *[1] * (x.dim() - 1)), xc, x) for xc, x in zip(rc, r))
+            else:
+                r = torch.where(accept[:, None, None], rc, r)
             if w is not None:
                 w = torch.where(accept[:, None], wc, w)
             rel = (cost - cost_c) / cost.clamp_min(1e-300)
@@ -390,8 +410,8 @@ def refine_homographies(src, dst, init="dlt", H0=None, iters=15, robust="none", 
         return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs]), info
     prof = prof or Profile(False)
     with prof("normalise"):
-        T1, s_n = hartley(src)
-        T2, d_n = hartley(dst)
+        T, n = hartley(torch.stack([src, dst]))     # both point sets in one pass
+        (T1, T2), (s_n, d_n) = T, n
         T1i, T2i = _sim_inv(T1), _sim_inv(T2)
     with prof("init"):
         if init == "dlt":
@@ -681,9 +701,9 @@ def main(argv=None):
     ap.add_argument("--perturb", type=float, default=0.05,
                     help="--init perturbed: std of the SL3 tangent perturbation (normalised coords)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch intra-op threads (default 1: the same single core as the OpenCV loop; "
-                         "0: torch's default)")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch intra-op threads (default 0: torch's default, all cores; 1: the same "
+                         "single core as the OpenCV loop -- the CPU-time column compares that case)")
     ap.add_argument("--no-opencv", action="store_true")
     ap.add_argument("--no-kornia", action="store_true")
     ap.add_argument("--ransac", action="store_true", help="also time cv2.findHomography(..., RANSAC)")
