@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "group_generic.h"
+#include "vec_math.h"
 
 namespace torchlie {
 
@@ -231,6 +232,55 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
 constexpr int64_t kGrainLight = 2048;
 constexpr int64_t kGrainHeavy = 64;
 
+// exp of the rotation groups (SO3, SE3: G::kRotOffset, G::exp_with_coeffs) in blocks: the
+// coefficients A, B, C of kCoeffBlock elements come from one vectorised rot_coeffs_block call
+// (vec_math.h), the rest of each element (Rodrigues, V u) is a few dozen multiply-adds.
+template <class G, class = void>
+struct has_blocked_exp : std::false_type {};
+template <class G>
+struct has_blocked_exp<G, std::void_t<decltype(G::kRotOffset)>> : std::true_type {};
+
+template <class G, class T>
+void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
+  constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock];
+    for (int64_t s = b0; s < b1; s += kCoeffBlock) {
+      const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
+      const T* vb = v + s * K;
+      for (int l = 0; l < n; ++l) {
+        real w[3];
+        for (int a = 0; a < 3; ++a) {
+          if constexpr (std::is_same_v<T, real>)
+            w[a] = vb[l * K + W0 + a];
+          else
+            w[a] = static_cast<real>(static_cast<float>(vb[l * K + W0 + a]));
+        }
+        t2[l] = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+      }
+      rot_coeffs_block(t2, A, Bc, Cc, n);
+      for (int l = 0; l < n; ++l) {
+        real ve[K], Xb[NN];
+        real nonfinite = 0;
+        for (int k = 0; k < K; ++k) {
+          if constexpr (std::is_same_v<T, real>)
+            ve[k] = vb[l * K + k];
+          else
+            ve[k] = static_cast<real>(static_cast<float>(vb[l * K + k]));
+          nonfinite += ve[k] * 0;
+        }
+        real* out = Xb;
+        if constexpr (std::is_same_v<T, real>) out = X + (s + l) * NN;
+        G::exp_with_coeffs(ve, out, RotCoeffs{A[l], Bc[l], Cc[l], 0, 0});
+        if (nonfinite != 0 || nonfinite != nonfinite)
+          for (int e = 0; e < NN; ++e) out[e] = std::numeric_limits<real>::quiet_NaN();
+        if constexpr (!std::is_same_v<T, real>)
+          for (int e = 0; e < NN; ++e) X[(s + l) * NN + e] = static_cast<T>(static_cast<float>(Xb[e]));
+      }
+    }
+  });
+}
+
 // ============================================================== the operations
 template <class G>
 struct Ops {
@@ -242,6 +292,15 @@ struct Ops {
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), v.options())};
+    if constexpr (has_blocked_exp<G>::value) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp", [&] {
+        exp_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                 kGrainLight);
+      });
+      return out[0];
+    }
     run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     return out[0];

@@ -274,3 +274,73 @@ def test_values_and_gradients_finite(name, op, dtype):
         badg = ~torch.isfinite(g).reshape(len(pts), -1).all(-1)
         assert not badg.any(), f"{name}.{op}: non-finite gradient wrt arg {i} at " + "; ".join(
             pts[j].label() for j in torch.nonzero(badg).flatten().tolist()[:6])
+
+
+@pytest.mark.parametrize("lam", [-15.0, -8.0, -5.0, 5.0, 8.0, 15.0])
+def test_sim3_jacobians_closed_form_any_scale(lam):
+    """Sim3 jl / jl_inv are a closed form with no band limit in lambda (the derivative form of
+    csrc/groups/sim3.h): normwise relative error against mpmath stays at rounding level for
+    large scales too, where a series in ad_v would need many terms or squarings."""
+    rng = np.random.default_rng(int(lam * 10) + 1000)
+    for theta in (1e-6, 0.5, 0.999, 1.001, 2.0, math.pi - 1e-3):
+        axis = rng.standard_normal(3)
+        axis /= np.linalg.norm(axis)
+        v = np.concatenate([rng.standard_normal(3), theta * axis, [lam]])
+        ref = REFS.jac("Sim3", v)
+        vt = torch.tensor(v, dtype=torch.float64)
+        for kind, fn in (("jl", group("Sim3").jl), ("jl_inv", group("Sim3").jl_inv),
+                         ("jr", group("Sim3").jr)):
+            R = np.array(ref[kind].tolist(), dtype=float)
+            got = fn(vt).numpy()
+            err = np.linalg.norm(got - R) / np.linalg.norm(R)
+            assert err <= 2e-15, f"{kind} at theta={theta}, lambda={lam}: {err:.2e}"
+
+
+@pytest.mark.parametrize("name", ["SO3", "SE3"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_blocked_exp_wide_angle_range(name, dtype):
+    """The blocked exp kernel (vectorised coefficients, csrc/vec_math.cpp): angles log-uniform
+    over [1e-9, 1e7] mixed within each block (series lanes, closed-form lanes and, above 2^21,
+    the scalar fallback), against Rodrigues in 40-digit mpmath of the exact input. The bound
+    grows with theta only by the rounding of theta itself (any double implementation has it)."""
+    rng = np.random.default_rng(7)
+    B = 700
+    theta = 10.0 ** rng.uniform(-9, 7, B)
+    axis = rng.standard_normal((B, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    w = theta[:, None] * axis
+    v = np.concatenate([rng.standard_normal((B, 3)), w], 1) if name == "SE3" else w
+    vt = torch.tensor(v, dtype=dtype)
+    X = group(name).exp(vt).double().numpy()
+    vx = vt.double().numpy()  # the exact (dtype-rounded) input
+    eps = 4e-15 if dtype == torch.float64 else 6e-7
+    with mpmath.workdps(40):
+        for b in range(B):
+            wb = [mpmath.mpf(float(x)) for x in vx[b, -3:]]
+            t = mpmath.sqrt(sum(x * x for x in wb))
+            W = mpmath.matrix([[0, -wb[2], wb[1]], [wb[2], 0, -wb[0]], [-wb[1], wb[0], 0]])
+            a, bb = mpmath.sin(t) / t, 2 * mpmath.sin(t / 2) ** 2 / t ** 2
+            R = mpmath.eye(3) + a * W + bb * W * W
+            ref = np.array(R.tolist(), dtype=float)
+            got = X[b, :3, :3]
+            if name == "SE3":
+                c = (t - mpmath.sin(t)) / t ** 3
+                V = mpmath.eye(3) + bb * W + c * W * W
+                tr = V * mpmath.matrix([mpmath.mpf(float(x)) for x in vx[b, :3]])
+                ref = np.concatenate([ref, np.array(tr.tolist(), dtype=float)], 1)
+                got = X[b, :3, :4]
+            bound = eps + 4 * np.finfo(np.float64 if dtype == torch.float64 else np.float32).eps * float(t)
+            err = np.max(np.abs(got - ref) / np.maximum(1, np.abs(ref)))
+            assert err <= bound, f"{name} theta={float(t):.6g}: {err:.2e} > {bound:.2e}"
+
+
+def test_blocked_exp_isolates_non_finite_lanes():
+    """A NaN or Inf tangent inside a block makes only its own element NaN."""
+    v = torch.randn(200, 6, dtype=torch.float64)
+    v[70, 4] = float("nan")
+    v[131, 0] = float("inf")
+    X = group("SE3").exp(v)
+    bad = torch.isnan(X).flatten(1).all(1)
+    assert bad.tolist() == [i in (70, 131) for i in range(200)]
+    keep = ~bad
+    assert torch.equal(X[keep], group("SE3").exp(v[keep]))

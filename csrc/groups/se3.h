@@ -19,9 +19,14 @@ struct SE3 {
       {0, -1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0}};
 
   static void exp(const real* v, real* X) {  // eq 123-124
+    const real* w = v + 3;
+    exp_with_coeffs(v, X, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
+  }
+  // the blocked exp kernel (kernels.h) computes the coefficients of many elements at once
+  static constexpr int kRotOffset = 3;  // omega = v[3..5]
+  static void exp_with_coeffs(const real* v, real* X, const RotCoeffs& k) {
     const real* u = v;
     const real* w = v + 3;
-    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
     real R[9], V[9];
     poly_skew(1, k.A, k.B, w, R);
     poly_skew(1, k.B, k.C, w, V);

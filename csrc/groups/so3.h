@@ -13,9 +13,11 @@ struct SO3 {
       {0, -1, 0, 1, 0, 0, 0, 0, 0}};
 
   static void exp(const real* w, real* R) {  // eq 103 (Rodrigues), Taylor eq 155, 157
-    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
-    poly_skew(1, k.A, k.B, w, R);
+    exp_with_coeffs(w, R, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
   }
+  // the blocked exp kernel (kernels.h) computes the coefficients of many elements at once
+  static constexpr int kRotOffset = 0;  // omega = v[0..2]
+  static void exp_with_coeffs(const real* w, real* R, const RotCoeffs& k) { poly_skew(1, k.A, k.B, w, R); }
 
   // Unit quaternion (w >= 0) of a rotation by Shepperd's method: the largest of
   // (trace, R00, R11, R22) picks the stable branch, so it is accurate up to and including
