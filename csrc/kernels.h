@@ -281,6 +281,52 @@ void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
   });
 }
 
+// exp_backward of SE3 in blocks, the same way (its J and Q need A..E of each element).
+template <class G, class = void>
+struct has_blocked_exp_backward : std::false_type {};
+template <class G>
+struct has_blocked_exp_backward<G, std::void_t<decltype(&G::exp_backward_with_coeffs)>> : std::true_type {};
+
+template <class G, class T>
+void exp_backward_blocked(const T* v, const T* X, const T* g, T* gv, int64_t B, int64_t grain) {
+  constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock], Dc[kCoeffBlock], Ec[kCoeffBlock];
+    for (int64_t s = b0; s < b1; s += kCoeffBlock) {
+      const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
+      for (int l = 0; l < n; ++l) {
+        real w[3];
+        for (int a = 0; a < 3; ++a) w[a] = static_cast<real>(static_cast<float>(v[(s + l) * K + W0 + a]));
+        if constexpr (std::is_same_v<T, real>)
+          for (int a = 0; a < 3; ++a) w[a] = v[(s + l) * K + W0 + a];
+        t2[l] = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+      }
+      rot_coeffs_block5(t2, A, Bc, Cc, Dc, Ec, n);
+      for (int l = 0; l < n; ++l) {
+        const int64_t b = s + l;
+        real vb[K], Xb[NN], gb[NN], ob[K];
+        const real *vp = vb, *Xp = Xb, *gp = gb;
+        real* op = ob;
+        real nonfinite = 0;
+        if constexpr (std::is_same_v<T, real>) {
+          vp = v + b * K, Xp = X + b * NN, gp = g + b * NN, op = gv + b * K;
+        } else {
+          for (int e = 0; e < K; ++e) vb[e] = static_cast<real>(static_cast<float>(v[b * K + e]));
+          for (int e = 0; e < NN; ++e) Xb[e] = static_cast<real>(static_cast<float>(X[b * NN + e]));
+          for (int e = 0; e < NN; ++e) gb[e] = static_cast<real>(static_cast<float>(g[b * NN + e]));
+        }
+        for (int e = 0; e < K; ++e) nonfinite += vp[e] * 0;
+        for (int e = 0; e < NN; ++e) nonfinite += Xp[e] * 0 + gp[e] * 0;
+        G::exp_backward_with_coeffs(vp, Xp, gp, op, RotCoeffs{A[l], Bc[l], Cc[l], Dc[l], Ec[l]});
+        if (nonfinite != 0 || nonfinite != nonfinite)
+          for (int e = 0; e < K; ++e) op[e] = std::numeric_limits<real>::quiet_NaN();
+        if constexpr (!std::is_same_v<T, real>)
+          for (int e = 0; e < K; ++e) gv[b * K + e] = static_cast<T>(static_cast<float>(ob[e]));
+      }
+    }
+  });
+}
+
 // ============================================================== the operations
 template <class G>
 struct Ops {
@@ -315,6 +361,17 @@ struct Ops {
     TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
                       ".exp_backward: batch shapes differ");
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
+    if constexpr (has_blocked_exp_backward<G>::value) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      check_same_dtype(G::name, "exp_backward", v, X);
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp_backward", [&] {
+        exp_backward_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), X.const_data_ptr<scalar_t>(),
+                                          g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                          kGrainLight);
+      });
+      return out[0];
+    }
     run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (requires { G::exp_backward(in[0], in[1], in[2], o[0]); })

@@ -24,18 +24,23 @@ constexpr double C0 = -1.13585365213876817300e-11, C1 = 2.08757008419747316778e-
                  C4 = -1.38888888888730564116e-3, C5 = 4.16666666666665929218e-2;
 }  // namespace
 
-__attribute__((target_clones("arch=haswell", "default")))
-void rot_coeffs_block(const double* t2v, double* Av, double* Bv, double* Cv, int n) {
+template <bool kHigher>
+inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv, double* Dv, double* Ev,
+                                  int n) {
   int nbad = 0;
 #pragma omp simd reduction(+ : nbad)
   for (int l = 0; l < n; ++l) {
     const double t2 = t2v[l];
     // series (t^2 < 1): sum_j (-t^2)^j / (2j + m)!, m = 1, 2, 3 (the remainder_series terms)
-    double a = 0, b = 0, c = 0;
+    double a = 0, b = 0, c = 0, d = 0, e = 0;
     for (int j = kSeriesTerms - 1; j >= 0; --j) {
       a = kInvFactorial.v[2 * j + 1] - t2 * a;
       b = kInvFactorial.v[2 * j + 2] - t2 * b;
       c = kInvFactorial.v[2 * j + 3] - t2 * c;
+      if constexpr (kHigher) {
+        d = kInvFactorial.v[2 * j + 4] - t2 * d;
+        e = kInvFactorial.v[2 * j + 5] - t2 * e;
+      }
     }
     // closed form (t^2 >= 1); the argument is clamped so that every lane computes finite
     // numbers (the series lanes discard it)
@@ -63,14 +68,29 @@ void rot_coeffs_block(const double* t2v, double* Av, double* Bv, double* Cv, int
     Av[l] = series ? a : ca;
     Bv[l] = series ? b : cb;
     Cv[l] = series ? c : cc;
+    if constexpr (kHigher) {  // D = (1/2 - B)/t^2, E = (1/6 - C)/t^2 (trig4, trig5; t^2 >= 1 here)
+      Dv[l] = series ? d : (0.5 - cb) * it2;
+      Ev[l] = series ? e : (1.0 / 6 - cc) * it2;
+    }
     nbad += (t2 < kMaxReduce * kMaxReduce) ? 0 : 1;
   }
   if (nbad)
     for (int l = 0; l < n; ++l)
       if (!(t2v[l] < kMaxReduce * kMaxReduce)) {
-        const RotCoeffs k = rot_coeffs(t2v[l]);
+        const RotCoeffs k = rot_coeffs(t2v[l], kHigher);
         Av[l] = k.A, Bv[l] = k.B, Cv[l] = k.C;
+        if constexpr (kHigher) Dv[l] = k.D, Ev[l] = k.E;
       }
+}
+
+__attribute__((target_clones("arch=haswell", "default")))
+void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+}
+
+__attribute__((target_clones("arch=haswell", "default")))
+void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
+  rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
 }
 
 }  // namespace torchlie

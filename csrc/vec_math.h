@@ -19,5 +19,7 @@ namespace torchlie {
 constexpr int kCoeffBlock = 64;  // elements per block: fits L1 with its inputs and outputs
 
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n);
+// also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5), for the SE3 backward
+void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n);
 
 }  // namespace torchlie

@@ -97,7 +97,9 @@ struct SE3 {
   // Q(u, w)^T y without forming Q, by cross products (U = u_x, W = w_x, U^T = -U, W^T = -W):
   // Q^T = -U/2 + C1 (UW + WU - WUW) + C2 (3 WUW - UWW - WWU) + C3 (WWUW + WUWW)
   static void q_transpose_apply(const real* u, const real* w, const real* y, real* out) {
-    const RotCoeffs k = rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true);
+    q_transpose_apply(u, w, y, out, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true));
+  }
+  static void q_transpose_apply(const real* u, const real* w, const real* y, real* out, const RotCoeffs& k) {
     const real C1 = k.C, C2 = k.D, C3 = 0.5 * (k.D - 3 * k.E);
     real Uy[3], Wy[3], UWy[3], WUy[3], WUWy[3], WWy[3], UWWy[3], WWUy[3], WWUWy[3], WUWWy[3];
     cross(u, y, Uy);
@@ -119,6 +121,11 @@ struct SE3 {
   // [[J(-w), Q(-u,-w)], [0, J(-w)]] and J(-w)^T = J(w): only matrix-vector products.
   static void exp_backward(const real* v, const real* X, const real* gX, real* gv) {
     const real* w = v + 3;
+    exp_backward_with_coeffs(v, X, gX, gv, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true));
+  }
+  // one set of coefficients (A..E, shared by J and Q; the blocked kernel computes them in bulk)
+  static void exp_backward_with_coeffs(const real* v, const real* X, const real* gX, real* gv, const RotCoeffs& k) {
+    const real* w = v + 3;
     // gamma = <G_i, X^T gX>: gamma_u = R^T g_t, gamma_w = skew part of R^T g_R
     real gu[3], gw[3];
     for (int i = 0; i < 3; ++i) gu[i] = X[0 + i] * gX[3] + X[4 + i] * gX[7] + X[8 + i] * gX[11];
@@ -127,9 +134,9 @@ struct SE3 {
       for (int j = 0; j < 3; ++j) M[i * 3 + j] = X[0 + i] * gX[0 + j] + X[4 + i] * gX[4 + j] + X[8 + i] * gX[8 + j];
     gw[0] = M[7] - M[5], gw[1] = M[2] - M[6], gw[2] = M[3] - M[1];
     real J[9], mu[3], mw[3], q[3];
-    SO3::jl(w, J);
+    poly_skew(1, k.B, k.C, w, J);  // SO3::jl(w)
     for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
-    q_transpose_apply(mu, mw, gu, q);
+    q_transpose_apply(mu, mw, gu, q, k);  // the coefficients are even in w
     for (int i = 0; i < 3; ++i) {
       gv[i] = J[i * 3] * gu[0] + J[i * 3 + 1] * gu[1] + J[i * 3 + 2] * gu[2];
       gv[i + 3] = q[i] + J[i * 3] * gw[0] + J[i * 3 + 1] * gw[1] + J[i * 3 + 2] * gw[2];
