@@ -369,15 +369,21 @@ inline void expm_phi(const real* A, real* E, real* P /* nullable */) {
   const real scale = std::ldexp(1.0, -s);
   real As[N * N];
   for (int i = 0; i < N * N; ++i) As[i] = A[i] * scale;
-  // Horner: exp = I + As(I + As/2(I + As/3(...))) ; phi = I + As/2(I + As/3(...))
-  constexpr int kTerms = 18;  // ||As|| <= 1/2: 0.5^19/19! ~ 1e-23
-  real T[N * N], tmp[N * N];
-  set_identity<N>(T);
-  for (int m = kTerms; m >= 2; --m) {
-    matmul<N, N, N>(As, T, tmp);
-    const real f = 1.0 / m;
-    for (int i = 0; i < N * N; ++i) T[i] = tmp[i] * f;
-    for (int i = 0; i < N; ++i) T[i * N + i] += 1;
+  // phi(As) = sum_{k<=17} As^k / (k+1)!  (||As|| <= 1/2: first omitted term 0.5^18/19! ~ 3e-23)
+  // by Paterson-Stockmeyer in As^4: phi = B0 + As^4 (B1 + As^4 (B2 + As^4 (B3 + As^4 B4))),
+  // B_j = sum_{i<4} As^i / (4j+i+1)!, B4 = I/17! + As/18!: 7 matrix products instead of the 16
+  // of Horner's rule, the same rounding behaviour for a matrix of norm <= 1/2.
+  real A2[N * N], A3[N * N], A4[N * N], T[N * N], tmp[N * N];
+  matmul<N, N, N>(As, As, A2);
+  matmul<N, N, N>(A2, As, A3);
+  matmul<N, N, N>(A2, A2, A4);
+  for (int i = 0; i < N * N; ++i) T[i] = As[i] * inv_factorial(18);
+  for (int i = 0; i < N; ++i) T[i * N + i] += inv_factorial(17);
+  for (int j = 3; j >= 0; --j) {
+    matmul<N, N, N>(A4, T, tmp);
+    const real c1 = inv_factorial(4 * j + 2), c2 = inv_factorial(4 * j + 3), c3 = inv_factorial(4 * j + 4);
+    for (int i = 0; i < N * N; ++i) T[i] = tmp[i] + c1 * As[i] + c2 * A2[i] + c3 * A3[i];
+    for (int i = 0; i < N; ++i) T[i * N + i] += inv_factorial(4 * j + 1);
   }
   // now T = phi(As)
   matmul<N, N, N>(As, T, E);
