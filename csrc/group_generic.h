@@ -22,7 +22,10 @@ struct Generic {
   // alg(v) = sum v_i G_i (eq 2)
   static void hat(const real* v, real* M) {
     for (int e = 0; e < NN; ++e) M[e] = 0;
+    // fully unrolled, so that the tests on the constexpr generator table fold away
+#pragma GCC unroll 16
     for (int k = 0; k < K; ++k)
+#pragma GCC unroll 16
       for (int e = 0; e < NN; ++e)
         if (G::gens[k][e] != 0) M[e] += v[k] * G::gens[k][e];
   }
@@ -30,8 +33,11 @@ struct Generic {
   // least-squares coefficients: the generators are mutually orthogonal (Frobenius), so
   // vee(M)_i = <G_i, M> / <G_i, G_i>
   static void vee(const real* M, real* v) {
+    // fully unrolled, so that the tests on the constexpr generator table fold away
+#pragma GCC unroll 16
     for (int k = 0; k < K; ++k) {
       real s = 0;
+#pragma GCC unroll 16
       for (int e = 0; e < NN; ++e)
         if (G::gens[k][e] != 0) s += G::gens[k][e] * M[e];
       v[k] = s / gen_norm2(k);
@@ -41,8 +47,11 @@ struct Generic {
   // adjoint of vee: <vee(M), w> = <M, vee_star(w)>
   static void vee_star(const real* w, real* M) {
     for (int e = 0; e < NN; ++e) M[e] = 0;
+    // fully unrolled, so that the tests on the constexpr generator table fold away
+#pragma GCC unroll 16
     for (int k = 0; k < K; ++k) {
       const real c = w[k] / gen_norm2(k);
+#pragma GCC unroll 16
       for (int e = 0; e < NN; ++e)
         if (G::gens[k][e] != 0) M[e] += c * G::gens[k][e];
     }
@@ -50,8 +59,11 @@ struct Generic {
 
   // gamma_i = <G_i, M> (the transpose of hat)
   static void hat_transpose(const real* M, real* g) {
+    // fully unrolled, so that the tests on the constexpr generator table fold away
+#pragma GCC unroll 16
     for (int k = 0; k < K; ++k) {
       real s = 0;
+#pragma GCC unroll 16
       for (int e = 0; e < NN; ++e)
         if (G::gens[k][e] != 0) s += G::gens[k][e] * M[e];
       g[k] = s;
@@ -62,6 +74,7 @@ struct Generic {
   static void ad(const real* v, real* A) {
     real H[NN], C[NN], t1[NN], t2[NN], col[K];
     hat(v, H);
+#pragma GCC unroll 16
     for (int j = 0; j < K; ++j) {
       matmul<N, N, N>(H, G::gens[j], t1);
       matmul<N, N, N>(G::gens[j], H, t2);
@@ -75,6 +88,7 @@ struct Generic {
   static void adjoint_by_conjugation(const real* X, real* A) {
     real Y[NN], t1[NN], M[NN], col[K];
     G::inv(X, Y);
+#pragma GCC unroll 16
     for (int j = 0; j < K; ++j) {
       matmul<N, N, N>(X, G::gens[j], t1);
       matmul<N, N, N>(t1, Y, M);
@@ -240,6 +254,7 @@ struct Generic {
     real ph[N] = {}, q[N], r[K][N];
     lift(p, pd, ph);
     matmul<N, N, 1>(X, ph, q);
+#pragma GCC unroll 16
     for (int k = 0; k < K; ++k) matmul<N, N, 1>(G::gens[k], q, r[k]);
     if (euclidean(pd)) {
       const real iw = 1 / q[G::D];
@@ -255,6 +270,7 @@ struct Generic {
     real ph[N] = {}, q[N], r[K][N], gr[N], gq[N];
     lift(p, pd, ph);
     matmul<N, N, 1>(X, ph, q);
+#pragma GCC unroll 16
     for (int k = 0; k < K; ++k) matmul<N, N, 1>(G::gens[k], q, r[k]);
     for (int i = 0; i < N; ++i) gq[i] = 0;
     if (euclidean(pd)) {
