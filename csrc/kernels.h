@@ -327,6 +327,50 @@ void exp_backward_blocked(const T* v, const T* X, const T* g, T* gv, int64_t B, 
   });
 }
 
+// log of the rotation groups in blocks: the rotation logarithm (and V^-1's coefficient) of
+// kCoeffBlock elements from one vectorised so3_log_block call, then G::log_from_rotation.
+template <class G, class = void>
+struct has_blocked_log : std::false_type {};
+template <class G>
+struct has_blocked_log<G, std::void_t<decltype(&G::log_from_rotation)>> : std::true_type {};
+
+template <class G, class T>
+void log_blocked(const T* X, T* v, int64_t B, int64_t grain) {
+  constexpr int K = G::K, N = G::N, NN = N * N;
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    real R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
+    for (int64_t s = b0; s < b1; s += kCoeffBlock) {
+      const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
+      for (int l = 0; l < n; ++l)
+        for (int i = 0; i < 9; ++i)
+          R[i][l] = static_cast<real>(static_cast<float>(X[(s + l) * NN + (i / 3) * N + i % 3]));
+      if constexpr (std::is_same_v<T, real>)
+        for (int l = 0; l < n; ++l)
+          for (int i = 0; i < 9; ++i) R[i][l] = X[(s + l) * NN + (i / 3) * N + i % 3];
+      so3_log_block(R, w, th, vi, n);
+      for (int l = 0; l < n; ++l) {
+        const int64_t b = s + l;
+        real Xb[NN], ob[K];
+        const real* Xp = Xb;
+        real* op = ob;
+        if constexpr (std::is_same_v<T, real>) {
+          Xp = X + b * NN, op = v + b * K;
+        } else {
+          for (int e = 0; e < NN; ++e) Xb[e] = static_cast<real>(static_cast<float>(X[b * NN + e]));
+        }
+        real nonfinite = 0;
+        for (int e = 0; e < NN; ++e) nonfinite += Xp[e] * 0;
+        const real we[3] = {w[0][l], w[1][l], w[2][l]};
+        G::log_from_rotation(Xp, we, vi[l], op);
+        if (nonfinite != 0 || nonfinite != nonfinite)
+          for (int e = 0; e < K; ++e) op[e] = std::numeric_limits<real>::quiet_NaN();
+        if constexpr (!std::is_same_v<T, real>)
+          for (int e = 0; e < K; ++e) v[b * K + e] = static_cast<T>(static_cast<float>(ob[e]));
+      }
+    }
+  });
+}
+
 // ============================================================== the operations
 template <class G>
 struct Ops {
@@ -387,6 +431,14 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
+    if constexpr (has_blocked_log<G>::value) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log", [&] {
+        log_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B, kGrainLight);
+      });
+      return out[0];
+    }
     run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
                       [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     return out[0];

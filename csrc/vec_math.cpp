@@ -1,5 +1,10 @@
+// FP operations never trap here (default environment), so the compiler may evaluate both sides
+// of a select: this is what lets the branch-free loops below if-convert and vectorise. It does not
+// change any result.
+#pragma GCC optimize("no-trapping-math")
 #include "vec_math.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "common.h"
@@ -25,7 +30,7 @@ constexpr double C0 = -1.13585365213876817300e-11, C1 = 2.08757008419747316778e-
 }  // namespace
 
 template <bool kHigher>
-inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv, double* Dv, double* Ev,
+__attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv, double* Dv, double* Ev,
                                   int n) {
   int nbad = 0;
 #pragma omp simd reduction(+ : nbad)
@@ -83,14 +88,119 @@ inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, dou
       }
 }
 
-__attribute__((target_clones("arch=haswell", "default")))
-void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
-  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+// Runtime dispatch on the CPU: the same loop bodies compiled for AVX2+FMA and for baseline
+// x86-64 (explicit feature test: GCC's target_clones("arch=...") keys on the CPU model name,
+// which virtual machines often hide).
+bool cpu_has_avx2_fma() {
+  static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return ok;
 }
 
-__attribute__((target_clones("arch=haswell", "default")))
-void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
+__attribute__((target("avx2,fma"))) static void rot_coeffs_block_avx2(const double* t2, double* A, double* B,
+                                                                       double* C, int n) {
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+}
+static void rot_coeffs_block_base(const double* t2, double* A, double* B, double* C, int n) {
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+}
+void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
+  cpu_has_avx2_fma() ? rot_coeffs_block_avx2(t2, A, B, C, n) : rot_coeffs_block_base(t2, A, B, C, n);
+}
+
+__attribute__((target("avx2,fma"))) static void rot_coeffs_block5_avx2(const double* t2, double* A, double* B,
+                                                                        double* C, double* D, double* E, int n) {
   rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
+}
+static void rot_coeffs_block5_base(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
+  rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
+}
+void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
+  cpu_has_avx2_fma() ? rot_coeffs_block5_avx2(t2, A, B, C, D, E, n) : rot_coeffs_block5_base(t2, A, B, C, D, E, n);
+}
+
+namespace {
+constexpr double kPi4 = 7.85398163397448309616e-01, kPi2 = 1.57079632679489661923e+00;
+constexpr double kTanPi8 = 4.14213562373095048802e-01;
+struct InvOdd {  // 1 / (2k + 1)
+  double v[21];
+  constexpr InvOdd() : v() {
+    for (int k = 0; k < 21; ++k) v[k] = 1.0 / (2 * k + 1);
+  }
+};
+constexpr InvOdd kInvOddTable{};
+constexpr const double* kInvOdd = kInvOddTable.v;
+// vinv series: (1 - (t/2) cot(t/2)) / t^2 = sum_j c_j t^(2j) (Bernoulli numbers, common.h)
+constexpr double kVinv[11] = {1.0 / 12, 1.0 / 720, 1.0 / 30240, 1.0 / 1209600, 1.0 / 47900160,
+                              5.284190138687493e-10, 1.3382536530684679e-11, 3.3896802963225827e-13,
+                              8.586062056277845e-15, 2.174868698558062e-16, 5.5090028283602295e-18};
+}  // namespace
+
+__attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
+                                                              double* theta, double* vinv, int n) {
+#pragma omp simd
+  for (int l = 0; l < n; ++l) {
+    const double r00 = R[0][l], r01 = R[1][l], r02 = R[2][l], r10 = R[3][l], r11 = R[4][l], r12 = R[5][l],
+                 r20 = R[6][l], r21 = R[7][l], r22 = R[8][l];
+    const double tr = r00 + r11 + r22;
+    // (bitwise & on the comparisons: no short-circuit control flow, so the loop vectorises)
+    const bool c0 = (tr >= r00) & (tr >= r11) & (tr >= r22);
+    const bool c1 = !c0 & (r00 >= r11) & (r00 >= r22);
+    const bool c2 = !c0 & !c1 & (r11 >= r22);
+    // case selection by single-level blends (nested conditionals would not if-convert)
+    double d = 1 + r22 - r00 - r11;
+    d = c2 ? 1 + r11 - r00 - r22 : d;
+    d = c1 ? 1 + r00 - r11 - r22 : d;
+    d = c0 ? 1 + tr : d;
+    const double sq = 2 * std::sqrt(d), iv = 1 / sq, big = 0.25 * sq;  // d >= 1 for the chosen case
+    const double a = (r21 - r12) * iv, b = (r02 - r20) * iv, c = (r10 - r01) * iv;
+    const double s01 = (r01 + r10) * iv, s02 = (r02 + r20) * iv, s12 = (r12 + r21) * iv;
+    double q0 = c, q1 = s02, q2 = s12, q3 = big;            // case 3
+    q0 = c2 ? b : q0, q1 = c2 ? s01 : q1, q2 = c2 ? big : q2, q3 = c2 ? s12 : q3;
+    q0 = c1 ? a : q0, q1 = c1 ? big : q1, q2 = c1 ? s01 : q2, q3 = c1 ? s02 : q3;
+    q0 = c0 ? big : q0, q1 = c0 ? a : q1, q2 = c0 ? b : q2, q3 = c0 ? c : q3;
+    const double sg = q0 < 0 ? -1.0 : 1.0;
+    q0 *= sg, q1 *= sg, q2 *= sg, q3 *= sg;
+    const double nv = std::sqrt(q1 * q1 + q2 * q2 + q3 * q3);
+    // theta/2 = atan2(nv, q0), q0 >= 0, nv >= 0
+    const bool lo = nv <= q0;
+    // every division is evaluated unconditionally on a nonzero denominator and the results are
+    // selected afterwards (conditional divisions would keep the loop scalar)
+    const double y = std::min(nv, q0) / std::max(nv, q0);  // in [0, 1]; q0^2 + nv^2 = 1
+    const bool red = y > kTanPi8;
+    const double zr = (y - 1) / (y + 1);
+    const double z = red ? zr : y;
+    const double u = z * z;
+    double P = 0;
+#pragma GCC unroll 21
+    for (int k = 20; k >= 0; --k) P = kInvOdd[k] - u * P;  // atan(z) = z P(z^2)
+    const double at = (red ? kPi4 : 0.0) + z * P;
+    const double half = lo ? at : kPi2 - at;
+    const double th = 2 * half;
+    // theta / nv: 2 P(y^2) / q0 when theta/2 = atan(y) with y = nv/q0 small, else a division
+    const double iq0 = 1 / (q0 > 0 ? q0 : 1.0), inv_nv = 1 / (nv > 0 ? nv : 1.0);
+    const double f = (lo & !red) ? 2 * P * iq0 : th * inv_nv;
+    w[0][l] = f * q1, w[1][l] = f * q2, w[2][l] = f * q3;
+    theta[l] = th;
+    const double t2 = th * th, hc = 0.5 * f * q0;  // (theta/2) cot(theta/2) = (theta/nv) q0 / 2
+    double vs = 0;
+#pragma GCC unroll 11
+    for (int j = 10; j >= 0; --j) vs = kVinv[j] + t2 * vs;
+    const double it2 = 1 / (t2 < kTrigSeriesT2 ? 1.0 : t2);
+    vinv[l] = t2 < kTrigSeriesT2 ? vs : (1 - hc) * it2;
+  }
+}
+
+__attribute__((target("avx2,fma"))) static void so3_log_block_avx2(const double (*R)[kCoeffBlock],
+                                                                    double (*w)[kCoeffBlock], double* theta,
+                                                                    double* vinv, int n) {
+  so3_log_block_impl(R, w, theta, vinv, n);
+}
+static void so3_log_block_base(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv,
+                               int n) {
+  so3_log_block_impl(R, w, theta, vinv, n);
+}
+void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n) {
+  cpu_has_avx2_fma() ? so3_log_block_avx2(R, w, theta, vinv, n) : so3_log_block_base(R, w, theta, vinv, n);
 }
 
 }  // namespace torchlie

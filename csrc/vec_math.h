@@ -8,9 +8,9 @@
 // closed form above it are both evaluated and blended per lane; sin and cos come from a
 // Cody-Waite reduction by pi/2 (three-part constant, exact for t < 2^20) and the Cephes
 // minimax polynomials on [-pi/4, pi/4] (<= 1 ulp). Lanes with t >= 2^20 or non-finite t fall
-// back to the scalar rot_coeffs. The function is compiled for AVX2+FMA and for baseline
-// x86-64 and picked at load time by the CPU (GCC target_clones), so the package runs on any
-// x86-64 machine.
+// back to the scalar rot_coeffs. The functions are compiled for AVX2+FMA and for baseline
+// x86-64 and picked at run time by a CPU feature test, so the package runs on any x86-64
+// machine.
 #pragma once
 #include <cstdint>
 
@@ -18,8 +18,19 @@ namespace torchlie {
 
 constexpr int kCoeffBlock = 64;  // elements per block: fits L1 with its inputs and outputs
 
+bool cpu_has_avx2_fma();
+
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n);
 // also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5), for the SE3 backward
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n);
+
+// Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
+// w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
+// (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of
+// trace, R00, R11, R22 picks the stable formula, by blends: one sqrt, one division), then
+// theta/2 = atan2(|q_v|, q0) with atan on [0, tan(pi/8)] by its Taylor series (21 terms,
+// truncation < 3e-18) after the reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and
+// atan2(n, q0) = pi/2 - atan(q0/n); theta/|q_v| is formed without dividing by |q_v| near 0.
+void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n);
 
 }  // namespace torchlie

@@ -344,3 +344,31 @@ def test_blocked_exp_isolates_non_finite_lanes():
     assert bad.tolist() == [i in (70, 131) for i in range(200)]
     keep = ~bad
     assert torch.equal(X[keep], group("SE3").exp(v[keep]))
+
+
+@pytest.mark.parametrize("name", ["SO3", "SE3"])
+def test_blocked_log_matches_exp_and_isolates_non_finite(name):
+    """The blocked log kernel (vectorised Shepperd quaternion + atan, csrc/vec_math.cpp): every
+    Shepperd case and both atan reductions in one block (angles from 1e-9 to pi), log(exp(v)) = v,
+    and a NaN / Inf element only poisons itself."""
+    G = group(name)
+    rng = np.random.default_rng(11)
+    B = 300
+    theta = np.concatenate([10.0 ** rng.uniform(-9, 0, B // 3), rng.uniform(0, math.pi - 1e-6, B - B // 3)])
+    axis = rng.standard_normal((B, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    w = theta[:, None] * axis
+    v = torch.tensor(np.concatenate([rng.standard_normal((B, 3)), w], 1) if name == "SE3" else w)
+    X = G.exp(v)
+    back = G.log(X)
+    err = (back - v).abs().amax(-1) / (1e-300 + v.abs().amax(-1))
+    # conditioning of log near pi: ~eps / (pi - theta)
+    bound = 1e-14 + 4e-16 / torch.tensor(math.pi - theta)
+    assert bool((err <= bound).all()), float((err / bound).max())
+    X = X.clone()
+    X[17, 0, 1] = float("nan")
+    X[200, 2, 2] = float("inf")
+    out = G.log(X)
+    bad = torch.isnan(out).all(-1)
+    assert bad.tolist() == [i in (17, 200) for i in range(B)]
+    assert torch.equal(out[~bad], G.log(X[~bad]))

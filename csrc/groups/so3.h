@@ -61,6 +61,11 @@ struct SO3 {
     real t, hc;
     log_with_half_angle(R, w, t, hc);
   }
+  // the blocked log kernel (kernels.h) computes w, theta and the V^-1 coefficient of many
+  // rotations at once (so3_log_block, vec_math.h) and finishes each element here
+  static void log_from_rotation(const real* R, const real* w, real vinv, real* v) {
+    v[0] = w[0], v[1] = w[1], v[2] = w[2];
+  }
   static void inv(const real* X, real* Y) { transpose<3, 3>(X, Y); }  // eq 93
   static void adjoint(const real* X, real* A) {                      // eq 110
     for (int i = 0; i < 9; ++i) A[i] = X[i];
