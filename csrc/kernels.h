@@ -371,6 +371,53 @@ void log_blocked(const T* X, T* v, int64_t B, int64_t grain) {
   });
 }
 
+// log_backward of SE3 in blocks (coefficients A..E and vinv of w = log(X)'s rotation part).
+template <class G, class = void>
+struct has_blocked_log_backward : std::false_type {};
+template <class G>
+struct has_blocked_log_backward<G, std::void_t<decltype(&G::log_backward_with_coeffs)>> : std::true_type {};
+
+template <class G, class T>
+void log_backward_blocked(const T* X, const T* v, const T* g, T* gX, int64_t B, int64_t grain) {
+  constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock], Dc[kCoeffBlock], Ec[kCoeffBlock],
+        Vc[kCoeffBlock];
+    for (int64_t s = b0; s < b1; s += kCoeffBlock) {
+      const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
+      for (int l = 0; l < n; ++l) {
+        real w[3];
+        for (int a = 0; a < 3; ++a) w[a] = static_cast<real>(static_cast<float>(v[(s + l) * K + W0 + a]));
+        if constexpr (std::is_same_v<T, real>)
+          for (int a = 0; a < 3; ++a) w[a] = v[(s + l) * K + W0 + a];
+        t2[l] = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+      }
+      rot_coeffs_block6(t2, A, Bc, Cc, Dc, Ec, Vc, n);
+      for (int l = 0; l < n; ++l) {
+        const int64_t b = s + l;
+        real Xb[NN], vb[K], gb[K], ob[NN];
+        const real *Xp = Xb, *vp = vb, *gp = gb;
+        real* op = ob;
+        if constexpr (std::is_same_v<T, real>) {
+          Xp = X + b * NN, vp = v + b * K, gp = g + b * K, op = gX + b * NN;
+        } else {
+          for (int e = 0; e < NN; ++e) Xb[e] = static_cast<real>(static_cast<float>(X[b * NN + e]));
+          for (int e = 0; e < K; ++e) vb[e] = static_cast<real>(static_cast<float>(v[b * K + e]));
+          for (int e = 0; e < K; ++e) gb[e] = static_cast<real>(static_cast<float>(g[b * K + e]));
+        }
+        real nonfinite = 0;
+        for (int e = 0; e < NN; ++e) nonfinite += Xp[e] * 0;
+        for (int e = 0; e < K; ++e) nonfinite += vp[e] * 0 + gp[e] * 0;
+        G::log_backward_with_coeffs(Xp, vp, gp, op, RotCoeffs{A[l], Bc[l], Cc[l], Dc[l], Ec[l]}, Vc[l]);
+        if (nonfinite != 0 || nonfinite != nonfinite)
+          for (int e = 0; e < NN; ++e) op[e] = std::numeric_limits<real>::quiet_NaN();
+        if constexpr (!std::is_same_v<T, real>)
+          for (int e = 0; e < NN; ++e) gX[b * NN + e] = static_cast<T>(static_cast<float>(ob[e]));
+      }
+    }
+  });
+}
+
 // ============================================================== the operations
 template <class G>
 struct Ops {
@@ -451,6 +498,18 @@ struct Ops {
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
+    if constexpr (has_blocked_log_backward<G>::value) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type()) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log_backward", [&] {
+          log_backward_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), v.const_data_ptr<scalar_t>(),
+                                            g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                            kGrainLight);
+        });
+        return out[0];
+      }
+    }
     run_batched<3, 1>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (requires { G::log_backward(in[0], in[1], in[2], o[0]); })

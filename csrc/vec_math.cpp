@@ -18,6 +18,10 @@ constexpr double kTwoOverPi = 6.36619772367581382433e-01;
 constexpr double kP1 = 1.57079632673412561417e+00;
 constexpr double kP2 = 6.07710050630396597660e-11;
 constexpr double kP3 = 2.02226624879595063154e-21;
+// vinv series: (1 - (t/2) cot(t/2)) / t^2 = sum_j c_j t^(2j) (Bernoulli numbers, common.h)
+constexpr double kVinv[11] = {1.0 / 12, 1.0 / 720, 1.0 / 30240, 1.0 / 1209600, 1.0 / 47900160,
+                              5.284190138687493e-10, 1.3382536530684679e-11, 3.3896802963225827e-13,
+                              8.586062056277845e-15, 2.174868698558062e-16, 5.5090028283602295e-18};
 constexpr double kRoundMagic = 6755399441055744.0;  // 1.5 * 2^52: x + M - M rounds to an integer
 constexpr double kMaxReduce = 1048576.0;            // 2^20
 // Cephes sin.c coefficients, |r| <= pi/4
@@ -29,9 +33,9 @@ constexpr double C0 = -1.13585365213876817300e-11, C1 = 2.08757008419747316778e-
                  C4 = -1.38888888888730564116e-3, C5 = 4.16666666666665929218e-2;
 }  // namespace
 
-template <bool kHigher>
-__attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv, double* Dv, double* Ev,
-                                  int n) {
+template <bool kHigher, bool kVinvOut = false>
+__attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv,
+                                                                 double* Dv, double* Ev, int n, double* Vv = nullptr) {
   int nbad = 0;
 #pragma omp simd reduction(+ : nbad)
   for (int l = 0; l < n; ++l) {
@@ -77,6 +81,13 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
       Dv[l] = series ? d : (0.5 - cb) * it2;
       Ev[l] = series ? e : (1.0 / 6 - cc) * it2;
     }
+    if constexpr (kVinvOut) {  // (1 - h cot h) / t^2, h = t/2 (eq 125; series eq 162-163)
+      double vs = 0;
+#pragma GCC unroll 11
+      for (int j = 10; j >= 0; --j) vs = kVinv[j] + t2 * vs;
+      const double ish = 1 / sh;  // sh = 0 only at t = 2 pi k, where jl_inv is singular
+      Vv[l] = series ? vs : (1 - h * ch * ish) * it2;
+    }
     nbad += (t2 < kMaxReduce * kMaxReduce) ? 0 : 1;
   }
   if (nbad)
@@ -85,6 +96,7 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
         const RotCoeffs k = rot_coeffs(t2v[l], kHigher);
         Av[l] = k.A, Bv[l] = k.B, Cv[l] = k.C;
         if constexpr (kHigher) Dv[l] = k.D, Ev[l] = k.E;
+        if constexpr (kVinvOut) Vv[l] = vinv_coeff(t2v[l], std::sqrt(t2v[l]));
       }
 }
 
@@ -118,6 +130,20 @@ void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double
   cpu_has_avx2_fma() ? rot_coeffs_block5_avx2(t2, A, B, C, D, E, n) : rot_coeffs_block5_base(t2, A, B, C, D, E, n);
 }
 
+__attribute__((target("avx2,fma"))) static void rot_coeffs_block6_avx2(const double* t2, double* A, double* B,
+                                                                        double* C, double* D, double* E, double* V,
+                                                                        int n) {
+  rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
+}
+static void rot_coeffs_block6_base(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V,
+                                   int n) {
+  rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
+}
+void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n) {
+  cpu_has_avx2_fma() ? rot_coeffs_block6_avx2(t2, A, B, C, D, E, V, n)
+                     : rot_coeffs_block6_base(t2, A, B, C, D, E, V, n);
+}
+
 namespace {
 constexpr double kPi4 = 7.85398163397448309616e-01, kPi2 = 1.57079632679489661923e+00;
 constexpr double kTanPi8 = 4.14213562373095048802e-01;
@@ -129,10 +155,6 @@ struct InvOdd {  // 1 / (2k + 1)
 };
 constexpr InvOdd kInvOddTable{};
 constexpr const double* kInvOdd = kInvOddTable.v;
-// vinv series: (1 - (t/2) cot(t/2)) / t^2 = sum_j c_j t^(2j) (Bernoulli numbers, common.h)
-constexpr double kVinv[11] = {1.0 / 12, 1.0 / 720, 1.0 / 30240, 1.0 / 1209600, 1.0 / 47900160,
-                              5.284190138687493e-10, 1.3382536530684679e-11, 3.3896802963225827e-13,
-                              8.586062056277845e-15, 2.174868698558062e-16, 5.5090028283602295e-18};
 }  // namespace
 
 __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],

@@ -23,6 +23,8 @@ bool cpu_has_avx2_fma();
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n);
 // also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5), for the SE3 backward
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n);
+// and the V^-1 coefficient vinv = (1 - (t/2) cot(t/2)) / t^2 (eq 125), for the SE3 log backward
+void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n);
 
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2

@@ -155,11 +155,18 @@ struct SE3 {
   // jr_inv = [[Ji, -Ji Qr Ji], [0, Ji]], Ji = J(-w)^-1, Qr = Q(-u, -w), Ji^T = J(w)^-1.
   static void log_backward(const real* X, const real* v, const real* gv, real* gX) {
     const real* w = v + 3;
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+    log_backward_with_coeffs(X, v, gv, gX, rot_coeffs(t2, true), vinv_coeff(t2, std::sqrt(t2)));
+  }
+  // with the coefficients of w given (the blocked kernel computes them in bulk)
+  static void log_backward_with_coeffs(const real* X, const real* v, const real* gv, real* gX, const RotCoeffs& k,
+                                       real vinv) {
+    const real* w = v + 3;
     real Jit[9], wu[3], tmp[3], q[3], ww[3], mu[3], mw[3];
-    SO3::jl_inv(w, Jit);
+    poly_skew(1, -0.5, vinv, w, Jit);  // SO3::jl_inv(w)
     matmul<3, 3, 1>(Jit, gv, wu);
     for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
-    q_transpose_apply(mu, mw, wu, q);
+    q_transpose_apply(mu, mw, wu, q, k);
     for (int i = 0; i < 3; ++i) tmp[i] = gv[3 + i] - q[i];
     matmul<3, 3, 1>(Jit, tmp, ww);
     // vee_star(w) = [ww_x / 2, wu; 0, 0]; X^-T = [R, 0; -t^T R, 1]
