@@ -365,7 +365,9 @@ template <int N>
 inline void expm_phi(const real* A, real* E, real* P /* nullable */) {
   const real nrm = norm1<N>(A);
   int s = 0;
-  if (nrm > 0.5) s = std::max(0, int(std::ceil(std::log2(nrm / 0.5))));
+  // (an infinite norm keeps s = 0: the caller turns a non-finite input into NaN anyway, and
+  // int(inf) would be undefined)
+  if (nrm > 0.5 && nrm <= std::numeric_limits<real>::max()) s = std::max(0, int(std::ceil(std::log2(nrm / 0.5))));
   const real scale = std::ldexp(1.0, -s);
   real As[N * N];
   for (int i = 0; i < N * N; ++i) As[i] = A[i] * scale;
