@@ -296,9 +296,12 @@ void exp_backward_blocked(const T* v, const T* X, const T* g, T* gv, int64_t B, 
       const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
       for (int l = 0; l < n; ++l) {
         real w[3];
-        for (int a = 0; a < 3; ++a) w[a] = static_cast<real>(static_cast<float>(v[(s + l) * K + W0 + a]));
-        if constexpr (std::is_same_v<T, real>)
-          for (int a = 0; a < 3; ++a) w[a] = v[(s + l) * K + W0 + a];
+        for (int a = 0; a < 3; ++a) {
+          if constexpr (std::is_same_v<T, real>)
+            w[a] = v[(s + l) * K + W0 + a];
+          else
+            w[a] = static_cast<real>(static_cast<float>(v[(s + l) * K + W0 + a]));
+        }
         t2[l] = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
       }
       rot_coeffs_block5(t2, A, Bc, Cc, Dc, Ec, n);
@@ -342,11 +345,12 @@ void log_blocked(const T* X, T* v, int64_t B, int64_t grain) {
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {
       const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
       for (int l = 0; l < n; ++l)
-        for (int i = 0; i < 9; ++i)
-          R[i][l] = static_cast<real>(static_cast<float>(X[(s + l) * NN + (i / 3) * N + i % 3]));
-      if constexpr (std::is_same_v<T, real>)
-        for (int l = 0; l < n; ++l)
-          for (int i = 0; i < 9; ++i) R[i][l] = X[(s + l) * NN + (i / 3) * N + i % 3];
+        for (int i = 0; i < 9; ++i) {
+          if constexpr (std::is_same_v<T, real>)
+            R[i][l] = X[(s + l) * NN + (i / 3) * N + i % 3];
+          else
+            R[i][l] = static_cast<real>(static_cast<float>(X[(s + l) * NN + (i / 3) * N + i % 3]));
+        }
       so3_log_block(R, w, th, vi, n);
       for (int l = 0; l < n; ++l) {
         const int64_t b = s + l;
@@ -387,9 +391,12 @@ void log_backward_blocked(const T* X, const T* v, const T* g, T* gX, int64_t B, 
       const int n = static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s));
       for (int l = 0; l < n; ++l) {
         real w[3];
-        for (int a = 0; a < 3; ++a) w[a] = static_cast<real>(static_cast<float>(v[(s + l) * K + W0 + a]));
-        if constexpr (std::is_same_v<T, real>)
-          for (int a = 0; a < 3; ++a) w[a] = v[(s + l) * K + W0 + a];
+        for (int a = 0; a < 3; ++a) {
+          if constexpr (std::is_same_v<T, real>)
+            w[a] = v[(s + l) * K + W0 + a];
+          else
+            w[a] = static_cast<real>(static_cast<float>(v[(s + l) * K + W0 + a]));
+        }
         t2[l] = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
       }
       rot_coeffs_block6(t2, A, Bc, Cc, Dc, Ec, Vc, n);
