@@ -243,6 +243,14 @@ struct has_blocked_exp<G, std::void_t<decltype(G::kRotOffset)>> : std::true_type
 template <class G, class T>
 void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
   constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
+  if constexpr (std::is_same_v<T, double> || std::is_same_v<T, float>) {
+    // float and double: the whole element in one vectorised block function (vec_math.h)
+    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+      for (int64_t s = b0; s < b1; s += kCoeffBlock)
+        G::exp_block(v + s * K, X + s * NN, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+    });
+    return;
+  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock];
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {

@@ -6,6 +6,19 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+
+// x86: AVX2+FMA bodies chosen at run time; elsewhere (or with -DTORCHLIE_X86=0) the baseline only
+#ifndef TORCHLIE_X86
+#if defined(__x86_64__) || defined(__i386__)
+#define TORCHLIE_X86 1
+#else
+#define TORCHLIE_X86 0
+#endif
+#endif
+#if TORCHLIE_X86
+#include <immintrin.h>
+#endif
 
 #include "common.h"
 
@@ -104,45 +117,245 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
 // x86-64 (explicit feature test: GCC's target_clones("arch=...") keys on the CPU model name,
 // which virtual machines often hide).
 bool cpu_has_avx2_fma() {
+#if TORCHLIE_X86
   static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
   return ok;
+#else
+  return false;  // other architectures: the baseline bodies (auto-vectorised for their SIMD)
+#endif
 }
 
+#if TORCHLIE_X86
 __attribute__((target("avx2,fma"))) static void rot_coeffs_block_avx2(const double* t2, double* A, double* B,
                                                                        double* C, int n) {
   rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
 }
+#endif
 static void rot_coeffs_block_base(const double* t2, double* A, double* B, double* C, int n) {
   rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
 }
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
-  cpu_has_avx2_fma() ? rot_coeffs_block_avx2(t2, A, B, C, n) : rot_coeffs_block_base(t2, A, B, C, n);
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return rot_coeffs_block_avx2(t2, A, B, C, n);
+#endif
+  rot_coeffs_block_base(t2, A, B, C, n);
 }
 
+#if TORCHLIE_X86
 __attribute__((target("avx2,fma"))) static void rot_coeffs_block5_avx2(const double* t2, double* A, double* B,
                                                                         double* C, double* D, double* E, int n) {
   rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
 }
+#endif
 static void rot_coeffs_block5_base(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
   rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
 }
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
-  cpu_has_avx2_fma() ? rot_coeffs_block5_avx2(t2, A, B, C, D, E, n) : rot_coeffs_block5_base(t2, A, B, C, D, E, n);
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return rot_coeffs_block5_avx2(t2, A, B, C, D, E, n);
+#endif
+  rot_coeffs_block5_base(t2, A, B, C, D, E, n);
 }
 
+#if TORCHLIE_X86
 __attribute__((target("avx2,fma"))) static void rot_coeffs_block6_avx2(const double* t2, double* A, double* B,
                                                                         double* C, double* D, double* E, double* V,
                                                                         int n) {
   rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
 }
+#endif
 static void rot_coeffs_block6_base(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V,
                                    int n) {
   rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
 }
 void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n) {
-  cpu_has_avx2_fma() ? rot_coeffs_block6_avx2(t2, A, B, C, D, E, V, n)
-                     : rot_coeffs_block6_base(t2, A, B, C, D, E, V, n);
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return rot_coeffs_block6_avx2(t2, A, B, C, D, E, V, n);
+#endif
+  rot_coeffs_block6_base(t2, A, B, C, D, E, V, n);
 }
+
+// Whole exp of SO3 / SE3 for a block of n <= kCoeffBlock contiguous elements, in the input's
+// storage type: the tangents are widened to double, the coefficients come from the blocked
+// A, B, C above, and the matrix entries are formed lane-wise (structure of arrays, so this
+// loop vectorises too) and rounded once on the store:
+//   R = I + A w_x + B w_x^2 (eq 103),  t = V u = u + B (w x u) + C (w x (w x u)) (eq 124).
+// A non-finite tangent entry makes every entry of that element NaN: bad = sum(v_k * 0) is 0
+// for finite v and NaN otherwise, and is added to each stored entry.
+template <class T, bool kSE3>
+__attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, int n) {
+  constexpr int K = kSE3 ? 6 : 3, W0 = kSE3 ? 3 : 0, N = kSE3 ? 4 : 3, NN = N * N;
+  alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
+#pragma omp simd
+  for (int l = 0; l < n; ++l) {
+    const double w0 = v[l * K + W0], w1 = v[l * K + W0 + 1], w2 = v[l * K + W0 + 2];
+    t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
+  }
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+#pragma omp simd
+  for (int l = 0; l < n; ++l) {
+    const T* vl = v + l * K;
+    T* Xl = X + l * NN;
+    const double w0 = vl[W0], w1 = vl[W0 + 1], w2 = vl[W0 + 2];
+    double bad = w0 * 0 + w1 * 0 + w2 * 0;
+    const double a = A[l], b = B[l];
+    const double s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
+    const double p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
+    const double a0 = a * w0, a1 = a * w1, a2 = a * w2;
+    double u0 = 0, u1 = 0, u2 = 0;
+    if constexpr (kSE3) {
+      u0 = vl[0], u1 = vl[1], u2 = vl[2];
+      bad += u0 * 0 + u1 * 0 + u2 * 0;
+    }
+    Xl[0 * N + 0] = static_cast<T>(1 - b * (s1 + s2) + bad);
+    Xl[0 * N + 1] = static_cast<T>(p01 - a2 + bad);
+    Xl[0 * N + 2] = static_cast<T>(p02 + a1 + bad);
+    Xl[1 * N + 0] = static_cast<T>(p01 + a2 + bad);
+    Xl[1 * N + 1] = static_cast<T>(1 - b * (s0 + s2) + bad);
+    Xl[1 * N + 2] = static_cast<T>(p12 - a0 + bad);
+    Xl[2 * N + 0] = static_cast<T>(p02 - a1 + bad);
+    Xl[2 * N + 1] = static_cast<T>(p12 + a0 + bad);
+    Xl[2 * N + 2] = static_cast<T>(1 - b * (s0 + s1) + bad);
+    if constexpr (kSE3) {
+      const double c = C[l];
+      const double x0 = w1 * u2 - w2 * u1, x1 = w2 * u0 - w0 * u2, x2 = w0 * u1 - w1 * u0;  // w x u
+      const double y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x u)
+      Xl[3] = static_cast<T>(u0 + b * x0 + c * y0 + bad);
+      Xl[7] = static_cast<T>(u1 + b * x1 + c * y1 + bad);
+      Xl[11] = static_cast<T>(u2 + b * x2 + c * y2 + bad);
+      Xl[12] = static_cast<T>(0 + bad), Xl[13] = static_cast<T>(0 + bad), Xl[14] = static_cast<T>(0 + bad);
+      Xl[15] = static_cast<T>(1 + bad);
+    }
+  }
+}
+
+#if TORCHLIE_X86
+// SE3 exp, four elements per step in AVX2 registers. The lane-wise loop above is limited by its
+// strided accesses (16 scalar stores per element); here the 4 x 6 tangents are transposed into
+// registers by shuffles, and each row [R_i0 R_i1 R_i2 t_i] of the four results by a 4 x 4
+// transpose, so that every store is a full row. Same formulas as rot_exp_block_impl.
+struct Se3Rows4 {
+  __m256d r[3][4];  // r[i][j]: entry (i, j) of the 3 x 4 top block, one lane per element
+};
+__attribute__((target("avx2,fma"))) static inline Se3Rows4 se3_exp4_math(__m256d u0, __m256d u1, __m256d u2,
+                                                                       __m256d w0, __m256d w1, __m256d w2,
+                                                                       __m256d a, __m256d b, __m256d c) {
+  const __m256d one = _mm256_set1_pd(1.0);
+  const __m256d s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
+  const __m256d p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
+  const __m256d a0 = a * w0, a1 = a * w1, a2 = a * w2;
+  const __m256d x0 = w1 * u2 - w2 * u1, x1 = w2 * u0 - w0 * u2, x2 = w0 * u1 - w1 * u0;  // w x u
+  const __m256d y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x u)
+  Se3Rows4 o;
+  o.r[0][0] = one - b * (s1 + s2), o.r[0][1] = p01 - a2, o.r[0][2] = p02 + a1, o.r[0][3] = u0 + b * x0 + c * y0;
+  o.r[1][0] = p01 + a2, o.r[1][1] = one - b * (s0 + s2), o.r[1][2] = p12 - a0, o.r[1][3] = u1 + b * x1 + c * y1;
+  o.r[2][0] = p02 - a1, o.r[2][1] = p12 + a0, o.r[2][2] = one - b * (s0 + s1), o.r[2][3] = u2 + b * x2 + c * y2;
+  return o;
+}
+// lanes whose tangent has a non-finite entry (bit e set for element e)
+__attribute__((target("avx2,fma"))) static inline int nonfinite_lanes(__m256d u0, __m256d u1, __m256d u2,
+                                                                      __m256d w0, __m256d w1, __m256d w2) {
+  const __m256d z = _mm256_setzero_pd();
+  const __m256d bad = (u0 * z + u1 * z) + (u2 * z + w0 * z) + (w1 * z + w2 * z);  // 0, or NaN
+  return _mm256_movemask_pd(_mm256_cmp_pd(bad, bad, _CMP_UNORD_Q));
+}
+
+__attribute__((target("avx2,fma"))) static inline void se3_exp4(const double* v, double* X, const double* A,
+                                                                const double* B, const double* C) {
+  // 6 x 4 transpose of the 24 contiguous tangent entries (a, b, c, d = the four elements)
+  const __m256d L0 = _mm256_loadu_pd(v), L1 = _mm256_loadu_pd(v + 4), L2 = _mm256_loadu_pd(v + 8),
+                L3 = _mm256_loadu_pd(v + 12), L4 = _mm256_loadu_pd(v + 16), L5 = _mm256_loadu_pd(v + 20);
+  const __m256d P0 = _mm256_permute2f128_pd(L0, L3, 0x20), Q0 = _mm256_permute2f128_pd(L1, L4, 0x31);
+  const __m256d P1 = _mm256_permute2f128_pd(L0, L3, 0x31), Q1 = _mm256_permute2f128_pd(L2, L5, 0x20);
+  const __m256d P2 = _mm256_permute2f128_pd(L1, L4, 0x20), Q2 = _mm256_permute2f128_pd(L2, L5, 0x31);
+  const __m256d u0 = _mm256_unpacklo_pd(P0, Q0), u1 = _mm256_unpackhi_pd(P0, Q0);
+  const __m256d u2 = _mm256_unpacklo_pd(P1, Q1), w0 = _mm256_unpackhi_pd(P1, Q1);
+  const __m256d w1 = _mm256_unpacklo_pd(P2, Q2), w2 = _mm256_unpackhi_pd(P2, Q2);
+  const Se3Rows4 o = se3_exp4_math(u0, u1, u2, w0, w1, w2, _mm256_loadu_pd(A), _mm256_loadu_pd(B), _mm256_loadu_pd(C));
+  const __m256d last = _mm256_set_pd(1, 0, 0, 0);
+  for (int i = 0; i < 3; ++i) {  // 4 x 4 transpose of (r_i0, r_i1, r_i2, t_i)
+    const __m256d T0 = _mm256_unpacklo_pd(o.r[i][0], o.r[i][1]), T1 = _mm256_unpackhi_pd(o.r[i][0], o.r[i][1]);
+    const __m256d T2 = _mm256_unpacklo_pd(o.r[i][2], o.r[i][3]), T3 = _mm256_unpackhi_pd(o.r[i][2], o.r[i][3]);
+    _mm256_storeu_pd(X + 0 * 16 + 4 * i, _mm256_permute2f128_pd(T0, T2, 0x20));
+    _mm256_storeu_pd(X + 1 * 16 + 4 * i, _mm256_permute2f128_pd(T1, T3, 0x20));
+    _mm256_storeu_pd(X + 2 * 16 + 4 * i, _mm256_permute2f128_pd(T0, T2, 0x31));
+    _mm256_storeu_pd(X + 3 * 16 + 4 * i, _mm256_permute2f128_pd(T1, T3, 0x31));
+  }
+  for (int e = 0; e < 4; ++e) _mm256_storeu_pd(X + e * 16 + 12, last);
+  if (const int bad = nonfinite_lanes(u0, u1, u2, w0, w1, w2))
+    for (int e = 0; e < 4; ++e)
+      if (bad >> e & 1)
+        for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<double>::quiet_NaN();
+}
+
+__attribute__((target("avx2,fma"))) static inline void se3_exp4(const float* v, float* X, const double* A,
+                                                                const double* B, const double* C) {
+  // element e's entries 0..3 and 2..5 as two 4-float rows; two 4 x 4 transposes give the columns
+  __m128 a0 = _mm_loadu_ps(v), a1 = _mm_loadu_ps(v + 6), a2 = _mm_loadu_ps(v + 12), a3 = _mm_loadu_ps(v + 18);
+  __m128 b0 = _mm_loadu_ps(v + 2), b1 = _mm_loadu_ps(v + 8), b2 = _mm_loadu_ps(v + 14), b3 = _mm_loadu_ps(v + 20);
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // u0, u1, u2, w0
+  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // u2, w0, w1, w2
+  const __m256d u0 = _mm256_cvtps_pd(a0), u1 = _mm256_cvtps_pd(a1), u2 = _mm256_cvtps_pd(a2),
+                w0 = _mm256_cvtps_pd(a3), w1 = _mm256_cvtps_pd(b2), w2 = _mm256_cvtps_pd(b3);
+  const Se3Rows4 o = se3_exp4_math(u0, u1, u2, w0, w1, w2, _mm256_loadu_pd(A), _mm256_loadu_pd(B), _mm256_loadu_pd(C));
+  const __m128 last = _mm_set_ps(1, 0, 0, 0);
+  for (int i = 0; i < 3; ++i) {
+    __m128 c0 = _mm256_cvtpd_ps(o.r[i][0]), c1 = _mm256_cvtpd_ps(o.r[i][1]), c2 = _mm256_cvtpd_ps(o.r[i][2]),
+           c3 = _mm256_cvtpd_ps(o.r[i][3]);
+    _MM_TRANSPOSE4_PS(c0, c1, c2, c3);
+    _mm_storeu_ps(X + 0 * 16 + 4 * i, c0);
+    _mm_storeu_ps(X + 1 * 16 + 4 * i, c1);
+    _mm_storeu_ps(X + 2 * 16 + 4 * i, c2);
+    _mm_storeu_ps(X + 3 * 16 + 4 * i, c3);
+  }
+  for (int e = 0; e < 4; ++e) _mm_storeu_ps(X + e * 16 + 12, last);
+  if (const int bad = nonfinite_lanes(u0, u1, u2, w0, w1, w2))
+    for (int e = 0; e < 4; ++e)
+      if (bad >> e & 1)
+        for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<float>::quiet_NaN();
+}
+
+template <class T, bool kSE3>
+__attribute__((target("avx2,fma"))) void rot_exp_block_avx2(const T* v, T* X, int n) {
+  if constexpr (!kSE3) {
+    rot_exp_block_impl<T, kSE3>(v, X, n);
+  } else {
+    alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
+#pragma omp simd
+    for (int l = 0; l < n; ++l) {
+      const double w0 = v[l * 6 + 3], w1 = v[l * 6 + 4], w2 = v[l * 6 + 5];
+      t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
+    }
+    rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+    int l = 0;
+    for (; l + 4 <= n; l += 4) se3_exp4(v + l * 6, X + l * 16, A + l, B + l, C + l);
+    if (l < n) {  // the last 1..3 elements through zero-padded copies (the same arithmetic per lane)
+      T vp[24] = {}, Xp[64];
+      double Ap[4] = {1, 1, 1, 1}, Bp[4] = {}, Cp[4] = {};
+      const int m = n - l;
+      for (int k = 0; k < m * 6; ++k) vp[k] = v[l * 6 + k];
+      for (int e = 0; e < m; ++e) Ap[e] = A[l + e], Bp[e] = B[l + e], Cp[e] = C[l + e];
+      se3_exp4(vp, Xp, Ap, Bp, Cp);
+      for (int k = 0; k < m * 16; ++k) X[l * 16 + k] = Xp[k];
+    }
+  }
+}
+#endif
+template <class T, bool kSE3>
+void rot_exp_block_base(const T* v, T* X, int n) {
+  rot_exp_block_impl<T, kSE3>(v, X, n);
+}
+template <class T, bool kSE3>
+void rot_exp_block(const T* v, T* X, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return rot_exp_block_avx2<T, kSE3>(v, X, n);
+#endif
+  rot_exp_block_base<T, kSE3>(v, X, n);
+}
+void so3_exp_block(const double* w, double* R, int n) { rot_exp_block<double, false>(w, R, n); }
+void so3_exp_block(const float* w, float* R, int n) { rot_exp_block<float, false>(w, R, n); }
+void se3_exp_block(const double* v, double* X, int n) { rot_exp_block<double, true>(v, X, n); }
+void se3_exp_block(const float* v, float* X, int n) { rot_exp_block<float, true>(v, X, n); }
 
 namespace {
 constexpr double kPi4 = 7.85398163397448309616e-01, kPi2 = 1.57079632679489661923e+00;
@@ -212,17 +425,22 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
   }
 }
 
+#if TORCHLIE_X86
 __attribute__((target("avx2,fma"))) static void so3_log_block_avx2(const double (*R)[kCoeffBlock],
                                                                     double (*w)[kCoeffBlock], double* theta,
                                                                     double* vinv, int n) {
   so3_log_block_impl(R, w, theta, vinv, n);
 }
+#endif
 static void so3_log_block_base(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv,
                                int n) {
   so3_log_block_impl(R, w, theta, vinv, n);
 }
 void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n) {
-  cpu_has_avx2_fma() ? so3_log_block_avx2(R, w, theta, vinv, n) : so3_log_block_base(R, w, theta, vinv, n);
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return so3_log_block_avx2(R, w, theta, vinv, n);
+#endif
+  so3_log_block_base(R, w, theta, vinv, n);
 }
 
 }  // namespace torchlie

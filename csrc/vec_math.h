@@ -26,6 +26,14 @@ void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double
 // and the V^-1 coefficient vinv = (1 - (t/2) cot(t/2)) / t^2 (eq 125), for the SE3 log backward
 void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n);
 
+// The whole exp of n <= kCoeffBlock contiguous SO3 / SE3 tangents (n x 3 / n x 6) into n
+// matrices (n x 3 x 3 / n x 4 x 4), computed in double and rounded once on the store; an
+// element with a non-finite tangent entry is all-NaN.
+void so3_exp_block(const double* w, double* R, int n);
+void so3_exp_block(const float* w, float* R, int n);
+void se3_exp_block(const double* v, double* X, int n);
+void se3_exp_block(const float* v, float* X, int n);
+
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
 // (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of

@@ -1,6 +1,7 @@
 // SO(3), section 8 of the note: tangent omega (axis-angle), elements R.
 #pragma once
 #include "../group_generic.h"
+#include "../vec_math.h"
 
 namespace torchlie {
 
@@ -18,6 +19,8 @@ struct SO3 {
   // the blocked exp kernel (kernels.h) computes the coefficients of many elements at once
   static constexpr int kRotOffset = 0;  // omega = v[0..2]
   static void exp_with_coeffs(const real* w, real* R, const RotCoeffs& k) { poly_skew(1, k.A, k.B, w, R); }
+  template <class T>  // float / double: n <= kCoeffBlock elements at once (vec_math.h)
+  static void exp_block(const T* w, T* R, int n) { so3_exp_block(w, R, n); }
 
   // Unit quaternion (w >= 0) of a rotation by Shepperd's method: the largest of
   // (trace, R00, R11, R22) picks the stable branch, so it is accurate up to and including
