@@ -345,9 +345,22 @@ struct has_blocked_log : std::false_type {};
 template <class G>
 struct has_blocked_log<G, std::void_t<decltype(&G::log_from_rotation)>> : std::true_type {};
 
+template <class G, class = void>
+struct has_log_block : std::false_type {};
+template <class G>
+struct has_log_block<G, std::void_t<decltype(&G::template log_block<double>)>> : std::true_type {};
+
 template <class G, class T>
 void log_blocked(const T* X, T* v, int64_t B, int64_t grain) {
   constexpr int K = G::K, N = G::N, NN = N * N;
+  if constexpr (has_log_block<G>::value && (std::is_same_v<T, double> || std::is_same_v<T, float>)) {
+    // float and double SE3: the whole element in one vectorised block function (vec_math.h)
+    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+      for (int64_t s = b0; s < b1; s += kCoeffBlock)
+        G::log_block(X + s * NN, v + s * K, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+    });
+    return;
+  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {

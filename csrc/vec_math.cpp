@@ -443,4 +443,153 @@ void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], dou
   so3_log_block_base(R, w, theta, vinv, n);
 }
 
+// The whole SE3 log of n <= kCoeffBlock contiguous 4 x 4 matrices: the rotation and
+// translation entries are staged into structure-of-arrays buffers, so3_log_block_impl gives w
+// and the V^-1 coefficient, and u = V^-1 t = t - (w x t)/2 + vinv w x (w x t) (eq 125) is
+// formed lane-wise. A matrix with a non-finite entry (any of the 16) gives an all-NaN tangent.
+namespace {
+struct Se3LogStage {
+  alignas(64) double R[9][kCoeffBlock], t[3][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
+  alignas(64) double u[3][kCoeffBlock];
+  uint64_t bad = 0;  // bit l: element l has a non-finite entry
+};
+
+__attribute__((always_inline)) inline void se3_log_finish(Se3LogStage& S, int n) {
+#pragma omp simd
+  for (int l = 0; l < n; ++l) {
+    const double w0 = S.w[0][l], w1 = S.w[1][l], w2 = S.w[2][l], c = S.vi[l];
+    const double t0 = S.t[0][l], t1 = S.t[1][l], t2 = S.t[2][l];
+    const double x0 = w1 * t2 - w2 * t1, x1 = w2 * t0 - w0 * t2, x2 = w0 * t1 - w1 * t0;  // w x t
+    const double y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x t)
+    S.u[0][l] = t0 - 0.5 * x0 + c * y0;
+    S.u[1][l] = t1 - 0.5 * x1 + c * y1;
+    S.u[2][l] = t2 - 0.5 * x2 + c * y2;
+  }
+}
+
+template <class T>
+__attribute__((always_inline)) inline void se3_log_block_generic(const T* X, T* v, int n) {
+  Se3LogStage S;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < 16; ++k) z += static_cast<double>(X[l * 16 + k]) * 0;
+    if (z != z) S.bad |= uint64_t{1} << l;
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) S.R[3 * i + j][l] = X[l * 16 + 4 * i + j];
+      S.t[i][l] = X[l * 16 + 4 * i + 3];
+    }
+  }
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, n);
+  se3_log_finish(S, n);
+  for (int l = 0; l < n; ++l) {
+    const bool bad = S.bad >> l & 1;
+    for (int k = 0; k < 3; ++k) {
+      v[l * 6 + k] = bad ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.u[k][l]);
+      v[l * 6 + 3 + k] = bad ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.w[k][l]);
+    }
+  }
+}
+}  // namespace
+
+#if TORCHLIE_X86
+namespace {
+// rows i = 0..3 of four matrices (one __m256d per row and element, as double) -> staging
+__attribute__((target("avx2,fma"))) inline void se3_log_stage4(Se3LogStage& S, int l, const __m256d (*row)[4]) {
+  for (int e = 0; e < 4; ++e) {  // non-finite check of all 16 entries of element e
+    const __m256d z = _mm256_setzero_pd();
+    const __m256d q = (row[e][0] * z + row[e][1] * z) + (row[e][2] * z + row[e][3] * z);
+    if (_mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q))) S.bad |= uint64_t{1} << (l + e);
+  }
+  for (int i = 0; i < 3; ++i) {  // 4 x 4 transpose of row i of the four elements
+    const __m256d T0 = _mm256_unpacklo_pd(row[0][i], row[1][i]), T1 = _mm256_unpackhi_pd(row[0][i], row[1][i]);
+    const __m256d T2 = _mm256_unpacklo_pd(row[2][i], row[3][i]), T3 = _mm256_unpackhi_pd(row[2][i], row[3][i]);
+    _mm256_store_pd(&S.R[3 * i + 0][l], _mm256_permute2f128_pd(T0, T2, 0x20));
+    _mm256_store_pd(&S.R[3 * i + 1][l], _mm256_permute2f128_pd(T1, T3, 0x20));
+    _mm256_store_pd(&S.R[3 * i + 2][l], _mm256_permute2f128_pd(T0, T2, 0x31));
+    _mm256_store_pd(&S.t[i][l], _mm256_permute2f128_pd(T1, T3, 0x31));
+  }
+}
+__attribute__((target("avx2,fma"))) inline void se3_log_load4(const double* X, __m256d (*row)[4]) {
+  for (int e = 0; e < 4; ++e)
+    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_loadu_pd(X + e * 16 + 4 * i);
+}
+__attribute__((target("avx2,fma"))) inline void se3_log_load4(const float* X, __m256d (*row)[4]) {
+  for (int e = 0; e < 4; ++e)
+    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_cvtps_pd(_mm_loadu_ps(X + e * 16 + 4 * i));
+}
+// staging -> four tangents (u, w): the inverse of the 6 x 4 transpose in se3_exp4
+__attribute__((target("avx2,fma"))) inline void se3_log_store4(const Se3LogStage& S, int l, double* v) {
+  const __m256d u0 = _mm256_load_pd(&S.u[0][l]), u1 = _mm256_load_pd(&S.u[1][l]), u2 = _mm256_load_pd(&S.u[2][l]);
+  const __m256d w0 = _mm256_load_pd(&S.w[0][l]), w1 = _mm256_load_pd(&S.w[1][l]), w2 = _mm256_load_pd(&S.w[2][l]);
+  const __m256d P0 = _mm256_unpacklo_pd(u0, u1), Q0 = _mm256_unpackhi_pd(u0, u1);
+  const __m256d P1 = _mm256_unpacklo_pd(u2, w0), Q1 = _mm256_unpackhi_pd(u2, w0);
+  const __m256d P2 = _mm256_unpacklo_pd(w1, w2), Q2 = _mm256_unpackhi_pd(w1, w2);
+  _mm256_storeu_pd(v + 0, _mm256_permute2f128_pd(P0, P1, 0x20));
+  _mm256_storeu_pd(v + 4, _mm256_permute2f128_pd(P2, Q0, 0x20));
+  _mm256_storeu_pd(v + 8, _mm256_permute2f128_pd(Q1, Q2, 0x20));
+  _mm256_storeu_pd(v + 12, _mm256_permute2f128_pd(P0, P1, 0x31));
+  _mm256_storeu_pd(v + 16, _mm256_permute2f128_pd(P2, Q0, 0x31));
+  _mm256_storeu_pd(v + 20, _mm256_permute2f128_pd(Q1, Q2, 0x31));
+}
+__attribute__((target("avx2,fma"))) inline void se3_log_store4(const Se3LogStage& S, int l, float* v) {
+  __m128 a0 = _mm256_cvtpd_ps(_mm256_load_pd(&S.u[0][l])), a1 = _mm256_cvtpd_ps(_mm256_load_pd(&S.u[1][l])),
+         a2 = _mm256_cvtpd_ps(_mm256_load_pd(&S.u[2][l])), a3 = _mm256_cvtpd_ps(_mm256_load_pd(&S.w[0][l]));
+  __m128 b0 = _mm256_cvtpd_ps(_mm256_load_pd(&S.w[1][l])), b1 = _mm256_cvtpd_ps(_mm256_load_pd(&S.w[2][l])),
+         b2 = _mm_setzero_ps(), b3 = _mm_setzero_ps();
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // element e: (u0, u1, u2, w0)
+  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // element e: (w1, w2, 0, 0)
+  const __m128 a[4] = {a0, a1, a2, a3}, b[4] = {b0, b1, b2, b3};
+  for (int e = 0; e < 4; ++e) {
+    _mm_storeu_ps(v + 6 * e, a[e]);
+    _mm_storel_pi(reinterpret_cast<__m64*>(v + 6 * e + 4), b[e]);
+  }
+}
+
+template <class T>
+__attribute__((target("avx2,fma"))) void se3_log_block_avx2(const T* X, T* v, int n) {
+  Se3LogStage S;
+  const int n4 = n & ~3;
+  __m256d row[4][4];
+  for (int l = 0; l < n4; l += 4) {
+    se3_log_load4(X + l * 16, row);
+    se3_log_stage4(S, l, row);
+  }
+  if (n4 < n) {  // last 1..3 matrices, padded with the identity
+    T Xp[64] = {};
+    for (int k = 0; k < (n - n4) * 16; ++k) Xp[k] = X[n4 * 16 + k];
+    for (int e = n - n4; e < 4; ++e) Xp[e * 16] = Xp[e * 16 + 5] = Xp[e * 16 + 10] = Xp[e * 16 + 15] = 1;
+    se3_log_load4(Xp, row);
+    se3_log_stage4(S, n4, row);
+  }
+  const int np = (n + 3) & ~3;
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, np);
+  se3_log_finish(S, np);
+  for (int l = 0; l < n4; l += 4) se3_log_store4(S, l, v + l * 6);
+  if (n4 < n) {
+    T vp[24];
+    se3_log_store4(S, n4, vp);
+    for (int k = 0; k < (n - n4) * 6; ++k) v[n4 * 6 + k] = vp[k];
+  }
+  if (S.bad)
+    for (int l = 0; l < n; ++l)
+      if (S.bad >> l & 1)
+        for (int k = 0; k < 6; ++k) v[l * 6 + k] = std::numeric_limits<T>::quiet_NaN();
+}
+}  // namespace
+#endif
+
+template <class T>
+void se3_log_block_base(const T* X, T* v, int n) {
+  se3_log_block_generic(X, v, n);
+}
+template <class T>
+void se3_log_block_dispatch(const T* X, T* v, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return se3_log_block_avx2(X, v, n);
+#endif
+  se3_log_block_base(X, v, n);
+}
+void se3_log_block(const double* X, double* v, int n) { se3_log_block_dispatch(X, v, n); }
+void se3_log_block(const float* X, float* v, int n) { se3_log_block_dispatch(X, v, n); }
+
 }  // namespace torchlie

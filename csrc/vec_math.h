@@ -34,6 +34,11 @@ void so3_exp_block(const float* w, float* R, int n);
 void se3_exp_block(const double* v, double* X, int n);
 void se3_exp_block(const float* v, float* X, int n);
 
+// The whole log of n <= kCoeffBlock contiguous SE3 matrices (n x 4 x 4) into tangents
+// (n x 6), in double, rounded once on the store; a matrix with a non-finite entry gives NaN.
+void se3_log_block(const double* X, double* v, int n);
+void se3_log_block(const float* X, float* v, int n);
+
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
 // (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of

@@ -26,6 +26,8 @@ struct SE3 {
   static constexpr int kRotOffset = 3;  // omega = v[3..5]
   template <class T>  // float / double: n <= kCoeffBlock elements at once (vec_math.h)
   static void exp_block(const T* v, T* X, int n) { se3_exp_block(v, X, n); }
+  template <class T>
+  static void log_block(const T* X, T* v, int n) { se3_log_block(X, v, n); }
   static void exp_with_coeffs(const real* v, real* X, const RotCoeffs& k) {
     const real* u = v;
     const real* w = v + 3;
