@@ -346,6 +346,35 @@ def test_blocked_exp_isolates_non_finite_lanes():
     assert torch.equal(X[keep], group("SE3").exp(v[keep]))
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("name", ["SO3", "SE3"])
+def test_blocked_kernels_lane_position_independent(name, dtype):
+    """The SE3 exp/log block functions run four elements per AVX2 step and pad the last 1..3
+    of a block: an element's result must not depend on its position (full step, padded tail,
+    batch of one), and a non-finite entry (also in the bottom row of an SE3 matrix, which the
+    log does not otherwise read) poisons its own element only, wherever it sits."""
+    G = group(name)
+    gen = torch.Generator().manual_seed(5)
+    for B in (1, 2, 3, 5, 6, 7, 67):
+        v = torch.randn(B, G.dof, generator=gen, dtype=torch.float64).to(dtype)
+        X = G.exp(v)
+        back = G.log(X)
+        for i in range(B):
+            assert torch.equal(X[i], G.exp(v[i:i + 1])[0])
+            assert torch.equal(back[i], G.log(X[i:i + 1])[0])
+        bad_i = B - 1  # the last element: inside the padded tail whenever B % 4 != 0
+        v_bad = v.clone()
+        v_bad[bad_i, -1] = float("inf")
+        Xb = G.exp(v_bad)
+        assert bool(torch.isnan(Xb[bad_i]).all())
+        assert torch.equal(Xb[:bad_i], X[:bad_i])
+        X_bad = X.clone()
+        X_bad[bad_i, -1, 1] = float("nan")
+        lb = G.log(X_bad)
+        assert bool(torch.isnan(lb[bad_i]).all())
+        assert torch.equal(lb[:bad_i], back[:bad_i])
+
+
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 def test_blocked_log_matches_exp_and_isolates_non_finite(name):
     """The blocked log kernel (vectorised Shepperd quaternion + atan, csrc/vec_math.cpp): every
