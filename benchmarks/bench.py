@@ -9,8 +9,10 @@ Everything runs in one process on the same inputs, with torch's default thread c
 (except the explicit thread-scaling section). Each number is the median over repeats of the
 wall time of one call, after warm-up; tiny calls are looped so that one sample lasts at least
 1 ms (0.2 ms with --quick). "fwd" runs under torch.no_grad() (inputs without requires_grad) for every
-library; "fwd+bwd" is forward plus torch.autograd.grad of sum(output * W) with fixed random
-weights W, w.r.t. every differentiable input.
+library; "fwd+bwd" is forward plus the gradient of sum(output * W) with fixed random weights W
+w.r.t. every differentiable input, computed as torch.autograd.grad(output, inputs,
+grad_outputs=W) (the same vector-Jacobian product, without the output-sized temporaries of
+forming the scalar).
 
 Peers (each wrapped: a failing peer shows "n/a" with the reason in a footnote):
   * Theseus' torchlie (PyPI `torchlie`, which clashes with our import name): install it with
@@ -498,9 +500,11 @@ def make_callable(impl: Impl, inp, mode: str):
     del out
 
     def f():
+        # the gradient of sum(out * W) w.r.t. the inputs, as the vector-Jacobian product with
+        # cotangent W: the same numbers as differentiating that scalar, without timing the two
+        # output-sized temporaries (out * W, and its backward W * 1) every library would pay
         outs = flat_tensors(run())
-        loss = sum((o * w).sum() for o, w in zip(outs, ws))
-        return torch.autograd.grad(loss, lv, allow_unused=True)
+        return torch.autograd.grad(outs, lv, grad_outputs=ws, allow_unused=True)
     return f
 
 
@@ -1136,9 +1140,11 @@ def main(argv=None):
           "3×4 / 3×3 matrices).",
           "* Each time is the median of repeated calls after warm-up (tiny calls are looped so a sample lasts "
           f"≥ {cfg.sample_s * 1e3:g} ms); torch's default thread count.",
-          "* **fwd**: the op under `torch.no_grad()` for every library. **fwd+bwd**: forward, then "
-          "`torch.autograd.grad(sum(out * W), inputs)` with fixed random weights W, w.r.t. all differentiable "
-          "inputs (for kornia/PyPose/Theseus their native tensors).",
+          "* **fwd**: the op under `torch.no_grad()` for every library. **fwd+bwd**: forward, then the gradient "
+          "of sum(out * W) with fixed random weights W w.r.t. all differentiable inputs (for kornia/PyPose/"
+          "Theseus their native tensors), as the vector-Jacobian product `torch.autograd.grad(out, inputs, "
+          "grad_outputs=W)` — the same numbers as differentiating the scalar, without timing the two "
+          "output-sized temporaries (out * W and its backward) that every library would pay alike.",
           "* exp outputs matrices for every library (kornia/PyPose: `.matrix()` of the result); log reads each "
           "library's native storage (kornia/PyPose start from a quaternion, which favours them); compose/act "
           "outputs are native.",

@@ -298,6 +298,15 @@ struct has_blocked_exp_backward<G, std::void_t<decltype(&G::exp_backward_with_co
 template <class G, class T>
 void exp_backward_blocked(const T* v, const T* X, const T* g, T* gv, int64_t B, int64_t grain) {
   constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
+  if constexpr (std::is_same_v<T, double> || std::is_same_v<T, float>) {
+    // float and double: the whole element in one vectorised block function (vec_math.h)
+    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+      for (int64_t s = b0; s < b1; s += kCoeffBlock)
+        G::exp_backward_block(v + s * K, X + s * NN, g + s * NN, gv + s * K,
+                              static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+    });
+    return;
+  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock], Dc[kCoeffBlock], Ec[kCoeffBlock];
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {
@@ -405,6 +414,14 @@ struct has_blocked_log_backward<G, std::void_t<decltype(&G::log_backward_with_co
 template <class G, class T>
 void log_backward_blocked(const T* X, const T* v, const T* g, T* gX, int64_t B, int64_t grain) {
   constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
+  if constexpr (std::is_same_v<T, double> || std::is_same_v<T, float>) {
+    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+      for (int64_t s = b0; s < b1; s += kCoeffBlock)
+        G::log_backward_block(X + s * NN, v + s * K, g + s * K, gX + s * NN,
+                              static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+    });
+    return;
+  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock], Dc[kCoeffBlock], Ec[kCoeffBlock],
         Vc[kCoeffBlock];

@@ -39,6 +39,14 @@ void se3_exp_block(const float* v, float* X, int n);
 void se3_log_block(const double* X, double* v, int n);
 void se3_log_block(const float* X, float* v, int n);
 
+// SE3 exp and log backward of n <= kCoeffBlock contiguous elements (vec_se3_grad.cpp):
+// gv = dL/dv from v, X = exp(v), g = dL/dX; gX = dL/dX from X, v = log(X), gv = dL/dv.
+// In double, rounded once on the store; a non-finite entry in any input gives an all-NaN result.
+void se3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
+void se3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
+void se3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
+void se3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
+
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
 // (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of

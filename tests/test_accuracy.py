@@ -375,6 +375,54 @@ def test_blocked_kernels_lane_position_independent(name, dtype):
         assert torch.equal(lb[:bad_i], back[:bad_i])
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_blocked_se3_backward_lane_position_independent(dtype):
+    """The SE3 exp/log backward block functions (csrc/vec_se3_grad.cpp, four elements per AVX2
+    step, the last 1..3 staged one by one): each element's gradient equals the one computed
+    alone, and equals the float64 result to one rounding of dtype; a non-finite entry in any
+    input (v, X including its bottom row, or the incoming gradient) poisons its own element."""
+    group("SE3")  # (loads the extension, which registers torch.ops.torchlie)
+    ops = torch.ops.torchlie
+    gen = torch.Generator().manual_seed(9)
+    eps = torch.finfo(dtype).eps
+    for B in (1, 3, 5, 6, 7, 70):
+        v = torch.randn(B, 6, generator=gen, dtype=torch.float64)
+        v[::3, 3:] *= 1e-4  # series lanes mixed with closed-form lanes
+        X = ops.se3_exp(v)
+        gX = torch.randn(B, 4, 4, generator=gen, dtype=torch.float64)
+        gv = torch.randn(B, 6, generator=gen, dtype=torch.float64)
+        vd, Xd, gXd, gvd = (t.to(dtype) for t in (v, X, gX, gv))
+        eb = ops.se3_exp_backward(vd, Xd, gXd)
+        lb = ops.se3_log_backward(Xd, vd, gvd)
+        for i in range(B):
+            sl = slice(i, i + 1)
+            assert torch.equal(eb[i], ops.se3_exp_backward(vd[sl], Xd[sl], gXd[sl])[0])
+            assert torch.equal(lb[i], ops.se3_log_backward(Xd[sl], vd[sl], gvd[sl])[0])
+        if dtype != torch.float64:  # the same double arithmetic on the rounded inputs, rounded once
+            ref_e = ops.se3_exp_backward(vd.double(), Xd.double(), gXd.double())
+            ref_l = ops.se3_log_backward(Xd.double(), vd.double(), gvd.double())
+            assert torch.allclose(eb.double(), ref_e, rtol=eps, atol=eps * ref_e.abs().max())
+            assert torch.allclose(lb.double(), ref_l, rtol=eps, atol=eps * ref_l.abs().max())
+        k = B - 1
+        for which in range(3):
+            a, b, c = vd.clone(), Xd.clone(), gXd.clone()
+            if which == 0:
+                a[k, 2] = float("nan")
+            elif which == 1:
+                b[k, 3, 0] = float("inf")
+            else:
+                c[k, 1, 3] = float("nan")
+            out = ops.se3_exp_backward(a, b, c)
+            assert bool(torch.isnan(out[k]).all()) and torch.equal(out[:k], eb[:k])
+        b, g2 = Xd.clone(), gvd.clone()
+        b[k, 3, 2] = float("nan")
+        out = ops.se3_log_backward(b, vd, gvd)
+        assert bool(torch.isnan(out[k]).all()) and torch.equal(out[:k], lb[:k])
+        g2[k, 4] = float("inf")
+        out = ops.se3_log_backward(Xd, vd, g2)
+        assert bool(torch.isnan(out[k]).all()) and torch.equal(out[:k], lb[:k])
+
+
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 def test_blocked_log_matches_exp_and_isolates_non_finite(name):
     """The blocked log kernel (vectorised Shepperd quaternion + atan, csrc/vec_math.cpp): every

@@ -28,6 +28,14 @@ struct SE3 {
   static void exp_block(const T* v, T* X, int n) { se3_exp_block(v, X, n); }
   template <class T>
   static void log_block(const T* X, T* v, int n) { se3_log_block(X, v, n); }
+  template <class T>
+  static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+    se3_exp_backward_block(v, X, g, gv, n);
+  }
+  template <class T>
+  static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
+    se3_log_backward_block(X, v, gv, gX, n);
+  }
   static void exp_with_coeffs(const real* v, real* X, const RotCoeffs& k) {
     const real* u = v;
     const real* w = v + 3;

@@ -1,0 +1,262 @@
+#pragma once
+// Internal to the vectorised kernels (vec_math.cpp, vec_se3_grad.cpp): the lane-wise
+// coefficient and rotation-log loops, and the AVX2 helpers that move four elements between
+// their storage layout and registers. Each includer compiles these for AVX2+FMA and baseline.
+// FP operations never trap here (default environment), so the compiler may evaluate both sides
+// of a select: this is what lets the branch-free loops below if-convert and vectorise. It does not
+// change any result.
+#pragma GCC optimize("no-trapping-math")
+#include "vec_math.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+// x86: AVX2+FMA bodies chosen at run time; elsewhere (or with -DTORCHLIE_X86=0) the baseline only
+#ifndef TORCHLIE_X86
+#if defined(__x86_64__) || defined(__i386__)
+#define TORCHLIE_X86 1
+#else
+#define TORCHLIE_X86 0
+#endif
+#endif
+#if TORCHLIE_X86
+#include <immintrin.h>
+#endif
+
+#include "common.h"
+
+namespace torchlie {
+
+namespace {
+// pi/2 in three parts of 33 + 33 + 53 bits (fdlibm's pio2_1, pio2_2, pio2_2t): k * P1 and
+// k * P2 are exact for k < 2^20, so the reduced argument is accurate to ~1e-30 absolute.
+constexpr double kTwoOverPi = 6.36619772367581382433e-01;
+constexpr double kP1 = 1.57079632673412561417e+00;
+constexpr double kP2 = 6.07710050630396597660e-11;
+constexpr double kP3 = 2.02226624879595063154e-21;
+// vinv series: (1 - (t/2) cot(t/2)) / t^2 = sum_j c_j t^(2j) (Bernoulli numbers, common.h)
+constexpr double kVinv[11] = {1.0 / 12, 1.0 / 720, 1.0 / 30240, 1.0 / 1209600, 1.0 / 47900160,
+                              5.284190138687493e-10, 1.3382536530684679e-11, 3.3896802963225827e-13,
+                              8.586062056277845e-15, 2.174868698558062e-16, 5.5090028283602295e-18};
+constexpr double kRoundMagic = 6755399441055744.0;  // 1.5 * 2^52: x + M - M rounds to an integer
+constexpr double kMaxReduce = 1048576.0;            // 2^20
+// Cephes sin.c coefficients, |r| <= pi/4
+constexpr double S0 = 1.58962301576546568060e-10, S1 = -2.50507477628578072866e-8,
+                 S2 = 2.75573136213857245213e-6, S3 = -1.98412698295895385996e-4,
+                 S4 = 8.33333333332211858878e-3, S5 = -1.66666666666666307295e-1;
+constexpr double C0 = -1.13585365213876817300e-11, C1 = 2.08757008419747316778e-9,
+                 C2 = -2.75573141792967388112e-7, C3 = 2.48015872888517045348e-5,
+                 C4 = -1.38888888888730564116e-3, C5 = 4.16666666666665929218e-2;
+}  // namespace
+
+template <bool kHigher, bool kVinvOut = false>
+__attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv,
+                                                                 double* Dv, double* Ev, int n, double* Vv = nullptr) {
+  int nbad = 0;
+#pragma omp simd reduction(+ : nbad)
+  for (int l = 0; l < n; ++l) {
+    const double t2 = t2v[l];
+    // series (t^2 < 1): sum_j (-t^2)^j / (2j + m)!, m = 1, 2, 3 (the remainder_series terms)
+    double a = 0, b = 0, c = 0, d = 0, e = 0;
+    for (int j = kSeriesTerms - 1; j >= 0; --j) {
+      a = kInvFactorial.v[2 * j + 1] - t2 * a;
+      b = kInvFactorial.v[2 * j + 2] - t2 * b;
+      c = kInvFactorial.v[2 * j + 3] - t2 * c;
+      if constexpr (kHigher) {
+        d = kInvFactorial.v[2 * j + 4] - t2 * d;
+        e = kInvFactorial.v[2 * j + 5] - t2 * e;
+      }
+    }
+    // closed form (t^2 >= 1); the argument is clamped so that every lane computes finite
+    // numbers (the series lanes discard it)
+    const double t = std::sqrt(t2 < 1 ? 1.0 : (t2 < kMaxReduce * kMaxReduce ? t2 : 1.0));
+    // sin and cos of the half angle h = t/2: sin t = 2 sh ch and 1 - cos t = 2 sh^2 without
+    // the cancellation of 1 - cos t near t = 2 pi k
+    const double h = 0.5 * t;
+    const double kd = (h * kTwoOverPi + kRoundMagic) - kRoundMagic;
+    // r = h - kd pi/2 as r + tail (double-double): r1 and w are exact, the rounding error of
+    // r1 - w is recovered exactly (Fast2Sum), so sin stays accurate near its zeros
+    const double r1 = h - kd * kP1, w = kd * kP2;
+    const double r = r1 - w;
+    const double tail = ((r1 - r) - w) - kd * kP3;
+    const double z = r * r;
+    const double sr = r + (r * z * (((((S0 * z + S1) * z + S2) * z + S3) * z + S4) * z + S5) + tail);
+    const double cr = 1 - 0.5 * z + (z * z * (((((C0 * z + C1) * z + C2) * z + C3) * z + C4) * z + C5) - tail * r);
+    const int q = static_cast<int>(kd) & 3;
+    const double sw = (q & 1) ? cr : sr, cw = (q & 1) ? sr : cr;
+    const double sh = (q & 2) ? -sw : sw;
+    const double ch = ((q + 1) & 2) ? -cw : cw;
+    const double s = 2 * sh * ch;
+    const double it = 1 / t, it2 = it * it;
+    const double ca = s * it, cb = 2 * sh * sh * it2, cc = (t - s) * it2 * it;
+    const bool series = t2 < 1;
+    Av[l] = series ? a : ca;
+    Bv[l] = series ? b : cb;
+    Cv[l] = series ? c : cc;
+    if constexpr (kHigher) {  // D = (1/2 - B)/t^2, E = (1/6 - C)/t^2 (trig4, trig5; t^2 >= 1 here)
+      Dv[l] = series ? d : (0.5 - cb) * it2;
+      Ev[l] = series ? e : (1.0 / 6 - cc) * it2;
+    }
+    if constexpr (kVinvOut) {  // (1 - h cot h) / t^2, h = t/2 (eq 125; series eq 162-163)
+      double vs = 0;
+#pragma GCC unroll 11
+      for (int j = 10; j >= 0; --j) vs = kVinv[j] + t2 * vs;
+      const double ish = 1 / sh;  // sh = 0 only at t = 2 pi k, where jl_inv is singular
+      Vv[l] = series ? vs : (1 - h * ch * ish) * it2;
+    }
+    nbad += (t2 < kMaxReduce * kMaxReduce) ? 0 : 1;
+  }
+  if (nbad)
+    for (int l = 0; l < n; ++l)
+      if (!(t2v[l] < kMaxReduce * kMaxReduce)) {
+        const RotCoeffs k = rot_coeffs(t2v[l], kHigher);
+        Av[l] = k.A, Bv[l] = k.B, Cv[l] = k.C;
+        if constexpr (kHigher) Dv[l] = k.D, Ev[l] = k.E;
+        if constexpr (kVinvOut) Vv[l] = vinv_coeff(t2v[l], std::sqrt(t2v[l]));
+      }
+}
+
+namespace {
+constexpr double kPi4 = 7.85398163397448309616e-01, kPi2 = 1.57079632679489661923e+00;
+constexpr double kTanPi8 = 4.14213562373095048802e-01;
+struct InvOdd {  // 1 / (2k + 1)
+  double v[21];
+  constexpr InvOdd() : v() {
+    for (int k = 0; k < 21; ++k) v[k] = 1.0 / (2 * k + 1);
+  }
+};
+constexpr InvOdd kInvOddTable{};
+constexpr const double* kInvOdd = kInvOddTable.v;
+}  // namespace
+
+__attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
+                                                              double* theta, double* vinv, int n) {
+#pragma omp simd
+  for (int l = 0; l < n; ++l) {
+    const double r00 = R[0][l], r01 = R[1][l], r02 = R[2][l], r10 = R[3][l], r11 = R[4][l], r12 = R[5][l],
+                 r20 = R[6][l], r21 = R[7][l], r22 = R[8][l];
+    const double tr = r00 + r11 + r22;
+    // (bitwise & on the comparisons: no short-circuit control flow, so the loop vectorises)
+    const bool c0 = (tr >= r00) & (tr >= r11) & (tr >= r22);
+    const bool c1 = !c0 & (r00 >= r11) & (r00 >= r22);
+    const bool c2 = !c0 & !c1 & (r11 >= r22);
+    // case selection by single-level blends (nested conditionals would not if-convert)
+    double d = 1 + r22 - r00 - r11;
+    d = c2 ? 1 + r11 - r00 - r22 : d;
+    d = c1 ? 1 + r00 - r11 - r22 : d;
+    d = c0 ? 1 + tr : d;
+    const double sq = 2 * std::sqrt(d), iv = 1 / sq, big = 0.25 * sq;  // d >= 1 for the chosen case
+    const double a = (r21 - r12) * iv, b = (r02 - r20) * iv, c = (r10 - r01) * iv;
+    const double s01 = (r01 + r10) * iv, s02 = (r02 + r20) * iv, s12 = (r12 + r21) * iv;
+    double q0 = c, q1 = s02, q2 = s12, q3 = big;            // case 3
+    q0 = c2 ? b : q0, q1 = c2 ? s01 : q1, q2 = c2 ? big : q2, q3 = c2 ? s12 : q3;
+    q0 = c1 ? a : q0, q1 = c1 ? big : q1, q2 = c1 ? s01 : q2, q3 = c1 ? s02 : q3;
+    q0 = c0 ? big : q0, q1 = c0 ? a : q1, q2 = c0 ? b : q2, q3 = c0 ? c : q3;
+    const double sg = q0 < 0 ? -1.0 : 1.0;
+    q0 *= sg, q1 *= sg, q2 *= sg, q3 *= sg;
+    const double nv = std::sqrt(q1 * q1 + q2 * q2 + q3 * q3);
+    // theta/2 = atan2(nv, q0), q0 >= 0, nv >= 0
+    const bool lo = nv <= q0;
+    // every division is evaluated unconditionally on a nonzero denominator and the results are
+    // selected afterwards (conditional divisions would keep the loop scalar)
+    const double y = std::min(nv, q0) / std::max(nv, q0);  // in [0, 1]; q0^2 + nv^2 = 1
+    const bool red = y > kTanPi8;
+    const double zr = (y - 1) / (y + 1);
+    const double z = red ? zr : y;
+    const double u = z * z;
+    double P = 0;
+#pragma GCC unroll 21
+    for (int k = 20; k >= 0; --k) P = kInvOdd[k] - u * P;  // atan(z) = z P(z^2)
+    const double at = (red ? kPi4 : 0.0) + z * P;
+    const double half = lo ? at : kPi2 - at;
+    const double th = 2 * half;
+    // theta / nv: 2 P(y^2) / q0 when theta/2 = atan(y) with y = nv/q0 small, else a division
+    const double iq0 = 1 / (q0 > 0 ? q0 : 1.0), inv_nv = 1 / (nv > 0 ? nv : 1.0);
+    const double f = (lo & !red) ? 2 * P * iq0 : th * inv_nv;
+    w[0][l] = f * q1, w[1][l] = f * q2, w[2][l] = f * q3;
+    theta[l] = th;
+    const double t2 = th * th, hc = 0.5 * f * q0;  // (theta/2) cot(theta/2) = (theta/nv) q0 / 2
+    double vs = 0;
+#pragma GCC unroll 11
+    for (int j = 10; j >= 0; --j) vs = kVinv[j] + t2 * vs;
+    const double it2 = 1 / (t2 < kTrigSeriesT2 ? 1.0 : t2);
+    vinv[l] = t2 < kTrigSeriesT2 ? vs : (1 - hc) * it2;
+  }
+}
+
+
+#if TORCHLIE_X86
+// Four elements between storage and registers (one __m256d per entry, lane e = element e).
+// Tangents (n x 6): a 6 x 4 transpose of 24 contiguous entries.
+__attribute__((target("avx2,fma"))) inline void load_tangents4(const double* v, __m256d* c) {
+  const __m256d L0 = _mm256_loadu_pd(v), L1 = _mm256_loadu_pd(v + 4), L2 = _mm256_loadu_pd(v + 8),
+                L3 = _mm256_loadu_pd(v + 12), L4 = _mm256_loadu_pd(v + 16), L5 = _mm256_loadu_pd(v + 20);
+  const __m256d P0 = _mm256_permute2f128_pd(L0, L3, 0x20), Q0 = _mm256_permute2f128_pd(L1, L4, 0x31);
+  const __m256d P1 = _mm256_permute2f128_pd(L0, L3, 0x31), Q1 = _mm256_permute2f128_pd(L2, L5, 0x20);
+  const __m256d P2 = _mm256_permute2f128_pd(L1, L4, 0x20), Q2 = _mm256_permute2f128_pd(L2, L5, 0x31);
+  c[0] = _mm256_unpacklo_pd(P0, Q0), c[1] = _mm256_unpackhi_pd(P0, Q0);
+  c[2] = _mm256_unpacklo_pd(P1, Q1), c[3] = _mm256_unpackhi_pd(P1, Q1);
+  c[4] = _mm256_unpacklo_pd(P2, Q2), c[5] = _mm256_unpackhi_pd(P2, Q2);
+}
+__attribute__((target("avx2,fma"))) inline void load_tangents4(const float* v, __m256d* c) {
+  // element e's entries 0..3 and 2..5 as two 4-float rows; two 4 x 4 transposes give the columns
+  __m128 a0 = _mm_loadu_ps(v), a1 = _mm_loadu_ps(v + 6), a2 = _mm_loadu_ps(v + 12), a3 = _mm_loadu_ps(v + 18);
+  __m128 b0 = _mm_loadu_ps(v + 2), b1 = _mm_loadu_ps(v + 8), b2 = _mm_loadu_ps(v + 14), b3 = _mm_loadu_ps(v + 20);
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // entries 0, 1, 2, 3
+  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // entries 2, 3, 4, 5
+  c[0] = _mm256_cvtps_pd(a0), c[1] = _mm256_cvtps_pd(a1), c[2] = _mm256_cvtps_pd(a2);
+  c[3] = _mm256_cvtps_pd(a3), c[4] = _mm256_cvtps_pd(b2), c[5] = _mm256_cvtps_pd(b3);
+}
+__attribute__((target("avx2,fma"))) inline void store_tangents4(const __m256d* c, double* v) {
+  const __m256d P0 = _mm256_unpacklo_pd(c[0], c[1]), Q0 = _mm256_unpackhi_pd(c[0], c[1]);
+  const __m256d P1 = _mm256_unpacklo_pd(c[2], c[3]), Q1 = _mm256_unpackhi_pd(c[2], c[3]);
+  const __m256d P2 = _mm256_unpacklo_pd(c[4], c[5]), Q2 = _mm256_unpackhi_pd(c[4], c[5]);
+  _mm256_storeu_pd(v + 0, _mm256_permute2f128_pd(P0, P1, 0x20));
+  _mm256_storeu_pd(v + 4, _mm256_permute2f128_pd(P2, Q0, 0x20));
+  _mm256_storeu_pd(v + 8, _mm256_permute2f128_pd(Q1, Q2, 0x20));
+  _mm256_storeu_pd(v + 12, _mm256_permute2f128_pd(P0, P1, 0x31));
+  _mm256_storeu_pd(v + 16, _mm256_permute2f128_pd(P2, Q0, 0x31));
+  _mm256_storeu_pd(v + 20, _mm256_permute2f128_pd(Q1, Q2, 0x31));
+}
+__attribute__((target("avx2,fma"))) inline void store_tangents4(const __m256d* c, float* v) {
+  __m128 a0 = _mm256_cvtpd_ps(c[0]), a1 = _mm256_cvtpd_ps(c[1]), a2 = _mm256_cvtpd_ps(c[2]), a3 = _mm256_cvtpd_ps(c[3]);
+  __m128 b0 = _mm256_cvtpd_ps(c[4]), b1 = _mm256_cvtpd_ps(c[5]), b2 = _mm_setzero_ps(), b3 = _mm_setzero_ps();
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // element e: entries 0..3
+  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // element e: entries 4, 5, -, -
+  const __m128 a[4] = {a0, a1, a2, a3}, b[4] = {b0, b1, b2, b3};
+  for (int e = 0; e < 4; ++e) {
+    _mm_storeu_ps(v + 6 * e, a[e]);
+    _mm_storel_pi(reinterpret_cast<__m64*>(v + 6 * e + 4), b[e]);
+  }
+}
+// 4 x 4 matrices: row[e][i] = row i of element e
+__attribute__((target("avx2,fma"))) inline void load_rows4(const double* X, __m256d (*row)[4]) {
+  for (int e = 0; e < 4; ++e)
+    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_loadu_pd(X + e * 16 + 4 * i);
+}
+__attribute__((target("avx2,fma"))) inline void load_rows4(const float* X, __m256d (*row)[4]) {
+  for (int e = 0; e < 4; ++e)
+    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_cvtps_pd(_mm_loadu_ps(X + e * 16 + 4 * i));
+}
+// the 4 x 4 transpose: (row i of elements 0..3) <-> (entries (i, 0..3) across the elements)
+__attribute__((target("avx2,fma"))) inline void transpose4(const __m256d* in, __m256d* out) {
+  const __m256d T0 = _mm256_unpacklo_pd(in[0], in[1]), T1 = _mm256_unpackhi_pd(in[0], in[1]);
+  const __m256d T2 = _mm256_unpacklo_pd(in[2], in[3]), T3 = _mm256_unpackhi_pd(in[2], in[3]);
+  out[0] = _mm256_permute2f128_pd(T0, T2, 0x20), out[1] = _mm256_permute2f128_pd(T1, T3, 0x20);
+  out[2] = _mm256_permute2f128_pd(T0, T2, 0x31), out[3] = _mm256_permute2f128_pd(T1, T3, 0x31);
+}
+__attribute__((target("avx2,fma"))) inline void store_row4(const __m256d& r, double* X) { _mm256_storeu_pd(X, r); }
+__attribute__((target("avx2,fma"))) inline void store_row4(const __m256d& r, float* X) {
+  _mm_storeu_ps(X, _mm256_cvtpd_ps(r));
+}
+// element-wise: does any of the given 4-entry rows of one element hold a non-finite value
+__attribute__((target("avx2,fma"))) inline bool any_nonfinite(const __m256d* r, int m) {
+  const __m256d z = _mm256_setzero_pd();
+  __m256d q = z;
+  for (int i = 0; i < m; ++i) q = q + r[i] * z;
+  return _mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q)) != 0;
+}
+#endif
+
+}  // namespace torchlie
