@@ -125,85 +125,35 @@ __attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, 
 // strided accesses (16 scalar stores per element); here the 4 x 6 tangents are transposed into
 // registers by shuffles, and each row [R_i0 R_i1 R_i2 t_i] of the four results by a 4 x 4
 // transpose, so that every store is a full row. Same formulas as rot_exp_block_impl.
-struct Se3Rows4 {
-  __m256d r[3][4];  // r[i][j]: entry (i, j) of the 3 x 4 top block, one lane per element
-};
-__attribute__((target("avx2,fma"))) static inline Se3Rows4 se3_exp4_math(__m256d u0, __m256d u1, __m256d u2,
-                                                                       __m256d w0, __m256d w1, __m256d w2,
-                                                                       __m256d a, __m256d b, __m256d c) {
+template <class T>
+__attribute__((target("avx2,fma"))) static inline void se3_exp4(const T* v, T* X, const double* A, const double* B,
+                                                                const double* C) {
+  __m256d c[6];
+  load_tangents4(v, c);
+  const __m256d u0 = c[0], u1 = c[1], u2 = c[2], w0 = c[3], w1 = c[4], w2 = c[5];
+  const __m256d a = _mm256_loadu_pd(A), b = _mm256_loadu_pd(B), cc = _mm256_loadu_pd(C);
   const __m256d one = _mm256_set1_pd(1.0);
   const __m256d s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
   const __m256d p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
   const __m256d a0 = a * w0, a1 = a * w1, a2 = a * w2;
   const __m256d x0 = w1 * u2 - w2 * u1, x1 = w2 * u0 - w0 * u2, x2 = w0 * u1 - w1 * u0;  // w x u
   const __m256d y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x u)
-  Se3Rows4 o;
-  o.r[0][0] = one - b * (s1 + s2), o.r[0][1] = p01 - a2, o.r[0][2] = p02 + a1, o.r[0][3] = u0 + b * x0 + c * y0;
-  o.r[1][0] = p01 + a2, o.r[1][1] = one - b * (s0 + s2), o.r[1][2] = p12 - a0, o.r[1][3] = u1 + b * x1 + c * y1;
-  o.r[2][0] = p02 - a1, o.r[2][1] = p12 + a0, o.r[2][2] = one - b * (s0 + s1), o.r[2][3] = u2 + b * x2 + c * y2;
-  return o;
-}
-// lanes whose tangent has a non-finite entry (bit e set for element e)
-__attribute__((target("avx2,fma"))) static inline int nonfinite_lanes(__m256d u0, __m256d u1, __m256d u2,
-                                                                      __m256d w0, __m256d w1, __m256d w2) {
-  const __m256d z = _mm256_setzero_pd();
-  const __m256d bad = (u0 * z + u1 * z) + (u2 * z + w0 * z) + (w1 * z + w2 * z);  // 0, or NaN
-  return _mm256_movemask_pd(_mm256_cmp_pd(bad, bad, _CMP_UNORD_Q));
-}
-
-__attribute__((target("avx2,fma"))) static inline void se3_exp4(const double* v, double* X, const double* A,
-                                                                const double* B, const double* C) {
-  // 6 x 4 transpose of the 24 contiguous tangent entries (a, b, c, d = the four elements)
-  const __m256d L0 = _mm256_loadu_pd(v), L1 = _mm256_loadu_pd(v + 4), L2 = _mm256_loadu_pd(v + 8),
-                L3 = _mm256_loadu_pd(v + 12), L4 = _mm256_loadu_pd(v + 16), L5 = _mm256_loadu_pd(v + 20);
-  const __m256d P0 = _mm256_permute2f128_pd(L0, L3, 0x20), Q0 = _mm256_permute2f128_pd(L1, L4, 0x31);
-  const __m256d P1 = _mm256_permute2f128_pd(L0, L3, 0x31), Q1 = _mm256_permute2f128_pd(L2, L5, 0x20);
-  const __m256d P2 = _mm256_permute2f128_pd(L1, L4, 0x20), Q2 = _mm256_permute2f128_pd(L2, L5, 0x31);
-  const __m256d u0 = _mm256_unpacklo_pd(P0, Q0), u1 = _mm256_unpackhi_pd(P0, Q0);
-  const __m256d u2 = _mm256_unpacklo_pd(P1, Q1), w0 = _mm256_unpackhi_pd(P1, Q1);
-  const __m256d w1 = _mm256_unpacklo_pd(P2, Q2), w2 = _mm256_unpackhi_pd(P2, Q2);
-  const Se3Rows4 o = se3_exp4_math(u0, u1, u2, w0, w1, w2, _mm256_loadu_pd(A), _mm256_loadu_pd(B), _mm256_loadu_pd(C));
+  const __m256d r[3][4] = {{one - b * (s1 + s2), p01 - a2, p02 + a1, u0 + b * x0 + cc * y0},
+                           {p01 + a2, one - b * (s0 + s2), p12 - a0, u1 + b * x1 + cc * y1},
+                           {p02 - a1, p12 + a0, one - b * (s0 + s1), u2 + b * x2 + cc * y2}};
+  for (int i = 0; i < 3; ++i) {  // row i of the four results
+    __m256d o[4];
+    transpose4(r[i], o);
+    for (int e = 0; e < 4; ++e) store_row4(o[e], X + e * 16 + 4 * i);
+  }
   const __m256d last = _mm256_set_pd(1, 0, 0, 0);
-  for (int i = 0; i < 3; ++i) {  // 4 x 4 transpose of (r_i0, r_i1, r_i2, t_i)
-    const __m256d T0 = _mm256_unpacklo_pd(o.r[i][0], o.r[i][1]), T1 = _mm256_unpackhi_pd(o.r[i][0], o.r[i][1]);
-    const __m256d T2 = _mm256_unpacklo_pd(o.r[i][2], o.r[i][3]), T3 = _mm256_unpackhi_pd(o.r[i][2], o.r[i][3]);
-    _mm256_storeu_pd(X + 0 * 16 + 4 * i, _mm256_permute2f128_pd(T0, T2, 0x20));
-    _mm256_storeu_pd(X + 1 * 16 + 4 * i, _mm256_permute2f128_pd(T1, T3, 0x20));
-    _mm256_storeu_pd(X + 2 * 16 + 4 * i, _mm256_permute2f128_pd(T0, T2, 0x31));
-    _mm256_storeu_pd(X + 3 * 16 + 4 * i, _mm256_permute2f128_pd(T1, T3, 0x31));
-  }
-  for (int e = 0; e < 4; ++e) _mm256_storeu_pd(X + e * 16 + 12, last);
-  if (const int bad = nonfinite_lanes(u0, u1, u2, w0, w1, w2))
+  for (int e = 0; e < 4; ++e) store_row4(last, X + e * 16 + 12);
+  const __m256d z = _mm256_setzero_pd();
+  const __m256d q = (c[0] * z + c[1] * z) + (c[2] * z + c[3] * z) + (c[4] * z + c[5] * z);  // 0, or NaN
+  if (const int bad = _mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q)))
     for (int e = 0; e < 4; ++e)
       if (bad >> e & 1)
-        for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<double>::quiet_NaN();
-}
-
-__attribute__((target("avx2,fma"))) static inline void se3_exp4(const float* v, float* X, const double* A,
-                                                                const double* B, const double* C) {
-  // element e's entries 0..3 and 2..5 as two 4-float rows; two 4 x 4 transposes give the columns
-  __m128 a0 = _mm_loadu_ps(v), a1 = _mm_loadu_ps(v + 6), a2 = _mm_loadu_ps(v + 12), a3 = _mm_loadu_ps(v + 18);
-  __m128 b0 = _mm_loadu_ps(v + 2), b1 = _mm_loadu_ps(v + 8), b2 = _mm_loadu_ps(v + 14), b3 = _mm_loadu_ps(v + 20);
-  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // u0, u1, u2, w0
-  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // u2, w0, w1, w2
-  const __m256d u0 = _mm256_cvtps_pd(a0), u1 = _mm256_cvtps_pd(a1), u2 = _mm256_cvtps_pd(a2),
-                w0 = _mm256_cvtps_pd(a3), w1 = _mm256_cvtps_pd(b2), w2 = _mm256_cvtps_pd(b3);
-  const Se3Rows4 o = se3_exp4_math(u0, u1, u2, w0, w1, w2, _mm256_loadu_pd(A), _mm256_loadu_pd(B), _mm256_loadu_pd(C));
-  const __m128 last = _mm_set_ps(1, 0, 0, 0);
-  for (int i = 0; i < 3; ++i) {
-    __m128 c0 = _mm256_cvtpd_ps(o.r[i][0]), c1 = _mm256_cvtpd_ps(o.r[i][1]), c2 = _mm256_cvtpd_ps(o.r[i][2]),
-           c3 = _mm256_cvtpd_ps(o.r[i][3]);
-    _MM_TRANSPOSE4_PS(c0, c1, c2, c3);
-    _mm_storeu_ps(X + 0 * 16 + 4 * i, c0);
-    _mm_storeu_ps(X + 1 * 16 + 4 * i, c1);
-    _mm_storeu_ps(X + 2 * 16 + 4 * i, c2);
-    _mm_storeu_ps(X + 3 * 16 + 4 * i, c3);
-  }
-  for (int e = 0; e < 4; ++e) _mm_storeu_ps(X + e * 16 + 12, last);
-  if (const int bad = nonfinite_lanes(u0, u1, u2, w0, w1, w2))
-    for (int e = 0; e < 4; ++e)
-      if (bad >> e & 1)
-        for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<float>::quiet_NaN();
+        for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<T>::quiet_NaN();
 }
 
 template <class T, bool kSE3>
@@ -316,82 +266,30 @@ __attribute__((always_inline)) inline void se3_log_block_generic(const T* X, T* 
 
 #if TORCHLIE_X86
 namespace {
-// rows i = 0..3 of four matrices (one __m256d per row and element, as double) -> staging
-__attribute__((target("avx2,fma"))) inline void se3_log_stage4(Se3LogStage& S, int l, const __m256d (*row)[4]) {
-  for (int e = 0; e < 4; ++e) {  // non-finite check of all 16 entries of element e
-    const __m256d z = _mm256_setzero_pd();
-    const __m256d q = (row[e][0] * z + row[e][1] * z) + (row[e][2] * z + row[e][3] * z);
-    if (_mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q))) S.bad |= uint64_t{1} << (l + e);
-  }
-  for (int i = 0; i < 3; ++i) {  // 4 x 4 transpose of row i of the four elements
-    const __m256d T0 = _mm256_unpacklo_pd(row[0][i], row[1][i]), T1 = _mm256_unpackhi_pd(row[0][i], row[1][i]);
-    const __m256d T2 = _mm256_unpacklo_pd(row[2][i], row[3][i]), T3 = _mm256_unpackhi_pd(row[2][i], row[3][i]);
-    _mm256_store_pd(&S.R[3 * i + 0][l], _mm256_permute2f128_pd(T0, T2, 0x20));
-    _mm256_store_pd(&S.R[3 * i + 1][l], _mm256_permute2f128_pd(T1, T3, 0x20));
-    _mm256_store_pd(&S.R[3 * i + 2][l], _mm256_permute2f128_pd(T0, T2, 0x31));
-    _mm256_store_pd(&S.t[i][l], _mm256_permute2f128_pd(T1, T3, 0x31));
-  }
-}
-__attribute__((target("avx2,fma"))) inline void se3_log_load4(const double* X, __m256d (*row)[4]) {
-  for (int e = 0; e < 4; ++e)
-    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_loadu_pd(X + e * 16 + 4 * i);
-}
-__attribute__((target("avx2,fma"))) inline void se3_log_load4(const float* X, __m256d (*row)[4]) {
-  for (int e = 0; e < 4; ++e)
-    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_cvtps_pd(_mm_loadu_ps(X + e * 16 + 4 * i));
-}
-// staging -> four tangents (u, w): the inverse of the 6 x 4 transpose in se3_exp4
-__attribute__((target("avx2,fma"))) inline void se3_log_store4(const Se3LogStage& S, int l, double* v) {
-  const __m256d u0 = _mm256_load_pd(&S.u[0][l]), u1 = _mm256_load_pd(&S.u[1][l]), u2 = _mm256_load_pd(&S.u[2][l]);
-  const __m256d w0 = _mm256_load_pd(&S.w[0][l]), w1 = _mm256_load_pd(&S.w[1][l]), w2 = _mm256_load_pd(&S.w[2][l]);
-  const __m256d P0 = _mm256_unpacklo_pd(u0, u1), Q0 = _mm256_unpackhi_pd(u0, u1);
-  const __m256d P1 = _mm256_unpacklo_pd(u2, w0), Q1 = _mm256_unpackhi_pd(u2, w0);
-  const __m256d P2 = _mm256_unpacklo_pd(w1, w2), Q2 = _mm256_unpackhi_pd(w1, w2);
-  _mm256_storeu_pd(v + 0, _mm256_permute2f128_pd(P0, P1, 0x20));
-  _mm256_storeu_pd(v + 4, _mm256_permute2f128_pd(P2, Q0, 0x20));
-  _mm256_storeu_pd(v + 8, _mm256_permute2f128_pd(Q1, Q2, 0x20));
-  _mm256_storeu_pd(v + 12, _mm256_permute2f128_pd(P0, P1, 0x31));
-  _mm256_storeu_pd(v + 16, _mm256_permute2f128_pd(P2, Q0, 0x31));
-  _mm256_storeu_pd(v + 20, _mm256_permute2f128_pd(Q1, Q2, 0x31));
-}
-__attribute__((target("avx2,fma"))) inline void se3_log_store4(const Se3LogStage& S, int l, float* v) {
-  __m128 a0 = _mm256_cvtpd_ps(_mm256_load_pd(&S.u[0][l])), a1 = _mm256_cvtpd_ps(_mm256_load_pd(&S.u[1][l])),
-         a2 = _mm256_cvtpd_ps(_mm256_load_pd(&S.u[2][l])), a3 = _mm256_cvtpd_ps(_mm256_load_pd(&S.w[0][l]));
-  __m128 b0 = _mm256_cvtpd_ps(_mm256_load_pd(&S.w[1][l])), b1 = _mm256_cvtpd_ps(_mm256_load_pd(&S.w[2][l])),
-         b2 = _mm_setzero_ps(), b3 = _mm_setzero_ps();
-  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // element e: (u0, u1, u2, w0)
-  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // element e: (w1, w2, 0, 0)
-  const __m128 a[4] = {a0, a1, a2, a3}, b[4] = {b0, b1, b2, b3};
-  for (int e = 0; e < 4; ++e) {
-    _mm_storeu_ps(v + 6 * e, a[e]);
-    _mm_storel_pi(reinterpret_cast<__m64*>(v + 6 * e + 4), b[e]);
-  }
-}
-
 template <class T>
 __attribute__((target("avx2,fma"))) void se3_log_block_avx2(const T* X, T* v, int n) {
   Se3LogStage S;
   const int n4 = n & ~3;
-  __m256d row[4][4];
-  for (int l = 0; l < n4; l += 4) {
-    se3_log_load4(X + l * 16, row);
-    se3_log_stage4(S, l, row);
-  }
+  for (int l = 0; l < n4; l += 4) stage_matrices4(S.R, S.t, l, X + l * 16, S.bad);
   if (n4 < n) {  // last 1..3 matrices, padded with the identity
     T Xp[64] = {};
     for (int k = 0; k < (n - n4) * 16; ++k) Xp[k] = X[n4 * 16 + k];
     for (int e = n - n4; e < 4; ++e) Xp[e * 16] = Xp[e * 16 + 5] = Xp[e * 16 + 10] = Xp[e * 16 + 15] = 1;
-    se3_log_load4(Xp, row);
-    se3_log_stage4(S, n4, row);
+    stage_matrices4(S.R, S.t, n4, Xp, S.bad);
   }
   const int np = (n + 3) & ~3;
   so3_log_block_impl(S.R, S.w, S.th, S.vi, np);
   se3_log_finish(S, np);
-  for (int l = 0; l < n4; l += 4) se3_log_store4(S, l, v + l * 6);
-  if (n4 < n) {
-    T vp[24];
-    se3_log_store4(S, n4, vp);
-    for (int k = 0; k < (n - n4) * 6; ++k) v[n4 * 6 + k] = vp[k];
+  for (int l = 0; l < np; l += 4) {
+    const __m256d c[6] = {_mm256_load_pd(&S.u[0][l]), _mm256_load_pd(&S.u[1][l]), _mm256_load_pd(&S.u[2][l]),
+                          _mm256_load_pd(&S.w[0][l]), _mm256_load_pd(&S.w[1][l]), _mm256_load_pd(&S.w[2][l])};
+    if (l < n4) {
+      store_tangents4(c, v + l * 6);
+    } else {
+      T vp[24];
+      store_tangents4(c, vp);
+      for (int k = 0; k < (n - n4) * 6; ++k) v[n4 * 6 + k] = vp[k];
+    }
   }
   if (S.bad)
     for (int l = 0; l < n; ++l)

@@ -257,6 +257,36 @@ __attribute__((target("avx2,fma"))) inline bool any_nonfinite(const __m256d* r, 
   for (int i = 0; i < m; ++i) q = q + r[i] * z;
   return _mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q)) != 0;
 }
+// four elements at a time between storage and the staging buffers, by register transposes
+template <class T>
+__attribute__((target("avx2,fma"))) inline void stage_tangents4(double (*dst)[kCoeffBlock], int l, const T* v,
+                                                               uint64_t& bad) {
+  __m256d c[6];
+  load_tangents4(v, c);
+  const __m256d z = _mm256_setzero_pd();
+  const __m256d q = (c[0] * z + c[1] * z) + (c[2] * z + c[3] * z) + (c[4] * z + c[5] * z);
+  bad |= static_cast<uint64_t>(_mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q))) << l;
+  for (int k = 0; k < 6; ++k) _mm256_store_pd(&dst[k][l], c[k]);
+}
+// rows 0..2 of four 4 x 4 matrices -> entries (i, 0..2) into R3x3 and (i, 3) into col3
+template <class T>
+__attribute__((target("avx2,fma"))) inline void stage_matrices4(double (*R3)[kCoeffBlock], double (*col3)[kCoeffBlock],
+                                                               int l, const T* X, uint64_t& bad) {
+  __m256d row[4][4];
+  load_rows4(X, row);
+  for (int e = 0; e < 4; ++e)
+    if (any_nonfinite(row[e], 4)) bad |= uint64_t{1} << (l + e);
+  for (int i = 0; i < 3; ++i) {
+    const __m256d in[4] = {row[0][i], row[1][i], row[2][i], row[3][i]};
+    __m256d o[4];
+    transpose4(in, o);
+    _mm256_store_pd(&R3[3 * i][l], o[0]);
+    _mm256_store_pd(&R3[3 * i + 1][l], o[1]);
+    _mm256_store_pd(&R3[3 * i + 2][l], o[2]);
+    _mm256_store_pd(&col3[i][l], o[3]);
+  }
+}
+
 #endif
 
 }  // namespace torchlie
