@@ -853,6 +853,16 @@ class _CloneFn(torch.autograd.Function):
         return g
 
 
+def _sum_grad(run, lv):
+    """forward, sum of the outputs, autograd.grad: the one harness for every library and the
+    trivial Function (no extra graph nodes beyond one .sum() per output)."""
+    outs = flat_tensors(run())
+    loss = outs[0].sum()
+    for o in outs[1:]:
+        loss = loss + o.sum()
+    return torch.autograd.grad(loss, lv)
+
+
 def section_overhead(cfg: Cfg, notes: Notes):
     spec = Spec("exp", "SE3")
     inp = make_inputs(spec, 1, torch.float32)
@@ -874,16 +884,14 @@ def section_overhead(cfg: Cfg, notes: Notes):
                     run, leaves = impl.build(inp, True)
                     lv = [t for t in leaves.values() if t.requires_grad]
 
-                    def f():
-                        return torch.autograd.grad(sum(o.sum() for o in flat_tensors(run())), lv)
-                    cells.append(fmt_t(time_fn(f, ocfg)))
+                    cells.append(fmt_t(time_fn(lambda: _sum_grad(run, lv), ocfg)))
             except Exception as e:
                 cells.append("n/a" + notes.ref(f"{col} (B=1 overhead): {_short(e)}"))
         lines.append(f"| {col} | {cells[0]} | {cells[1]} |")
     x = torch.randn(1, 6)
     xg = x.clone().requires_grad_()
     t_triv_f = time_fn(lambda: _CloneFn.apply(x), ocfg)
-    t_triv_b = time_fn(lambda: torch.autograd.grad(_CloneFn.apply(xg).sum(), xg), ocfg)
+    t_triv_b = time_fn(lambda: _sum_grad(lambda: _CloneFn.apply(xg), [xg]), ocfg)  # the same harness
     lines.append(f"| trivial autograd.Function (clone fwd, identity bwd) on (1, 6) | {fmt_t(t_triv_f)} | {fmt_t(t_triv_b)} |")
     lines.append(f"| plain `x.clone()` of (1, 6) | {fmt_t(time_fn(lambda: x.clone(), ocfg))} | |")
     return "\n".join(lines)

@@ -4,6 +4,18 @@
 
 namespace torchlie {
 
+// Every lane loop runs over a multiple of 4 lanes (the AVX2 vector width), its inputs padded,
+// so that every element goes through the same vector code: a scalar epilogue may contract
+// multiply-adds differently, and an element's result would then depend on its position.
+// (The output arrays are kCoeffBlock long, as vec_math.h requires.)
+inline int pad4(int n) { return (n + 3) & ~3; }
+inline const double* pad_lanes(const double* x, double* buf, int n) {
+  if (!(n & 3)) return x;
+  for (int l = 0; l < n; ++l) buf[l] = x[l];
+  for (int l = n; l < pad4(n); ++l) buf[l] = 0;
+  return buf;
+}
+
 // Runtime dispatch on the CPU: the same loop bodies compiled for AVX2+FMA and for baseline
 // x86-64 (explicit feature test: GCC's target_clones("arch=...") keys on the CPU model name,
 // which virtual machines often hide).
@@ -26,6 +38,8 @@ static void rot_coeffs_block_base(const double* t2, double* A, double* B, double
   rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
 }
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
+  alignas(64) double tp[kCoeffBlock];
+  t2 = pad_lanes(t2, tp, n), n = pad4(n);
 #if TORCHLIE_X86
   if (cpu_has_avx2_fma()) return rot_coeffs_block_avx2(t2, A, B, C, n);
 #endif
@@ -42,6 +56,8 @@ static void rot_coeffs_block5_base(const double* t2, double* A, double* B, doubl
   rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
 }
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
+  alignas(64) double tp[kCoeffBlock];
+  t2 = pad_lanes(t2, tp, n), n = pad4(n);
 #if TORCHLIE_X86
   if (cpu_has_avx2_fma()) return rot_coeffs_block5_avx2(t2, A, B, C, D, E, n);
 #endif
@@ -60,6 +76,8 @@ static void rot_coeffs_block6_base(const double* t2, double* A, double* B, doubl
   rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
 }
 void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n) {
+  alignas(64) double tp[kCoeffBlock];
+  t2 = pad_lanes(t2, tp, n), n = pad4(n);
 #if TORCHLIE_X86
   if (cpu_has_avx2_fma()) return rot_coeffs_block6_avx2(t2, A, B, C, D, E, V, n);
 #endif
@@ -74,7 +92,7 @@ void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double
 // A non-finite tangent entry makes every entry of that element NaN: bad = sum(v_k * 0) is 0
 // for finite v and NaN otherwise, and is added to each stored entry.
 template <class T, bool kSE3>
-__attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, int n) {
+__attribute__((always_inline)) inline void rot_exp_lanes(const T* v, T* X, int n) {  // n % 4 == 0
   constexpr int K = kSE3 ? 6 : 3, W0 = kSE3 ? 3 : 0, N = kSE3 ? 4 : 3, NN = N * N;
   alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
 #pragma omp simd
@@ -117,6 +135,19 @@ __attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, 
       Xl[12] = static_cast<T>(0 + bad), Xl[13] = static_cast<T>(0 + bad), Xl[14] = static_cast<T>(0 + bad);
       Xl[15] = static_cast<T>(1 + bad);
     }
+  }
+}
+
+template <class T, bool kSE3>
+__attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, int n) {
+  constexpr int K = kSE3 ? 6 : 3, NN = kSE3 ? 16 : 9;
+  const int n4 = n & ~3;
+  if (n4) rot_exp_lanes<T, kSE3>(v, X, n4);
+  if (n4 < n) {  // the last 1..3 elements through zero-padded copies (see pad4)
+    T vp[4 * K] = {}, Xp[4 * NN];
+    for (int k = 0; k < (n - n4) * K; ++k) vp[k] = v[n4 * K + k];
+    rot_exp_lanes<T, kSE3>(vp, Xp, 4);
+    for (int k = 0; k < (n - n4) * NN; ++k) X[n4 * NN + k] = Xp[k];
   }
 }
 
@@ -167,7 +198,8 @@ __attribute__((target("avx2,fma"))) void rot_exp_block_avx2(const T* v, T* X, in
       const double w0 = v[l * 6 + 3], w1 = v[l * 6 + 4], w2 = v[l * 6 + 5];
       t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
     }
-    rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+    for (int l = n; l < pad4(n); ++l) t2[l] = 0;
+    rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, pad4(n));
     int l = 0;
     for (; l + 4 <= n; l += 4) se3_exp4(v + l * 6, X + l * 16, A + l, B + l, C + l);
     if (l < n) {  // the last 1..3 elements through zero-padded copies (the same arithmetic per lane)
@@ -210,6 +242,12 @@ static void so3_log_block_base(const double (*R)[kCoeffBlock], double (*w)[kCoef
   so3_log_block_impl(R, w, theta, vinv, n);
 }
 void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n) {
+  alignas(64) double Rp[9][kCoeffBlock];
+  if (n & 3) {  // pad with the identity (see pad4)
+    for (int i = 0; i < 9; ++i)
+      for (int l = 0; l < kCoeffBlock; ++l) Rp[i][l] = l < n ? R[i][l] : (i % 4 == 0 ? 1.0 : 0.0);
+    R = Rp, n = pad4(n);
+  }
 #if TORCHLIE_X86
   if (cpu_has_avx2_fma()) return so3_log_block_avx2(R, w, theta, vinv, n);
 #endif
@@ -252,8 +290,12 @@ __attribute__((always_inline)) inline void se3_log_block_generic(const T* X, T* 
       S.t[i][l] = X[l * 16 + 4 * i + 3];
     }
   }
-  so3_log_block_impl(S.R, S.w, S.th, S.vi, n);
-  se3_log_finish(S, n);
+  for (int l = n; l < pad4(n); ++l) {  // identity padding (see pad4)
+    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
+    for (int k = 0; k < 3; ++k) S.t[k][l] = 0;
+  }
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, pad4(n));
+  se3_log_finish(S, pad4(n));
   for (int l = 0; l < n; ++l) {
     const bool bad = S.bad >> l & 1;
     for (int k = 0; k < 3; ++k) {

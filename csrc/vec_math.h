@@ -20,6 +20,8 @@ constexpr int kCoeffBlock = 64;  // elements per block: fits L1 with its inputs 
 
 bool cpu_has_avx2_fma();
 
+// (n <= kCoeffBlock; the output arrays must hold kCoeffBlock values: lanes up to n rounded up
+// to 4 are written, so that every element runs through the same vector code)
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n);
 // also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5), for the SE3 backward
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n);
@@ -50,10 +52,11 @@ void se3_log_backward_block(const float* X, const float* v, const float* gv, flo
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
 // (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of
-// trace, R00, R11, R22 picks the stable formula, by blends: one sqrt, one division), then
-// theta/2 = atan2(|q_v|, q0) with atan on [0, tan(pi/8)] by its Taylor series (21 terms,
-// truncation < 3e-18) after the reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and
-// atan2(n, q0) = pi/2 - atan(q0/n); theta/|q_v| is formed without dividing by |q_v| near 0.
+// trace, R00, R11, R22 picks the stable formula, by blends), kept unnormalised (scaled by
+// 2 sqrt(d): no sqrt or division, the rest is scale-invariant), then theta/2 = atan2(|q_v|, q0)
+// with atan on [0, tan(pi/8)] by its Taylor series (21 terms, truncation < 3e-18) after the
+// reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and atan2(n, q0) = pi/2 - atan(q0/n);
+// theta/|q_v| is formed without dividing by |q_v| near 0. One sqrt and three divisions a lane.
 void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n);
 
 }  // namespace torchlie

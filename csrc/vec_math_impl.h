@@ -146,9 +146,13 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
     d = c2 ? 1 + r11 - r00 - r22 : d;
     d = c1 ? 1 + r00 - r11 - r22 : d;
     d = c0 ? 1 + tr : d;
-    const double sq = 2 * std::sqrt(d), iv = 1 / sq, big = 0.25 * sq;  // d >= 1 for the chosen case
-    const double a = (r21 - r12) * iv, b = (r02 - r20) * iv, c = (r10 - r01) * iv;
-    const double s01 = (r01 + r10) * iv, s02 = (r02 + r20) * iv, s12 = (r12 + r21) * iv;
+    // Shepperd's quaternion times its scale s = 2 sqrt(d) > 0: the big component is s^2/4 = d
+    // and the others are the plain sums/differences (no sqrt, no division). Everything below
+    // (atan2(|q_v|, q0), w = theta q_v/|q_v|, (theta/2) cot(theta/2)) is invariant under a
+    // positive scale of q, so the unit quaternion is never formed.
+    const double big = d;
+    const double a = r21 - r12, b = r02 - r20, c = r10 - r01;
+    const double s01 = r01 + r10, s02 = r02 + r20, s12 = r12 + r21;
     double q0 = c, q1 = s02, q2 = s12, q3 = big;            // case 3
     q0 = c2 ? b : q0, q1 = c2 ? s01 : q1, q2 = c2 ? big : q2, q3 = c2 ? s12 : q3;
     q0 = c1 ? a : q0, q1 = c1 ? big : q1, q2 = c1 ? s01 : q2, q3 = c1 ? s02 : q3;
@@ -156,30 +160,41 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
     const double sg = q0 < 0 ? -1.0 : 1.0;
     q0 *= sg, q1 *= sg, q2 *= sg, q3 *= sg;
     const double nv = std::sqrt(q1 * q1 + q2 * q2 + q3 * q3);
-    // theta/2 = atan2(nv, q0), q0 >= 0, nv >= 0
+    // theta/2 = atan2(nv, q0), q0 >= 0, nv >= 0, max(nv, q0) >= s/sqrt(2) > 0
     const bool lo = nv <= q0;
-    // every division is evaluated unconditionally on a nonzero denominator and the results are
-    // selected afterwards (conditional divisions would keep the loop scalar)
-    const double y = std::min(nv, q0) / std::max(nv, q0);  // in [0, 1]; q0^2 + nv^2 = 1
-    const bool red = y > kTanPi8;
-    const double zr = (y - 1) / (y + 1);
-    const double z = red ? zr : y;
+    const double mn = std::min(nv, q0), mx = std::max(nv, q0);
+    // atan(mn/mx) directly on [0, tan(pi/8)], or as pi/4 + atan((mn - mx)/(mn + mx)) above it:
+    // one division either way (every division is evaluated unconditionally on a nonzero
+    // denominator and the operands are selected before it, so the loop stays vectorised)
+    const bool red = mn > kTanPi8 * mx;
+    const double z = (red ? mn - mx : mn) / (red ? mn + mx : mx);
     const double u = z * z;
-    double P = 0;
-#pragma GCC unroll 21
-    for (int k = 20; k >= 0; --k) P = kInvOdd[k] - u * P;  // atan(z) = z P(z^2)
+    // atan(z) = z P(u), P(u) = sum_k (-u)^k / (2k + 1), as Pe(u^2) - u Po(u^2): two
+    // independent Horner chains of half the length (the loop is latency-bound otherwise)
+    const double u2 = u * u;
+    double Pe = 0, Po = 0;
+#pragma GCC unroll 11
+    for (int k = 10; k >= 0; --k) Pe = kInvOdd[2 * k] + u2 * Pe;
+#pragma GCC unroll 10
+    for (int k = 9; k >= 0; --k) Po = kInvOdd[2 * k + 1] + u2 * Po;
+    const double P = Pe - u * Po;
     const double at = (red ? kPi4 : 0.0) + z * P;
     const double half = lo ? at : kPi2 - at;
     const double th = 2 * half;
-    // theta / nv: 2 P(y^2) / q0 when theta/2 = atan(y) with y = nv/q0 small, else a division
-    const double iq0 = 1 / (q0 > 0 ? q0 : 1.0), inv_nv = 1 / (nv > 0 ? nv : 1.0);
-    const double f = (lo & !red) ? 2 * P * iq0 : th * inv_nv;
+    // f = theta / nv: 2 P(z^2) / q0 when theta/2 = atan(z) with z = nv/q0 (no division by a
+    // small nv), else theta / nv (nv > 0 there); again one division on selected operands
+    const bool direct = lo & !red;
+    const double f = (direct ? 2 * P : th) / (direct ? (q0 > 0 ? q0 : 1.0) : (nv > 0 ? nv : 1.0));
     w[0][l] = f * q1, w[1][l] = f * q2, w[2][l] = f * q3;
     theta[l] = th;
     const double t2 = th * th, hc = 0.5 * f * q0;  // (theta/2) cot(theta/2) = (theta/nv) q0 / 2
-    double vs = 0;
-#pragma GCC unroll 11
-    for (int j = 10; j >= 0; --j) vs = kVinv[j] + t2 * vs;
+    const double t4 = t2 * t2;  // the series in even and odd powers of t2, as above
+    double ve = 0, vo = 0;
+#pragma GCC unroll 6
+    for (int j = 5; j >= 0; --j) ve = kVinv[2 * j] + t4 * ve;
+#pragma GCC unroll 5
+    for (int j = 4; j >= 0; --j) vo = kVinv[2 * j + 1] + t4 * vo;
+    const double vs = ve + t2 * vo;
     const double it2 = 1 / (t2 < kTrigSeriesT2 ? 1.0 : t2);
     vinv[l] = t2 < kTrigSeriesT2 ? vs : (1 - hc) * it2;
   }

@@ -95,11 +95,22 @@ __attribute__((always_inline)) inline void nan_fill(uint64_t bad, T* out, int n,
         for (int k = 0; k < m; ++k) out[l * m + k] = std::numeric_limits<T>::quiet_NaN();
 }
 
+// lanes n .. (n rounded up to 4) get the identity and zero gradients: every lane loop runs over a
+// multiple of 4 lanes, so an element's result does not depend on its position (vec_math.cpp, pad4)
+inline void exp_bwd_pad(ExpBwdStage& S, int n) {
+  for (int l = n; l < ((n + 3) & ~3); ++l) {
+    for (int k = 0; k < 6; ++k) S.v[k][l] = 0;
+    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0), S.gR[k][l] = 0;
+    for (int k = 0; k < 3; ++k) S.gt[k][l] = 0;
+  }
+}
+
 template <class T>
 void exp_bwd_block_base(const T* v, const T* X, const T* g, T* gv, int n) {
   ExpBwdStage S;
   for (int l = 0; l < n; ++l) exp_bwd_stage_scalar(S, l, v + 6 * l, X + 16 * l, g + 16 * l);
-  exp_bwd_math(S, n);
+  exp_bwd_pad(S, n);
+  exp_bwd_math(S, (n + 3) & ~3);
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 6; ++k) gv[6 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gv, n, 6);
@@ -165,11 +176,20 @@ __attribute__((always_inline)) inline void log_bwd_stage_scalar(LogBwdStage& S, 
   }
 }
 
+inline void log_bwd_pad(LogBwdStage& S, int n) {
+  for (int l = n; l < ((n + 3) & ~3); ++l) {
+    for (int k = 0; k < 6; ++k) S.v[k][l] = 0, S.gv[k][l] = 0;
+    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
+    for (int k = 0; k < 3; ++k) S.t[k][l] = 0;
+  }
+}
+
 template <class T>
 void log_bwd_block_base(const T* X, const T* v, const T* gv, T* gX, int n) {
   LogBwdStage S;
   for (int l = 0; l < n; ++l) log_bwd_stage_scalar(S, l, X + 16 * l, v + 6 * l, gv + 6 * l);
-  log_bwd_math(S, n);
+  log_bwd_pad(S, n);
+  log_bwd_math(S, (n + 3) & ~3);
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gX, n, 16);
@@ -186,11 +206,7 @@ __attribute__((target("avx2,fma"))) void exp_bwd_block_avx2(const T* v, const T*
     stage_matrices4(S.gR, S.gt, l, g + 16 * l, S.bad);
   }
   for (int l = n4; l < n; ++l) exp_bwd_stage_scalar(S, l, v + 6 * l, X + 16 * l, g + 16 * l);
-  for (int l = n; l < ((n + 3) & ~3); ++l) {  // pad the last step with the identity and zeros
-    for (int k = 0; k < 6; ++k) S.v[k][l] = 0;
-    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0), S.gR[k][l] = 0;
-    for (int k = 0; k < 3; ++k) S.gt[k][l] = 0;
-  }
+  exp_bwd_pad(S, n);
   const int np = (n + 3) & ~3;
   exp_bwd_math(S, np);
   for (int l = 0; l < n4; l += 4) {
@@ -213,11 +229,7 @@ __attribute__((target("avx2,fma"))) void log_bwd_block_avx2(const T* X, const T*
     stage_tangents4(S.gv, l, gv + 6 * l, S.bad);
   }
   for (int l = n4; l < n; ++l) log_bwd_stage_scalar(S, l, X + 16 * l, v + 6 * l, gv + 6 * l);
-  for (int l = n; l < ((n + 3) & ~3); ++l) {
-    for (int k = 0; k < 6; ++k) S.v[k][l] = 0, S.gv[k][l] = 0;
-    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
-    for (int k = 0; k < 3; ++k) S.t[k][l] = 0;
-  }
+  log_bwd_pad(S, n);
   const int np = (n + 3) & ~3;
   log_bwd_math(S, np);
   for (int l = 0; l < n4; l += 4)
