@@ -42,9 +42,18 @@ TORCH_LIBRARY(torchlie, m) {
     for (const auto& sig : kSignatures) m.def((std::string(key) + "_" + sig[0] + sig[1]).c_str());
 }
 
-// torchlie._C is imported only to run the static registrations above; it has no Python API.
+// torchlie._C is imported to run the static registrations above; its one attribute,
+// simd_avx2, says whether the vectorised kernels run their AVX2+FMA bodies (vec_math.h).
 #include <Python.h>
+
+#include "vec_math.h"
+
 extern "C" PyObject* PyInit__C(void) {
   static struct PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr};
-  return PyModule_Create(&module_def);
+  PyObject* m = PyModule_Create(&module_def);
+  if (m && PyModule_AddIntConstant(m, "simd_avx2", torchlie::cpu_has_avx2_fma() ? 1 : 0) < 0) {
+    Py_DECREF(m);
+    return nullptr;
+  }
+  return m;
 }

@@ -2,6 +2,8 @@
 // lane-wise loops and AVX2 helpers they share with vec_se3_grad.cpp are in vec_math_impl.h.
 #include "vec_math_impl.h"
 
+#include <cstdlib>
+
 namespace torchlie {
 
 // Every lane loop runs over a multiple of 4 lanes (the AVX2 vector width), its inputs padded,
@@ -21,7 +23,9 @@ inline const double* pad_lanes(const double* x, double* buf, int n) {
 // which virtual machines often hide).
 bool cpu_has_avx2_fma() {
 #if TORCHLIE_X86
-  static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  // TORCHLIE_DISABLE_AVX2=1 forces the baseline bodies (the tests compare the two)
+  static const bool ok = !std::getenv("TORCHLIE_DISABLE_AVX2") && __builtin_cpu_supports("avx2") &&
+                         __builtin_cpu_supports("fma");
   return ok;
 #else
   return false;  // other architectures: the baseline bodies (auto-vectorised for their SIMD)

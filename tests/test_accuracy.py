@@ -423,6 +423,63 @@ def test_blocked_se3_backward_lane_position_independent(dtype):
         assert bool(torch.isnan(out[k]).all()) and torch.equal(out[:k], lb[:k])
 
 
+_BASELINE_SCRIPT = r"""
+import sys, torch, torchlie, torchlie._C
+ops = torch.ops.torchlie
+out = {"simd_avx2": torchlie._C.simd_avx2}
+gen = torch.Generator().manual_seed(21)
+for dt in (torch.float64, torch.float32):
+    v = torch.randn(67, 6, generator=gen, dtype=torch.float64)
+    v[::5, 3:] *= 1e-5
+    v[13, 2] = float("nan")
+    g16 = torch.randn(67, 4, 4, generator=gen, dtype=torch.float64)
+    g6 = torch.randn(67, 6, generator=gen, dtype=torch.float64)
+    v, g16, g6 = v.to(dt), g16.to(dt), g6.to(dt)
+    X = ops.se3_exp(v)
+    w = v[:, 3:].contiguous()
+    res = {"se3_exp": X, "se3_log": ops.se3_log(X), "so3_exp": ops.so3_exp(w),
+           "so3_log": ops.so3_log(ops.so3_exp(w)), "se3_exp_backward": ops.se3_exp_backward(v, X, g16),
+           "se3_log_backward": ops.se3_log_backward(X, v, g6)}
+    # position independence in this build too
+    for i in (0, 65, 66):
+        assert torch.equal(ops.se3_exp(v[i:i + 1])[0], X[i])
+        assert torch.equal(ops.se3_log(X[i:i + 1])[0], res["se3_log"][i])
+    out[str(dt)] = res
+torch.save(out, sys.argv[1])
+"""
+
+
+def test_baseline_and_avx2_bodies_agree(tmp_path):
+    """The vectorised kernels have an AVX2+FMA body and a baseline x86-64 one (picked at run
+    time; TORCHLIE_DISABLE_AVX2=1 forces the baseline). Both must give the same numbers to a
+    few ulps (multiply-add contraction differs) and the same NaN pattern."""
+    import subprocess
+    import sys
+
+    import torchlie._C
+
+    results = {}
+    for flag in ("0", "1"):
+        env = {k: v for k, v in os.environ.items() if k != "TORCHLIE_DISABLE_AVX2"}
+        if flag == "1":
+            env["TORCHLIE_DISABLE_AVX2"] = "1"
+        path = tmp_path / f"out{flag}.pt"
+        subprocess.run([sys.executable, "-c", _BASELINE_SCRIPT, str(path)], env=env, check=True)
+        results[flag] = torch.load(path)
+    assert results["1"]["simd_avx2"] == 0
+    assert results["0"]["simd_avx2"] == torchlie._C.simd_avx2
+    if not torchlie._C.simd_avx2:
+        pytest.skip("this CPU has no AVX2+FMA: both runs used the baseline bodies")
+    for dt in (torch.float64, torch.float32):
+        eps = torch.finfo(dt).eps
+        for name, a in results["0"][str(dt)].items():
+            b = results["1"][str(dt)][name]
+            assert torch.equal(torch.isnan(a), torch.isnan(b)), name
+            fin = ~torch.isnan(a)
+            scale = a[fin].abs().max()
+            assert torch.allclose(a[fin], b[fin], rtol=8 * eps, atol=8 * eps * scale), (name, dt)
+
+
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 def test_blocked_log_matches_exp_and_isolates_non_finite(name):
     """The blocked log kernel (vectorised Shepperd quaternion + atan, csrc/vec_math.cpp): every
