@@ -405,6 +405,38 @@ inline void expm_phi(const real* A, real* E, real* P /* nullable */) {
   if (P) for (int i = 0; i < N * N; ++i) P[i] = Pc[i];
 }
 
+// exp(A) alone (SL3 and Aff2 exp, where phi is not needed): scaling to ||A / 2^s||_1 <= 1 and
+// the degree-18 Taylor polynomial, whose first omitted terms sum to < 1/19! (8.2e-18) in norm,
+// below a quarter ulp of ||exp(As)|| >= e^-1. Paterson-Stockmeyer in As^4:
+// exp = C0 + As^4 (C1 + As^4 (C2 + As^4 (C3 + As^4 C4))), C_j = sum_{i<4} As^i / (4j+i)!,
+// C4 = I/16! + As/17! + As^2/18!: 3 products for the powers, 4 for the Horner steps, then s
+// squarings -- two products fewer than expm_phi (larger scaling threshold, no As phi product).
+template <int N>
+inline void expm(const real* A, real* E) {
+  const real nrm = norm1<N>(A);
+  int s = 0;
+  if (nrm > 1 && nrm <= std::numeric_limits<real>::max()) s = int(std::ceil(std::log2(nrm)));
+  const real scale = std::ldexp(1.0, -s);
+  real As[N * N], A2[N * N], A3[N * N], A4[N * N], T[N * N], tmp[N * N];
+  for (int i = 0; i < N * N; ++i) As[i] = A[i] * scale;
+  matmul<N, N, N>(As, As, A2);
+  matmul<N, N, N>(A2, As, A3);
+  matmul<N, N, N>(A2, A2, A4);
+  for (int i = 0; i < N * N; ++i) T[i] = As[i] * inv_factorial(17) + A2[i] * inv_factorial(18);
+  for (int i = 0; i < N; ++i) T[i * N + i] += inv_factorial(16);
+  for (int j = 3; j >= 0; --j) {
+    matmul<N, N, N>(A4, T, tmp);
+    const real c1 = inv_factorial(4 * j + 1), c2 = inv_factorial(4 * j + 2), c3 = inv_factorial(4 * j + 3);
+    for (int i = 0; i < N * N; ++i) T[i] = tmp[i] + c1 * As[i] + c2 * A2[i] + c3 * A3[i];
+    for (int i = 0; i < N; ++i) T[i * N + i] += inv_factorial(4 * j);
+  }
+  for (int k = 0; k < s; ++k) {
+    matmul<N, N, N>(T, T, tmp);
+    for (int i = 0; i < N * N; ++i) T[i] = tmp[i];
+  }
+  for (int i = 0; i < N * N; ++i) E[i] = T[i];
+}
+
 // Does the real 3x3 matrix A have an eigenvalue on the closed negative real axis?
 // Then no real principal logarithm exists. Decided from the characteristic cubic
 // x^3 - c2 x^2 + c1 x - c0 (c2 = tr, c1 = sum of principal 2x2 minors, c0 = det):

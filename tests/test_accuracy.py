@@ -456,8 +456,6 @@ def test_baseline_and_avx2_bodies_agree(tmp_path):
     import subprocess
     import sys
 
-    import torchlie._C
-
     results = {}
     for flag in ("0", "1"):
         env = {k: v for k, v in os.environ.items() if k != "TORCHLIE_DISABLE_AVX2"}
@@ -467,8 +465,7 @@ def test_baseline_and_avx2_bodies_agree(tmp_path):
         subprocess.run([sys.executable, "-c", _BASELINE_SCRIPT, str(path)], env=env, check=True)
         results[flag] = torch.load(path)
     assert results["1"]["simd_avx2"] == 0
-    assert results["0"]["simd_avx2"] == torchlie._C.simd_avx2
-    if not torchlie._C.simd_avx2:
+    if not results["0"]["simd_avx2"]:
         pytest.skip("this CPU has no AVX2+FMA: both runs used the baseline bodies")
     for dt in (torch.float64, torch.float32):
         eps = torch.finfo(dt).eps

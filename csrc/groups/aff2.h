@@ -19,7 +19,7 @@ struct Aff2 {
   static void exp(const real* v, real* X) {
     real H[9];
     Generic<Aff2>::hat(v, H);
-    expm_phi<3>(H, X, nullptr);
+    expm<3>(H, X);  // exp alone (common.h)
     X[6] = 0, X[7] = 0, X[8] = 1;  // exact structural row
   }
   static void log(const real* X, real* v) {

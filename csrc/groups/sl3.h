@@ -20,7 +20,7 @@ struct SL3 {
   static void exp(const real* v, real* X) {
     real H[9];
     Generic<SL3>::hat(v, H);
-    expm_phi<3>(H, X, nullptr);
+    expm<3>(H, X);  // exp alone (common.h)
   }
   static void log(const real* X, real* v) {
     if (has_nonpositive_real_eigenvalue3(X)) {
