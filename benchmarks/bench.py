@@ -969,6 +969,43 @@ def section_memory(cfg: Cfg, notes: Notes, B):
     return "\n".join(lines), ideal
 
 
+def section_allocator(cfg: Cfg, notes: Notes, B):
+    """SE3 exp float64 forward at B with glibc's default allocation policy, then after
+    mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in this process (allocations of up to
+    1 GiB come from the reused heap instead of fresh, zero-filled mmap pages). Run last: the
+    setting stays for the rest of the process."""
+    import ctypes
+    import ctypes.util
+    spec = Spec("exp", "SE3")
+    inp = make_inputs(spec, B, torch.float64)
+    impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
+    impls = {c: i for c, i in impls.items() if not isinstance(i, str) and not i.loop}
+    R, W = spec.traffic()
+    src = torch.empty((R + W) * B // 2, dtype=torch.float64).normal_()
+
+    def measure():
+        row = {c: time_fn(make_callable(i, inp, "fwd"), cfg) for c, i in impls.items()}
+        row["floor"] = time_fn(lambda: src.clone(), cfg)
+        return row
+    before = measure()
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
+        ok = libc.mallopt(-3, 1 << 30) == 1 and libc.mallopt(-1, 1 << 30) == 1  # M_MMAP_, M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        ok = False
+    if not ok:
+        return "(not glibc: mallopt unavailable; section skipped)"
+    after = measure()
+    cols = list(before)
+    lines = ["| allocation policy | " + " | ".join(cols) + " | speedup vs fastest peer |",
+             "|---|" + "---:|" * (len(cols) + 1)]
+    for name, row in (("glibc default (mmap for ≥ 32 MiB)", before), ("mallopt: heap up to 1 GiB", after)):
+        peers = [row[c] for c in cols if c not in ("torchlie", "floor")]
+        sp = f"{min(peers) / row['torchlie']:.1f}×" if peers else ""
+        lines.append(f"| {name} | " + " | ".join(fmt_t(row[c]) for c in cols) + f" | {sp} |")
+    return "\n".join(lines)
+
+
 def section_compile(cfg: Cfg, notes: Notes, sizes, dtypes):
     Gs = torchlie.SE3
 
@@ -1108,6 +1145,9 @@ def main(argv=None):
         print(stamp() + "torch.compile ...", flush=True)
         csz, cdt = ([4096], [torch.float32]) if args.quick else ([4096, 262144], [torch.float32, torch.float64])
         extras["compile"] = section_compile(cfg, notes, csz, cdt)
+        aB = 65536 if args.quick else 262144
+        print(stamp() + f"allocator (B={aB}) ...", flush=True)
+        extras["allocator"] = section_allocator(cfg, notes, aB), aB
 
     out = pathlib.Path(args.out)
     png = out.with_suffix(".png")
@@ -1192,7 +1232,15 @@ def main(argv=None):
                "## torch.compile (fullgraph=True)", "",
                "`f(v1, v2, p) = sum(act(compose(exp(v1), exp(v2)), p) * w1) + sum(log(compose(...)) * w2)` with "
                "torchlie.SE3, compiled with `torch.compile(f, fullgraph=True, dynamic=False)`; timed "
-               "forward + `autograd.grad` w.r.t. v1, v2, p, compared with eager.", "", extras["compile"], ""]
+               "forward + `autograd.grad` w.r.t. v1, v2, p, compared with eager.", "", extras["compile"], "",
+               f"## Allocator (SE3 exp fwd, B={extras['allocator'][1]}, float64)", "",
+               "glibc serves every allocation of ≥ 32 MiB (the float64 (B, 4, 4) output at B = 262144 is "
+               "exactly 32 MiB) with fresh mmap pages, which are zero-filled on first touch; on this VM that "
+               "runs at ≈ 4 GB/s. The same call after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and "
+               "`mallopt(M_TRIM_THRESHOLD, 1 GiB)` in this process (run last; the same effect as the "
+               "environment variables `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_`): the "
+               "difference is the page-fault cost, which every library pays for its own outputs.", "",
+               extras["allocator"][0], ""]
     if notes.items:
         md += ["## Notes", "", notes.render(), ""]
     text = "\n".join(md)
@@ -1201,7 +1249,8 @@ def main(argv=None):
     print(render_grid(results, notes))
     print()
     if extras:
-        print(extras["overhead"], "", extras["threads"][0], "", extras["memory"][0], "", extras["compile"], sep="\n")
+        print(extras["overhead"], "", extras["threads"][0], "", extras["memory"][0], "", extras["compile"], "",
+              extras["allocator"][0], sep="\n")
     print()
     print(notes.render())
     print(f"\nwrote {out}" + (f" and {png}" if png_ok else "") + f" in {elapsed:.0f} s")
