@@ -970,39 +970,50 @@ def section_memory(cfg: Cfg, notes: Notes, B):
 
 
 def section_allocator(cfg: Cfg, notes: Notes, B):
-    """SE3 exp float64 forward at B with glibc's default allocation policy, then after
-    mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in this process (allocations of up to
-    1 GiB come from the reused heap instead of fresh, zero-filled mmap pages). Run last: the
-    setting stays for the rest of the process."""
+    """SE3 exp and log, fwd and fwd+bwd, float64 and float32 at B, for torchlie and the peers
+    that are not Python loops or matrix_exp, first with glibc's default allocation policy, then
+    after mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in this process: allocations of
+    up to 1 GiB then come from the reused heap instead of fresh, zero-filled mmap pages (glibc's
+    dynamic threshold otherwise depends on what the process freed before, so the same call can
+    or cannot page-fault depending on history). Run last: the setting stays for the process."""
     import ctypes
     import ctypes.util
-    spec = Spec("exp", "SE3")
-    inp = make_inputs(spec, B, torch.float64)
-    impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
-    impls = {c: i for c, i in impls.items() if not isinstance(i, str) and not i.loop}
-    R, W = spec.traffic()
-    src = torch.empty((R + W) * B // 2, dtype=torch.float64).normal_()
+    cases = []
+    for dtype in (torch.float64, torch.float32):
+        for op in ("exp", "log"):
+            spec = Spec(op, "SE3")
+            impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
+            impls = {c: i for c, i in impls.items() if not isinstance(i, str) and not i.loop and c != "torch"}
+            cases.append((spec, dtype, impls, make_inputs(spec, B, dtype)))
+    cols = list(dict.fromkeys(c for _, _, impls, _ in cases for c in impls))
 
     def measure():
-        row = {c: time_fn(make_callable(i, inp, "fwd"), cfg) for c, i in impls.items()}
-        row["floor"] = time_fn(lambda: src.clone(), cfg)
-        return row
+        out = {}
+        for spec, dtype, impls, inp in cases:
+            for mode in ("fwd", "fwd+bwd"):
+                out[(spec.key, str(dtype).replace("torch.", ""), mode)] = {
+                    c: time_fn(make_callable(i, inp, mode), cfg) for c, i in impls.items()}
+        return out
     before = measure()
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c"))
         ok = libc.mallopt(-3, 1 << 30) == 1 and libc.mallopt(-1, 1 << 30) == 1  # M_MMAP_, M_TRIM_THRESHOLD
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):
         ok = False
     if not ok:
         return "(not glibc: mallopt unavailable; section skipped)"
     after = measure()
-    cols = list(before)
-    lines = ["| allocation policy | " + " | ".join(cols) + " | speedup vs fastest peer |",
-             "|---|" + "---:|" * (len(cols) + 1)]
-    for name, row in (("glibc default (mmap for ≥ 32 MiB)", before), ("mallopt: heap up to 1 GiB", after)):
-        peers = [row[c] for c in cols if c not in ("torchlie", "floor")]
-        sp = f"{min(peers) / row['torchlie']:.1f}×" if peers else ""
-        lines.append(f"| {name} | " + " | ".join(fmt_t(row[c]) for c in cols) + f" | {sp} |")
+
+    def speedup(row):
+        peers = [row[c] for c in row if c != "torchlie"]
+        return f"{min(peers) / row['torchlie']:.1f}×" if peers else ""
+    lines = ["| op | dtype | mode | policy | " + " | ".join(cols) + " | speedup vs fastest peer |",
+             "|---|---|---|---|" + "---:|" * (len(cols) + 1)]
+    for key in before:
+        for name, res in (("default", before), ("mallopt 1 GiB", after)):
+            row = res[key]
+            lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {name} | "
+                         + " | ".join(fmt_t(row[c]) if c in row else "—" for c in cols) + f" | {speedup(row)} |")
     return "\n".join(lines)
 
 
@@ -1088,6 +1099,8 @@ def main(argv=None):
                     help="skip a peer where its call, extrapolated from the previous size, exceeds this "
                          "(default 2 s, 0.05 s with --quick)")
     ap.add_argument("--no-extras", action="store_true", help="only the main grid")
+    ap.add_argument("--allocator-only", action="store_true",
+                    help="only the allocator section (SE3 exp/log at B=262144, default vs mallopt), printed")
     ap.add_argument("--threads", type=int, default=None,
                     help="torch.set_num_threads for the whole run (default: torch's default); for "
                          "development on a busy machine only")
@@ -1127,6 +1140,9 @@ def main(argv=None):
     print(f"torchlie benchmark ({'quick' if args.quick else 'full'}); torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; peers unavailable: {PEER_ERR or 'none'}", flush=True)
 
+    if args.allocator_only:
+        print(section_allocator(cfg, notes, 262144))
+        return
     print("verifying peers against torchlie (B=8, float64) ...", flush=True)
     ver = verify(cfg.specs)
     print(stamp() + "timing ...", flush=True)
@@ -1233,13 +1249,16 @@ def main(argv=None):
                "`f(v1, v2, p) = sum(act(compose(exp(v1), exp(v2)), p) * w1) + sum(log(compose(...)) * w2)` with "
                "torchlie.SE3, compiled with `torch.compile(f, fullgraph=True, dynamic=False)`; timed "
                "forward + `autograd.grad` w.r.t. v1, v2, p, compared with eager.", "", extras["compile"], "",
-               f"## Allocator (SE3 exp fwd, B={extras['allocator'][1]}, float64)", "",
-               "glibc serves every allocation of ≥ 32 MiB (the float64 (B, 4, 4) output at B = 262144 is "
-               "exactly 32 MiB) with fresh mmap pages, which are zero-filled on first touch; on this VM that "
-               "runs at ≈ 4 GB/s. The same call after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and "
-               "`mallopt(M_TRIM_THRESHOLD, 1 GiB)` in this process (run last; the same effect as the "
-               "environment variables `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_`): the "
-               "difference is the page-fault cost, which every library pays for its own outputs.", "",
+               f"## Allocator (SE3 exp and log, B={extras['allocator'][1]})", "",
+               "glibc serves large allocations with fresh mmap pages, zero-filled on first touch (≈ 4 GB/s "
+               "on this VM), above a threshold that starts at 128 KiB and rises, up to 32 MiB, to the size "
+               "of mmapped blocks the process has freed — so whether an output of a given size page-faults "
+               "depends on the process's history (the float64 (B, 4, 4) output at B = 262144 is exactly "
+               "32 MiB and always does). Each call below is timed first with that default policy, then "
+               "after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and `mallopt(M_TRIM_THRESHOLD, 1 GiB)` in this "
+               "process (run last; the same effect as the environment variables "
+               "`MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_`): the difference is page-fault cost, "
+               "which every library pays for its own outputs and temporaries.", "",
                extras["allocator"][0], ""]
     if notes.items:
         md += ["## Notes", "", notes.render(), ""]
