@@ -969,11 +969,35 @@ def section_memory(cfg: Cfg, notes: Notes, B):
     return "\n".join(lines), ideal
 
 
-def section_allocator(cfg: Cfg, notes: Notes, B):
-    """SE3 exp and log, fwd and fwd+bwd, float64 and float32 at B, for torchlie and the peers
-    that are not Python loops or matrix_exp, first with glibc's default allocation policy, then
-    after mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in this process: allocations of
-    up to 1 GiB then come from the reused heap instead of fresh, zero-filled mmap pages (glibc's
+def time_interleaved(fns: Dict[str, object], rounds: int) -> Dict[str, float]:
+    """Median seconds per call of each callable, measured round-robin (one call of each per
+    round, the order rotated every round), so that a slow phase of a noisy machine hits every
+    library alike instead of whichever happened to be timing then."""
+    names = list(fns)
+    for f in fns.values():  # warm-up
+        f()
+        f()
+    samples = {c: [] for c in names}
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for r in range(rounds):
+            for c in names[r % len(names):] + names[:r % len(names)]:
+                t0 = time.perf_counter()
+                fns[c]()
+                samples[c].append(time.perf_counter() - t0)
+    finally:
+        if gc_was:
+            gc.enable()
+    return {c: statistics.median(v) for c, v in samples.items()}
+
+
+def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
+    """The issue's headline rows -- SE3 exp and log, fwd and fwd+bwd, float64 and float32 at B --
+    for torchlie and the peers that are neither Python loops nor matrix_exp, timed interleaved
+    (time_interleaved), first with glibc's default allocation policy, then after
+    mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in this process: allocations of up to
+    1 GiB then come from the reused heap instead of fresh, zero-filled mmap pages (glibc's
     dynamic threshold otherwise depends on what the process freed before, so the same call can
     or cannot page-fault depending on history). Run last: the setting stays for the process."""
     import ctypes
@@ -991,8 +1015,10 @@ def section_allocator(cfg: Cfg, notes: Notes, B):
         out = {}
         for spec, dtype, impls, inp in cases:
             for mode in ("fwd", "fwd+bwd"):
-                out[(spec.key, str(dtype).replace("torch.", ""), mode)] = {
-                    c: time_fn(make_callable(i, inp, mode), cfg) for c, i in impls.items()}
+                fns = {c: make_callable(i, inp, mode) for c, i in impls.items()}
+                out[(spec.key, str(dtype).replace("torch.", ""), mode)] = time_interleaved(fns, rounds)
+                del fns
+                gc.collect()
         return out
     before = measure()
     try:
@@ -1000,20 +1026,23 @@ def section_allocator(cfg: Cfg, notes: Notes, B):
         ok = libc.mallopt(-3, 1 << 30) == 1 and libc.mallopt(-1, 1 << 30) == 1  # M_MMAP_, M_TRIM_THRESHOLD
     except (OSError, AttributeError, TypeError):
         ok = False
-    if not ok:
-        return "(not glibc: mallopt unavailable; section skipped)"
-    after = measure()
+    after = measure() if ok else {}
 
     def speedup(row):
         peers = [row[c] for c in row if c != "torchlie"]
-        return f"{min(peers) / row['torchlie']:.1f}×" if peers else ""
-    lines = ["| op | dtype | mode | policy | " + " | ".join(cols) + " | speedup vs fastest peer |",
+        return f"**{min(peers) / row['torchlie']:.1f}×**" if peers else ""
+    lines = ["| op | dtype | mode | allocation policy | " + " | ".join(cols) + " | speedup vs fastest peer |",
              "|---|---|---|---|" + "---:|" * (len(cols) + 1)]
     for key in before:
         for name, res in (("default", before), ("mallopt 1 GiB", after)):
+            if key not in res:
+                continue
             row = res[key]
             lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {name} | "
                          + " | ".join(fmt_t(row[c]) if c in row else "—" for c in cols) + f" | {speedup(row)} |")
+    if not ok:
+        lines.append("")
+        lines.append("(not glibc: mallopt unavailable; only the default policy was measured)")
     return "\n".join(lines)
 
 
@@ -1099,8 +1128,9 @@ def main(argv=None):
                     help="skip a peer where its call, extrapolated from the previous size, exceeds this "
                          "(default 2 s, 0.05 s with --quick)")
     ap.add_argument("--no-extras", action="store_true", help="only the main grid")
-    ap.add_argument("--allocator-only", action="store_true",
-                    help="only the allocator section (SE3 exp/log at B=262144, default vs mallopt), printed")
+    ap.add_argument("--headline-only", action="store_true",
+                    help="only the headline section (SE3 exp/log at B=262144, interleaved, default vs "
+                         "mallopt allocation policy), printed as markdown")
     ap.add_argument("--threads", type=int, default=None,
                     help="torch.set_num_threads for the whole run (default: torch's default); for "
                          "development on a busy machine only")
@@ -1140,8 +1170,8 @@ def main(argv=None):
     print(f"torchlie benchmark ({'quick' if args.quick else 'full'}); torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; peers unavailable: {PEER_ERR or 'none'}", flush=True)
 
-    if args.allocator_only:
-        print(section_allocator(cfg, notes, 262144))
+    if args.headline_only:
+        print(section_headline(cfg, notes, 262144))
         return
     print("verifying peers against torchlie (B=8, float64) ...", flush=True)
     ver = verify(cfg.specs)
@@ -1162,8 +1192,8 @@ def main(argv=None):
         csz, cdt = ([4096], [torch.float32]) if args.quick else ([4096, 262144], [torch.float32, torch.float64])
         extras["compile"] = section_compile(cfg, notes, csz, cdt)
         aB = 65536 if args.quick else 262144
-        print(stamp() + f"allocator (B={aB}) ...", flush=True)
-        extras["allocator"] = section_allocator(cfg, notes, aB), aB
+        print(stamp() + f"headline rows, interleaved (B={aB}) ...", flush=True)
+        extras["allocator"] = section_headline(cfg, notes, aB, rounds=5 if args.quick else 15), aB
 
     out = pathlib.Path(args.out)
     png = out.with_suffix(".png")
@@ -1249,16 +1279,18 @@ def main(argv=None):
                "`f(v1, v2, p) = sum(act(compose(exp(v1), exp(v2)), p) * w1) + sum(log(compose(...)) * w2)` with "
                "torchlie.SE3, compiled with `torch.compile(f, fullgraph=True, dynamic=False)`; timed "
                "forward + `autograd.grad` w.r.t. v1, v2, p, compared with eager.", "", extras["compile"], "",
-               f"## Allocator (SE3 exp and log, B={extras['allocator'][1]})", "",
-               "glibc serves large allocations with fresh mmap pages, zero-filled on first touch (≈ 4 GB/s "
-               "on this VM), above a threshold that starts at 128 KiB and rises, up to 32 MiB, to the size "
-               "of mmapped blocks the process has freed — so whether an output of a given size page-faults "
-               "depends on the process's history (the float64 (B, 4, 4) output at B = 262144 is exactly "
-               "32 MiB and always does). Each call below is timed first with that default policy, then "
-               "after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and `mallopt(M_TRIM_THRESHOLD, 1 GiB)` in this "
-               "process (run last; the same effect as the environment variables "
-               "`MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_`): the difference is page-fault cost, "
-               "which every library pays for its own outputs and temporaries.", "",
+               f"## Headline rows, interleaved (SE3 exp and log, B={extras['allocator'][1]})", "",
+               "The rows of the issue's targets again, each library's calls interleaved round-robin with the "
+               "others' (15 rounds, median; the grid above times each library in one block, so a slow phase "
+               "of this noisy VM can land on one of them). Each row is timed first with glibc's default "
+               "allocation policy, then after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and "
+               "`mallopt(M_TRIM_THRESHOLD, 1 GiB)` in this process (run last; the same as the environment "
+               "variables `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_`). By default glibc serves large "
+               "allocations with fresh mmap pages, zero-filled on first touch (≈ 4 GB/s on this VM), above a "
+               "threshold that starts at 128 KiB and rises, up to 32 MiB, to the size of mmapped blocks the "
+               "process has freed, so whether an output page-faults depends on the process's history (the "
+               "float64 (B, 4, 4) output at B = 262144 is exactly 32 MiB); the difference between the two "
+               "policies is page-fault cost, which every library pays for its own outputs and temporaries.", "",
                extras["allocator"][0], ""]
     if notes.items:
         md += ["## Notes", "", notes.render(), ""]
