@@ -290,6 +290,12 @@ void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
 }
 
 // exp_backward of SE3 in blocks, the same way (its J and Q need A..E of each element).
+// a whole-element block exp (SL3, Aff2: vec_expm3.cpp)
+template <class G, class = void>
+struct has_exp_block : std::false_type {};
+template <class G>
+struct has_exp_block<G, std::void_t<decltype(&G::template exp_block<double>)>> : std::true_type {};
+
 template <class G, class = void>
 struct has_blocked_exp_backward : std::false_type {};
 template <class G>
@@ -482,6 +488,21 @@ struct Ops {
                                  kGrainLight);
       });
       return out[0];
+    } else if constexpr (has_exp_block<G>::value) {
+      // SL3 / Aff2, float and double: the matrix exponential lane-wise (vec_expm3.cpp)
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (v.scalar_type() == at::kDouble || v.scalar_type() == at::kFloat) {
+        AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp", [&] {
+          const scalar_t* vp = v.const_data_ptr<scalar_t>();
+          scalar_t* Xp = out[0].mutable_data_ptr<scalar_t>();
+          at::parallel_for(0, B, kGrainHeavy * 4, [&](int64_t b0, int64_t b1) {
+            for (int64_t s = b0; s < b1; s += kCoeffBlock)
+              G::exp_block(vp + s * K, Xp + s * N * N, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+          });
+        });
+        return out[0];
+      }
     }
     run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });

@@ -49,6 +49,13 @@ void se3_exp_backward_block(const float* v, const float* X, const float* g, floa
 void se3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
 void se3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
 
+// SL3 / Aff2 exp of n <= kCoeffBlock contiguous tangents (n x 8 / n x 6) into n x 3 x 3
+// matrices (vec_expm3.cpp): the 3 x 3 scaling-and-squaring Taylor exponential lane-wise.
+void sl3_exp_block(const double* v, double* X, int n);
+void sl3_exp_block(const float* v, float* X, int n);
+void aff2_exp_block(const double* v, double* X, int n);
+void aff2_exp_block(const float* v, float* X, int n);
+
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
 // (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of

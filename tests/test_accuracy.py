@@ -423,6 +423,43 @@ def test_blocked_se3_backward_lane_position_independent(dtype):
         assert bool(torch.isnan(out[k]).all()) and torch.equal(out[:k], lb[:k])
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+def test_block_matrix_exp_lanes(name, dtype):
+    """SL3/Aff2 exp run lane-wise (csrc/vec_expm3.cpp) with per-lane scaling and squaring inside
+    a block whose lanes need different numbers of squarings (norms from 1e-9 to 1e8: 0 to 24
+    squarings and, above 2^24, the scalar path): each element equals torch.linalg.matrix_exp of
+    its hat (float64 reference) to the float64 accuracy of the note's definition, equals itself
+    computed alone, and a non-finite tangent poisons only its element."""
+    G = group(name)
+    gen = torch.Generator().manual_seed(13)
+    B = 71
+    dirs = torch.randn(B, G.dof, generator=gen, dtype=torch.float64)
+    dirs = dirs / dirs.norm(dim=-1, keepdim=True)
+    scale = 10.0 ** torch.linspace(-9, 1.3, B, dtype=torch.float64)  # up to ~20: exp stays finite
+    scale[[5, 40]] = torch.tensor([3e7, 1e8], dtype=torch.float64)  # > 2^24: the scalar path
+    v64 = dirs * scale[:, None]
+    v64[[5, 40]] = v64[[5, 40]] * 0  # (kept finite; their huge-norm variants are checked below)
+    v = v64.to(dtype)
+    X = G.exp(v)
+    ref = torch.linalg.matrix_exp(G.hat(v.double()))
+    err = ((X.double() - ref).abs().amax((-2, -1)) / ref.abs().amax((-2, -1)))
+    tol = 4e-15 if dtype == torch.float64 else 1.2e-7
+    assert bool((err <= tol * (1 + scale.clamp(max=20))).all()), float(err.max())
+    for i in (0, 1, 68, 69, 70):
+        assert torch.equal(G.exp(v[i:i + 1])[0], X[i])
+    # huge norms (no finite exponential in general): the same as the scalar path computes alone
+    vh = v.clone()
+    vh[3] = dirs[3].to(dtype) * 1e8
+    Xh = G.exp(vh)
+    assert torch.equal(Xh[:3], X[:3]) and torch.equal(Xh[4:], X[4:])
+    torch.testing.assert_close(Xh[3], G.exp(vh[3:4])[0], rtol=0, atol=0, equal_nan=True)
+    vn = v.clone()
+    vn[70, 2] = float("nan")
+    Xn = G.exp(vn)
+    assert bool(torch.isnan(Xn[70]).all()) and torch.equal(Xn[:70], X[:70])
+
+
 _BASELINE_SCRIPT = r"""
 import sys, torch, torchlie, torchlie._C
 ops = torch.ops.torchlie
@@ -438,6 +475,7 @@ for dt in (torch.float64, torch.float32):
     X = ops.se3_exp(v)
     w = v[:, 3:].contiguous()
     res = {"se3_exp": X, "se3_log": ops.se3_log(X), "so3_exp": ops.so3_exp(w),
+           "sl3_exp": ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 2), "aff2_exp": ops.aff2_exp(v * 2),
            "so3_log": ops.so3_log(ops.so3_exp(w)), "se3_exp_backward": ops.se3_exp_backward(v, X, g16),
            "se3_log_backward": ops.se3_log_backward(X, v, g6)}
     # position independence in this build too

@@ -2,6 +2,7 @@
 // the 3x3 matrix exponential / logarithm of common.h.
 #pragma once
 #include "../group_generic.h"
+#include "../vec_math.h"
 
 namespace torchlie {
 
@@ -22,6 +23,8 @@ struct Aff2 {
     expm<3>(H, X);  // exp alone (common.h)
     X[6] = 0, X[7] = 0, X[8] = 1;  // exact structural row
   }
+  template <class T>  // float / double: n <= kCoeffBlock elements at once (vec_math.h)
+  static void exp_block(const T* v, T* X, int n) { aff2_exp_block(v, X, n); }
   static void log(const real* X, real* v) {
     if (has_nonpositive_real_eigenvalue3(X)) {
       for (int i = 0; i < K; ++i) v[i] = std::numeric_limits<real>::quiet_NaN();

@@ -1,6 +1,7 @@
 // SL(3), section 7 of the note: unit-determinant 3x3 matrices (homographies).
 #pragma once
 #include "../group_generic.h"
+#include "../vec_math.h"
 
 namespace torchlie {
 
@@ -22,6 +23,8 @@ struct SL3 {
     Generic<SL3>::hat(v, H);
     expm<3>(H, X);  // exp alone (common.h)
   }
+  template <class T>  // float / double: n <= kCoeffBlock elements at once (vec_math.h)
+  static void exp_block(const T* v, T* X, int n) { sl3_exp_block(v, X, n); }
   static void log(const real* X, real* v) {
     if (has_nonpositive_real_eigenvalue3(X)) {
       for (int i = 0; i < K; ++i) v[i] = std::numeric_limits<real>::quiet_NaN();

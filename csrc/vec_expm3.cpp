@@ -1,0 +1,155 @@
+// SL3 and Aff2 exp for blocks of n <= kCoeffBlock contiguous elements (vec_math.h): the
+// matrix exponential of hat(v) lane-wise, so that the 3 x 3 products vectorise across
+// elements. Same method as common.h expm<3>: scaling to ||A / 2^s||_1 <= 1, the degree-18
+// Taylor polynomial by Paterson-Stockmeyer in As^4, s squarings. The squarings run for the
+// block's largest s with each lane's result kept once its own s is reached (a select, so
+// every lane's value is exactly what it would be alone); lanes with s > kMaxLaneSquarings
+// (norm > 2^24) or a non-finite entry take the scalar path / become NaN as before.
+#include "vec_math_impl.h"
+
+#include <cstdint>
+
+#include "groups/aff2.h"
+#include "groups/sl3.h"
+
+namespace torchlie {
+
+namespace {
+
+constexpr int kMaxLaneSquarings = 24;
+
+struct M3 {  // a 3 x 3 matrix by value (no pointers into lane-private arrays: the loops vectorise)
+  double m[9];
+};
+__attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
+  M3 C;
+#pragma GCC unroll 3
+  for (int i = 0; i < 3; ++i)
+#pragma GCC unroll 3
+    for (int j = 0; j < 3; ++j) C.m[i * 3 + j] = A.m[i * 3] * B.m[j] + A.m[i * 3 + 1] * B.m[3 + j] + A.m[i * 3 + 2] * B.m[6 + j];
+  return C;
+}
+
+template <class G, class T>
+__attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, int n) {
+  constexpr int K = G::K;
+  const int np = (n + 3) & ~3;  // every lane loop over a multiple of 4 lanes (vec_math.cpp, pad4)
+  alignas(64) double vs[K][kCoeffBlock], H[9][kCoeffBlock], E[9][kCoeffBlock];
+  alignas(64) double sl[kCoeffBlock];
+  uint64_t bad = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k], z += vs[k][l] * 0;
+    if (z != z) bad |= uint64_t{1} << l;
+  }
+  for (int l = n; l < np; ++l)
+    for (int k = 0; k < K; ++k) vs[k][l] = 0;
+  // hat(v) (the generator table is constexpr: its zeros fold away), the 1-norm and s
+  double smax = 0;
+#pragma omp simd reduction(max : smax)
+  for (int l = 0; l < np; ++l) {
+    double h[9];
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) {
+      double acc = 0;
+#pragma GCC unroll 8
+      for (int i = 0; i < K; ++i)
+        if (G::gens[i][e] != 0) acc += G::gens[i][e] * vs[i][l];
+      h[e] = acc;
+    }
+    const double c0 = std::abs(h[0]) + std::abs(h[3]) + std::abs(h[6]);
+    const double c1 = std::abs(h[1]) + std::abs(h[4]) + std::abs(h[7]);
+    const double c2 = std::abs(h[2]) + std::abs(h[5]) + std::abs(h[8]);
+    const double nrm = std::max(c0, std::max(c1, c2));
+    // s = ceil(log2(nrm)) for 1 < nrm <= 2^kMaxLaneSquarings by counting the powers of two below
+    // it (exact, branch-free), and 2^-s alongside; larger or non-finite norms: s = kMax + 1,
+    // the scalar path below
+    double s = 0, scale = 1, p = 1;
+#pragma GCC unroll 24
+    for (int k = 0; k < kMaxLaneSquarings; ++k, p *= 2) {
+      const bool above = nrm > p;
+      s += above ? 1.0 : 0.0;
+      scale *= above ? 0.5 : 1.0;
+    }
+    s = nrm <= p ? s : kMaxLaneSquarings + 1.0;
+    sl[l] = s;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) H[e][l] = h[e] * scale;
+    smax = std::max(smax, s <= kMaxLaneSquarings ? s : 0.0);
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    M3 As;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) As.m[e] = H[e][l];
+    const M3 A2 = mul(As, As), A3 = mul(A2, As), A4 = mul(A2, A2);
+    M3 Q;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e)
+      Q.m[e] = As.m[e] * kInvFactorial.v[17] + A2.m[e] * kInvFactorial.v[18] + (e % 4 == 0 ? kInvFactorial.v[16] : 0.0);
+#pragma GCC unroll 4
+    for (int j = 3; j >= 0; --j) {
+      const M3 P = mul(A4, Q);
+      const double k0 = kInvFactorial.v[4 * j], k1 = kInvFactorial.v[4 * j + 1], k2 = kInvFactorial.v[4 * j + 2],
+                   k3 = kInvFactorial.v[4 * j + 3];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Q.m[e] = P.m[e] + k1 * As.m[e] + k2 * A2.m[e] + k3 * A3.m[e] + (e % 4 == 0 ? k0 : 0.0);
+    }
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) E[e][l] = Q.m[e];
+  }
+  for (int k = 0; k < smax; ++k) {  // squarings, each lane up to its own s
+#pragma omp simd
+    for (int l = 0; l < np; ++l) {
+      M3 Q;
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Q.m[e] = E[e][l];
+      const M3 T2 = mul(Q, Q);
+      const bool more = k < sl[l];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) E[e][l] = more ? T2.m[e] : Q.m[e];
+    }
+  }
+  for (int l = 0; l < n; ++l) {
+    if (bad >> l & 1) {
+      for (int e = 0; e < 9; ++e) X[l * 9 + e] = std::numeric_limits<T>::quiet_NaN();
+      continue;
+    }
+    if (sl[l] > kMaxLaneSquarings) {  // a huge norm: the scalar expm with its own s
+      real vb[K], Xb[9];
+      for (int k = 0; k < K; ++k) vb[k] = vs[k][l];
+      G::exp(vb, Xb);
+      for (int e = 0; e < 9; ++e) X[l * 9 + e] = static_cast<T>(Xb[e]);
+      continue;
+    }
+    for (int e = 0; e < 9; ++e) X[l * 9 + e] = static_cast<T>(E[e][l]);
+    if constexpr (std::is_same_v<G, Aff2>) X[l * 9 + 6] = 0, X[l * 9 + 7] = 0, X[l * 9 + 8] = 1;  // exact row
+  }
+}
+
+#if TORCHLIE_X86
+template <class G, class T>
+__attribute__((target("avx2,fma"))) void expm3_block_avx2(const T* v, T* X, int n) {
+  expm3_block_impl<G, T>(v, X, n);
+}
+#endif
+template <class G, class T>
+void expm3_block_base(const T* v, T* X, int n) {
+  expm3_block_impl<G, T>(v, X, n);
+}
+template <class G, class T>
+void expm3_block(const T* v, T* X, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return expm3_block_avx2<G, T>(v, X, n);
+#endif
+  expm3_block_base<G, T>(v, X, n);
+}
+
+}  // namespace
+
+void sl3_exp_block(const double* v, double* X, int n) { expm3_block<SL3>(v, X, n); }
+void sl3_exp_block(const float* v, float* X, int n) { expm3_block<SL3>(v, X, n); }
+void aff2_exp_block(const double* v, double* X, int n) { expm3_block<Aff2>(v, X, n); }
+void aff2_exp_block(const float* v, float* X, int n) { expm3_block<Aff2>(v, X, n); }
+
+}  // namespace torchlie
