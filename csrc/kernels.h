@@ -296,6 +296,13 @@ struct has_exp_block : std::false_type {};
 template <class G>
 struct has_exp_block<G, std::void_t<decltype(&G::template exp_block<double>)>> : std::true_type {};
 
+// whole-element block backward functions (SO3; SE3 reaches them through the blocked kernels)
+template <class G, class = void>
+struct has_backward_blocks : std::false_type {};
+template <class G>
+struct has_backward_blocks<G, std::void_t<decltype(&G::template exp_backward_block<double>),
+                                          decltype(&G::template log_backward_block<double>)>> : std::true_type {};
+
 template <class G, class = void>
 struct has_blocked_exp_backward : std::false_type {};
 template <class G>
@@ -528,6 +535,22 @@ struct Ops {
                                           kGrainLight);
       });
       return out[0];
+    } else if constexpr (has_backward_blocks<G>::value) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (v.scalar_type() == X.scalar_type() && (v.scalar_type() == at::kDouble || v.scalar_type() == at::kFloat)) {
+        AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp_backward", [&] {
+          const scalar_t *vp = v.const_data_ptr<scalar_t>(), *Xp = X.const_data_ptr<scalar_t>(),
+                         *gp = g.const_data_ptr<scalar_t>();
+          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
+          at::parallel_for(0, B, kGrainLight, [&](int64_t b0, int64_t b1) {
+            for (int64_t s = b0; s < b1; s += kCoeffBlock)
+              G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K,
+                                    static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+          });
+        });
+        return out[0];
+      }
     }
     run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
@@ -572,6 +595,23 @@ struct Ops {
           log_backward_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), v.const_data_ptr<scalar_t>(),
                                             g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
                                             kGrainLight);
+        });
+        return out[0];
+      }
+    } else if constexpr (has_backward_blocks<G>::value) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type() &&
+          (X.scalar_type() == at::kDouble || X.scalar_type() == at::kFloat)) {
+        AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log_backward", [&] {
+          const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *vp = v.const_data_ptr<scalar_t>(),
+                         *gp = g.const_data_ptr<scalar_t>();
+          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
+          at::parallel_for(0, B, kGrainLight, [&](int64_t b0, int64_t b1) {
+            for (int64_t s = b0; s < b1; s += kCoeffBlock)
+              G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N,
+                                    static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+          });
         });
         return out[0];
       }

@@ -56,6 +56,12 @@ void sl3_exp_block(const float* v, float* X, int n);
 void aff2_exp_block(const double* v, double* X, int n);
 void aff2_exp_block(const float* v, float* X, int n);
 
+// The same for SO3 (vec_se3_grad.cpp): gw from w, R = exp(w), g = dL/dR; gR from R, w = log(R), gv.
+void so3_exp_backward_block(const double* w, const double* R, const double* g, double* gw, int n);
+void so3_exp_backward_block(const float* w, const float* R, const float* g, float* gw, int n);
+void so3_log_backward_block(const double* R, const double* w, const double* gv, double* gR, int n);
+void so3_log_backward_block(const float* R, const float* w, const float* gv, float* gR, int n);
+
 // Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
 // w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
 // (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of

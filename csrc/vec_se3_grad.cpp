@@ -1,4 +1,4 @@
-// SE3 exp and log backward for blocks of n <= kCoeffBlock contiguous elements (vec_math.h).
+// SE3 (and SO3) exp and log backward for blocks of n <= kCoeffBlock contiguous elements (vec_math.h).
 //
 // Same formulas as SE3::exp_backward_with_coeffs / log_backward_with_coeffs (groups/se3.h),
 // written lane-wise over structure-of-arrays staging buffers so that the loop vectorises:
@@ -261,7 +261,124 @@ void log_bwd_dispatch(const T* X, const T* v, const T* gv, T* gX, int n) {
   log_bwd_block_base(X, v, gv, gX, n);
 }
 
+// ------------------------------------------------------------------ SO3
+// exp: gw = jr(w)^T gamma, gamma = <G_i, R^T gR> (Generic::exp_backward; jr^T = I + B W + C W^2);
+// log: gR = R vee_star(jr_inv(w)^T gv) = R (h_x), h = (I - W/2 + vinv W^2) gv / 2
+struct So3BwdStage {
+  alignas(64) double w[3][kCoeffBlock], R[9][kCoeffBlock], g[9][kCoeffBlock], out[9][kCoeffBlock];
+  alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock], D[kCoeffBlock], E[kCoeffBlock],
+      Vi[kCoeffBlock];
+  uint64_t bad = 0;
+};
+
+// stage n elements (w: 3, R: 9, g: 3 or 9 entries each), padding to a multiple of 4 lanes
+template <class T>
+__attribute__((always_inline)) inline int so3_stage(So3BwdStage& S, const T* w, const T* R, const T* g, int gsize,
+                                                   int n) {
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < 3; ++k) S.w[k][l] = w[3 * l + k], z += S.w[k][l] * 0;
+    for (int k = 0; k < 9; ++k) S.R[k][l] = R[9 * l + k], z += S.R[k][l] * 0;
+    for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k], z += S.g[k][l] * 0;
+    if (z != z) S.bad |= uint64_t{1} << l;
+  }
+  const int np = (n + 3) & ~3;
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < 3; ++k) S.w[k][l] = 0;
+    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0), S.g[k][l] = 0;
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) S.t2[l] = S.w[0][l] * S.w[0][l] + S.w[1][l] * S.w[1][l] + S.w[2][l] * S.w[2][l];
+  return np;
+}
+
+template <class T>
+__attribute__((always_inline)) inline void so3_exp_bwd_impl(const T* w, const T* R, const T* g, T* gw, int n) {
+  So3BwdStage S;
+  const int np = so3_stage(S, w, R, g, 9, n);
+  rot_coeffs_block_impl<false>(S.t2, S.A, S.B, S.C, nullptr, nullptr, np);
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    double r[9], q[9];
+#pragma GCC unroll 9
+    for (int k = 0; k < 9; ++k) r[k] = S.R[k][l], q[k] = S.g[k][l];
+    auto M = [&](int i, int j) { return r[i] * q[j] + r[3 + i] * q[3 + j] + r[6 + i] * q[6 + j]; };  // (R^T g)_ij
+    const V3 gam{M(2, 1) - M(1, 2), M(0, 2) - M(2, 0), M(1, 0) - M(0, 1)};
+    const V3 o = poly_apply(V3{S.w[0][l], S.w[1][l], S.w[2][l]}, gam, S.B[l], S.C[l]);
+    S.out[0][l] = o.x, S.out[1][l] = o.y, S.out[2][l] = o.z;
+  }
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < 3; ++k) gw[3 * l + k] = static_cast<T>(S.out[k][l]);
+  nan_fill(S.bad, gw, n, 3);
+}
+
+template <class T>
+__attribute__((always_inline)) inline void so3_log_bwd_impl(const T* R, const T* w, const T* gv, T* gR, int n) {
+  So3BwdStage S;
+  const int np = so3_stage(S, w, R, gv, 3, n);
+  rot_coeffs_block_impl<true, true>(S.t2, S.A, S.B, S.C, S.D, S.E, np, S.Vi);
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const V3 wv = poly_apply(V3{S.w[0][l], S.w[1][l], S.w[2][l]}, V3{S.g[0][l], S.g[1][l], S.g[2][l]}, -0.5, S.Vi[l]);
+    const V3 h{0.5 * wv.x, 0.5 * wv.y, 0.5 * wv.z};
+#pragma GCC unroll 3
+    for (int i = 0; i < 3; ++i) {  // row i of R h_x = (row i of R) x h
+      const V3 rs = cr(V3{S.R[3 * i][l], S.R[3 * i + 1][l], S.R[3 * i + 2][l]}, h);
+      S.out[3 * i][l] = rs.x, S.out[3 * i + 1][l] = rs.y, S.out[3 * i + 2][l] = rs.z;
+    }
+  }
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < 9; ++k) gR[9 * l + k] = static_cast<T>(S.out[k][l]);
+  nan_fill(S.bad, gR, n, 9);
+}
+
+#if TORCHLIE_X86
+template <class T>
+__attribute__((target("avx2,fma"))) void so3_exp_bwd_avx2(const T* w, const T* R, const T* g, T* gw, int n) {
+  so3_exp_bwd_impl(w, R, g, gw, n);
+}
+template <class T>
+__attribute__((target("avx2,fma"))) void so3_log_bwd_avx2(const T* R, const T* w, const T* gv, T* gR, int n) {
+  so3_log_bwd_impl(R, w, gv, gR, n);
+}
+#endif
+template <class T>
+void so3_exp_bwd_base(const T* w, const T* R, const T* g, T* gw, int n) {
+  so3_exp_bwd_impl(w, R, g, gw, n);
+}
+template <class T>
+void so3_log_bwd_base(const T* R, const T* w, const T* gv, T* gR, int n) {
+  so3_log_bwd_impl(R, w, gv, gR, n);
+}
+template <class T>
+void so3_exp_bwd_dispatch(const T* w, const T* R, const T* g, T* gw, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return so3_exp_bwd_avx2(w, R, g, gw, n);
+#endif
+  so3_exp_bwd_base(w, R, g, gw, n);
+}
+template <class T>
+void so3_log_bwd_dispatch(const T* R, const T* w, const T* gv, T* gR, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return so3_log_bwd_avx2(R, w, gv, gR, n);
+#endif
+  so3_log_bwd_base(R, w, gv, gR, n);
+}
+
 }  // namespace
+
+void so3_exp_backward_block(const double* w, const double* R, const double* g, double* gw, int n) {
+  so3_exp_bwd_dispatch(w, R, g, gw, n);
+}
+void so3_exp_backward_block(const float* w, const float* R, const float* g, float* gw, int n) {
+  so3_exp_bwd_dispatch(w, R, g, gw, n);
+}
+void so3_log_backward_block(const double* R, const double* w, const double* gv, double* gR, int n) {
+  so3_log_bwd_dispatch(R, w, gv, gR, n);
+}
+void so3_log_backward_block(const float* R, const float* w, const float* gv, float* gR, int n) {
+  so3_log_bwd_dispatch(R, w, gv, gR, n);
+}
 
 void se3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   exp_bwd_dispatch(v, X, g, gv, n);

@@ -424,6 +424,42 @@ def test_blocked_se3_backward_lane_position_independent(dtype):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_blocked_so3_backward_matches_generic_formula(dtype):
+    """SO3 exp/log backward block functions (csrc/vec_se3_grad.cpp) against the generic formulas
+    written out in float64 torch: gw = jr(w)^T <G_i, R^T gR> and gR = R vee_star(jr_inv(w)^T gv),
+    with jr/jr_inv from torchlie's own (separately tested) jacobians; position independence and
+    NaN isolation as for SE3."""
+    G = group("SO3")
+    ops = torch.ops.torchlie
+    gen = torch.Generator().manual_seed(17)
+    B = 67
+    w = torch.randn(B, 3, generator=gen, dtype=torch.float64) * 1.2
+    w[::4] *= 1e-5
+    R = G.exp(w)
+    gR = torch.randn(B, 3, 3, generator=gen, dtype=torch.float64)
+    gv = torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    gam = G.vee(R.transpose(-1, -2) @ gR) * 2  # <G_i, M> = 2 vee(skew part of M) for SO3
+    ref_e = (G.jr(w).transpose(-1, -2) @ gam[..., None])[..., 0]
+    ref_l = R @ G.hat((G.jr_inv(w).transpose(-1, -2) @ gv[..., None])[..., 0]) * 0.5
+    wd, Rd, gRd, gvd = (t.to(dtype) for t in (w, R, gR, gv))
+    eb = ops.so3_exp_backward(wd, Rd, gRd)
+    lb = ops.so3_log_backward(Rd, wd, gvd)
+    tol = 1e-14 if dtype == torch.float64 else 2e-6
+    assert torch.allclose(eb.double(), ref_e, rtol=tol, atol=tol)
+    assert torch.allclose(lb.double(), ref_l, rtol=tol, atol=tol)
+    for i in (0, 1, 64, 65, 66):
+        sl = slice(i, i + 1)
+        assert torch.equal(ops.so3_exp_backward(wd[sl], Rd[sl], gRd[sl])[0], eb[i])
+        assert torch.equal(ops.so3_log_backward(Rd[sl], wd[sl], gvd[sl])[0], lb[i])
+    Rn = Rd.clone()
+    Rn[66, 2, 0] = float("nan")
+    out = ops.so3_exp_backward(wd, Rn, gRd)
+    assert bool(torch.isnan(out[66]).all()) and torch.equal(out[:66], eb[:66])
+    out = ops.so3_log_backward(Rn, wd, gvd)
+    assert bool(torch.isnan(out[66]).all()) and torch.equal(out[:66], lb[:66])
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
 def test_block_matrix_exp_lanes(name, dtype):
     """SL3/Aff2 exp run lane-wise (csrc/vec_expm3.cpp) with per-lane scaling and squaring inside
@@ -477,7 +513,9 @@ for dt in (torch.float64, torch.float32):
     res = {"se3_exp": X, "se3_log": ops.se3_log(X), "so3_exp": ops.so3_exp(w),
            "sl3_exp": ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 2), "aff2_exp": ops.aff2_exp(v * 2),
            "so3_log": ops.so3_log(ops.so3_exp(w)), "se3_exp_backward": ops.se3_exp_backward(v, X, g16),
-           "se3_log_backward": ops.se3_log_backward(X, v, g6)}
+           "se3_log_backward": ops.se3_log_backward(X, v, g6),
+           "so3_exp_backward": ops.so3_exp_backward(w, ops.so3_exp(w), g16[:, :3, :3].contiguous()),
+           "so3_log_backward": ops.so3_log_backward(ops.so3_exp(w), w, g6[:, 3:].contiguous())}
     # position independence in this build too
     for i in (0, 65, 66):
         assert torch.equal(ops.se3_exp(v[i:i + 1])[0], X[i])

@@ -21,6 +21,14 @@ struct SO3 {
   static void exp_with_coeffs(const real* w, real* R, const RotCoeffs& k) { poly_skew(1, k.A, k.B, w, R); }
   template <class T>  // float / double: n <= kCoeffBlock elements at once (vec_math.h)
   static void exp_block(const T* w, T* R, int n) { so3_exp_block(w, R, n); }
+  template <class T>
+  static void exp_backward_block(const T* w, const T* R, const T* g, T* gw, int n) {
+    so3_exp_backward_block(w, R, g, gw, n);
+  }
+  template <class T>
+  static void log_backward_block(const T* R, const T* w, const T* gv, T* gR, int n) {
+    so3_log_backward_block(R, w, gv, gR, n);
+  }
 
   // Unit quaternion (w >= 0) of a rotation by Shepperd's method: the largest of
   // (trace, R00, R11, R22) picks the stable branch, so it is accurate up to and including
