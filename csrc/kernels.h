@@ -499,17 +499,22 @@ struct Ops {
       // SL3 / Aff2, float and double: the matrix exponential lane-wise (vec_expm3.cpp)
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (v.scalar_type() == at::kDouble || v.scalar_type() == at::kFloat) {
-        AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp", [&] {
-          const scalar_t* vp = v.const_data_ptr<scalar_t>();
-          scalar_t* Xp = out[0].mutable_data_ptr<scalar_t>();
-          at::parallel_for(0, B, kGrainHeavy * 4, [&](int64_t b0, int64_t b1) {
-            for (int64_t s = b0; s < b1; s += kCoeffBlock)
-              G::exp_block(vp + s * K, Xp + s * N * N, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-          });
+      // float16 / bfloat16 through float (exact widening; double -> float -> half on the way out is
+      // the rounding every kernel uses for them), so every dtype runs the same arithmetic -- also
+      // where the exponential overflows and inf or NaN depends on the order of operations
+      const bool half = v.scalar_type() != at::kDouble && v.scalar_type() != at::kFloat;
+      const at::Tensor vv = half ? v.to(at::kFloat) : v;
+      at::Tensor Xo = half ? at::empty(concat(batch, {N, N}), vv.options()) : out[0];
+      AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
+        const scalar_t* vp = vv.const_data_ptr<scalar_t>();
+        scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
+        at::parallel_for(0, B, kGrainHeavy * 4, [&](int64_t b0, int64_t b1) {
+          for (int64_t s = b0; s < b1; s += kCoeffBlock)
+            G::exp_block(vp + s * K, Xp + s * N * N, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
         });
-        return out[0];
-      }
+      });
+      if (half) out[0].copy_(Xo);
+      return out[0];
     }
     run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
