@@ -232,7 +232,21 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
 constexpr int64_t kGrainLight = 2048;
 constexpr int64_t kGrainHeavy = 64;
 
-// exp of the rotation groups (SO3, SE3: G::kRotOffset, G::exp_with_coeffs) in blocks: the
+// The block functions (vec_math.h: whole elements, float and double, kCoeffBlock at a time) run
+// over the batch split across the threads: f(first element, count). Groups that have them
+// (SO3, SE3: exp, exp/log backward; SE3: log; SL3, Aff2: exp) declare G::exp_block etc.; the
+// loops below serve float16/bfloat16 for SO3/SE3.
+template <class F>
+void for_each_block(int64_t B, int64_t grain, F f) {
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    for (int64_t s = b0; s < b1; s += kCoeffBlock) f(s, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+  });
+}
+inline bool float_or_double(const at::Tensor& t) {
+  return t.scalar_type() == at::kDouble || t.scalar_type() == at::kFloat;
+}
+
+// (float16 / bfloat16) exp of the rotation groups (SO3, SE3: G::kRotOffset, G::exp_with_coeffs) in blocks: the
 // coefficients A, B, C of kCoeffBlock elements come from one vectorised rot_coeffs_block call
 // (vec_math.h), the rest of each element (Rodrigues, V u) is a few dozen multiply-adds.
 template <class G, class = void>
@@ -243,14 +257,6 @@ struct has_blocked_exp<G, std::void_t<decltype(G::kRotOffset)>> : std::true_type
 template <class G, class T>
 void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
   constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
-  if constexpr (std::is_same_v<T, double> || std::is_same_v<T, float>) {
-    // float and double: the whole element in one vectorised block function (vec_math.h)
-    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-      for (int64_t s = b0; s < b1; s += kCoeffBlock)
-        G::exp_block(v + s * K, X + s * NN, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-    });
-    return;
-  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock];
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {
@@ -290,13 +296,13 @@ void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
 }
 
 // exp_backward of SE3 in blocks, the same way (its J and Q need A..E of each element).
-// a whole-element block exp (SL3, Aff2: vec_expm3.cpp)
+// a whole-element block exp (SO3, SE3: vec_math.cpp; SL3, Aff2: vec_expm3.cpp)
 template <class G, class = void>
 struct has_exp_block : std::false_type {};
 template <class G>
 struct has_exp_block<G, std::void_t<decltype(&G::template exp_block<double>)>> : std::true_type {};
 
-// whole-element block backward functions (SO3; SE3 reaches them through the blocked kernels)
+// whole-element block backward functions (SO3, SE3)
 template <class G, class = void>
 struct has_backward_blocks : std::false_type {};
 template <class G>
@@ -311,15 +317,6 @@ struct has_blocked_exp_backward<G, std::void_t<decltype(&G::exp_backward_with_co
 template <class G, class T>
 void exp_backward_blocked(const T* v, const T* X, const T* g, T* gv, int64_t B, int64_t grain) {
   constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
-  if constexpr (std::is_same_v<T, double> || std::is_same_v<T, float>) {
-    // float and double: the whole element in one vectorised block function (vec_math.h)
-    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-      for (int64_t s = b0; s < b1; s += kCoeffBlock)
-        G::exp_backward_block(v + s * K, X + s * NN, g + s * NN, gv + s * K,
-                              static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-    });
-    return;
-  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock], Dc[kCoeffBlock], Ec[kCoeffBlock];
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {
@@ -375,14 +372,6 @@ struct has_log_block<G, std::void_t<decltype(&G::template log_block<double>)>> :
 template <class G, class T>
 void log_blocked(const T* X, T* v, int64_t B, int64_t grain) {
   constexpr int K = G::K, N = G::N, NN = N * N;
-  if constexpr (has_log_block<G>::value && (std::is_same_v<T, double> || std::is_same_v<T, float>)) {
-    // float and double SE3: the whole element in one vectorised block function (vec_math.h)
-    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-      for (int64_t s = b0; s < b1; s += kCoeffBlock)
-        G::log_block(X + s * NN, v + s * K, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-    });
-    return;
-  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
     for (int64_t s = b0; s < b1; s += kCoeffBlock) {
@@ -427,14 +416,6 @@ struct has_blocked_log_backward<G, std::void_t<decltype(&G::log_backward_with_co
 template <class G, class T>
 void log_backward_blocked(const T* X, const T* v, const T* g, T* gX, int64_t B, int64_t grain) {
   constexpr int K = G::K, NN = G::N * G::N, W0 = G::kRotOffset;
-  if constexpr (std::is_same_v<T, double> || std::is_same_v<T, float>) {
-    at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-      for (int64_t s = b0; s < b1; s += kCoeffBlock)
-        G::log_backward_block(X + s * NN, v + s * K, g + s * K, gX + s * NN,
-                              static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-    });
-    return;
-  }
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
     real t2[kCoeffBlock], A[kCoeffBlock], Bc[kCoeffBlock], Cc[kCoeffBlock], Dc[kCoeffBlock], Ec[kCoeffBlock],
         Vc[kCoeffBlock];
@@ -487,33 +468,33 @@ struct Ops {
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), v.options())};
-    if constexpr (has_blocked_exp<G>::value) {
+    if constexpr (has_exp_block<G>::value) {  // SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
+      // SL3 / Aff2 float16 / bfloat16 through float (exact widening; double -> float -> half on the
+      // way out is the rounding every kernel uses for them), so every dtype runs the same
+      // arithmetic -- also where the exponential overflows and inf or NaN depends on the order of
+      // operations. (SO3 / SE3 float16 / bfloat16: exp_blocked below.)
+      const bool via_float = !float_or_double(v) && !has_blocked_exp<G>::value;
+      if (float_or_double(v) || via_float) {
+        const at::Tensor vv = via_float ? v.to(at::kFloat) : v;
+        at::Tensor Xo = via_float ? at::empty(concat(batch, {N, N}), vv.options()) : out[0];
+        AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
+          const scalar_t* vp = vv.const_data_ptr<scalar_t>();
+          scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
+          for_each_block(B, has_blocked_exp<G>::value ? kGrainLight : kGrainHeavy * 4,
+                         [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
+        });
+        if (via_float) out[0].copy_(Xo);
+        return out[0];
+      }
+    }
+    if constexpr (has_blocked_exp<G>::value) {
+      const int64_t B = numel_of(batch);
       AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp", [&] {
         exp_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
                                  kGrainLight);
       });
-      return out[0];
-    } else if constexpr (has_exp_block<G>::value) {
-      // SL3 / Aff2, float and double: the matrix exponential lane-wise (vec_expm3.cpp)
-      const int64_t B = numel_of(batch);
-      if (B == 0) return out[0];
-      // float16 / bfloat16 through float (exact widening; double -> float -> half on the way out is
-      // the rounding every kernel uses for them), so every dtype runs the same arithmetic -- also
-      // where the exponential overflows and inf or NaN depends on the order of operations
-      const bool half = v.scalar_type() != at::kDouble && v.scalar_type() != at::kFloat;
-      const at::Tensor vv = half ? v.to(at::kFloat) : v;
-      at::Tensor Xo = half ? at::empty(concat(batch, {N, N}), vv.options()) : out[0];
-      AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
-        const scalar_t* vp = vv.const_data_ptr<scalar_t>();
-        scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
-        at::parallel_for(0, B, kGrainHeavy * 4, [&](int64_t b0, int64_t b1) {
-          for (int64_t s = b0; s < b1; s += kCoeffBlock)
-            G::exp_block(vp + s * K, Xp + s * N * N, static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-        });
-      });
-      if (half) out[0].copy_(Xo);
       return out[0];
     }
     run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
@@ -530,32 +511,30 @@ struct Ops {
     TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
                       ".exp_backward: batch shapes differ");
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
-    if constexpr (has_blocked_exp_backward<G>::value) {
+    if constexpr (has_backward_blocks<G>::value) {  // SO3, SE3
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      check_same_dtype(G::name, "exp_backward", v, X);
+      if constexpr (has_blocked_exp_backward<G>::value) check_same_dtype(G::name, "exp_backward", v, X);
+      if (v.scalar_type() == X.scalar_type() && float_or_double(v)) {
+        AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp_backward", [&] {
+          const scalar_t *vp = v.const_data_ptr<scalar_t>(), *Xp = X.const_data_ptr<scalar_t>(),
+                         *gp = g.const_data_ptr<scalar_t>();
+          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
+          for_each_block(B, kGrainLight, [&](int64_t s, int n) {
+            G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
+          });
+        });
+        return out[0];
+      }
+    }
+    if constexpr (has_blocked_exp_backward<G>::value) {  // SE3 float16 / bfloat16
+      const int64_t B = numel_of(batch);
       AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp_backward", [&] {
         exp_backward_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), X.const_data_ptr<scalar_t>(),
                                           g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
                                           kGrainLight);
       });
       return out[0];
-    } else if constexpr (has_backward_blocks<G>::value) {
-      const int64_t B = numel_of(batch);
-      if (B == 0) return out[0];
-      if (v.scalar_type() == X.scalar_type() && (v.scalar_type() == at::kDouble || v.scalar_type() == at::kFloat)) {
-        AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp_backward", [&] {
-          const scalar_t *vp = v.const_data_ptr<scalar_t>(), *Xp = X.const_data_ptr<scalar_t>(),
-                         *gp = g.const_data_ptr<scalar_t>();
-          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
-          at::parallel_for(0, B, kGrainLight, [&](int64_t b0, int64_t b1) {
-            for (int64_t s = b0; s < b1; s += kCoeffBlock)
-              G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K,
-                                    static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
-          });
-        });
-        return out[0];
-      }
     }
     run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
@@ -572,6 +551,18 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
+    if constexpr (has_log_block<G>::value) {  // SE3 float / double
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (float_or_double(X)) {
+        AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log", [&] {
+          const scalar_t* Xp = X.const_data_ptr<scalar_t>();
+          scalar_t* vp = out[0].mutable_data_ptr<scalar_t>();
+          for_each_block(B, kGrainLight, [&](int64_t s, int n) { G::log_block(Xp + s * N * N, vp + s * K, n); });
+        });
+        return out[0];
+      }
+    }
     if constexpr (has_blocked_log<G>::value) {
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
@@ -592,31 +583,31 @@ struct Ops {
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
-    if constexpr (has_blocked_log_backward<G>::value) {
+    // the block loops need dense, same-dtype operands (no broadcasting of v / g)
+    const bool dense = batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type();
+    if constexpr (has_backward_blocks<G>::value) {  // SO3, SE3
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type()) {
-        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log_backward", [&] {
-          log_backward_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), v.const_data_ptr<scalar_t>(),
-                                            g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
-                                            kGrainLight);
-        });
-        return out[0];
-      }
-    } else if constexpr (has_backward_blocks<G>::value) {
-      const int64_t B = numel_of(batch);
-      if (B == 0) return out[0];
-      if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type() &&
-          (X.scalar_type() == at::kDouble || X.scalar_type() == at::kFloat)) {
+      if (dense && float_or_double(X)) {
         AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log_backward", [&] {
           const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *vp = v.const_data_ptr<scalar_t>(),
                          *gp = g.const_data_ptr<scalar_t>();
           scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
-          at::parallel_for(0, B, kGrainLight, [&](int64_t b0, int64_t b1) {
-            for (int64_t s = b0; s < b1; s += kCoeffBlock)
-              G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N,
-                                    static_cast<int>(std::min<int64_t>(kCoeffBlock, b1 - s)));
+          for_each_block(B, kGrainLight, [&](int64_t s, int n) {
+            G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N, n);
           });
+        });
+        return out[0];
+      }
+    }
+    if constexpr (has_blocked_log_backward<G>::value) {  // SE3 float16 / bfloat16
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (dense) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log_backward", [&] {
+          log_backward_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), v.const_data_ptr<scalar_t>(),
+                                            g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                            kGrainLight);
         });
         return out[0];
       }
