@@ -302,12 +302,15 @@ struct has_exp_block : std::false_type {};
 template <class G>
 struct has_exp_block<G, std::void_t<decltype(&G::template exp_block<double>)>> : std::true_type {};
 
-// whole-element block backward functions (SO3, SE3)
+// whole-element block backward functions (exp: SO3, SE3, SL3, Aff2; log: SO3, SE3)
 template <class G, class = void>
-struct has_backward_blocks : std::false_type {};
+struct has_exp_backward_block : std::false_type {};
 template <class G>
-struct has_backward_blocks<G, std::void_t<decltype(&G::template exp_backward_block<double>),
-                                          decltype(&G::template log_backward_block<double>)>> : std::true_type {};
+struct has_exp_backward_block<G, std::void_t<decltype(&G::template exp_backward_block<double>)>> : std::true_type {};
+template <class G, class = void>
+struct has_log_backward_block : std::false_type {};
+template <class G>
+struct has_log_backward_block<G, std::void_t<decltype(&G::template log_backward_block<double>)>> : std::true_type {};
 
 template <class G, class = void>
 struct has_blocked_exp_backward : std::false_type {};
@@ -511,19 +514,25 @@ struct Ops {
     TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
                       ".exp_backward: batch shapes differ");
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
-    if constexpr (has_backward_blocks<G>::value) {  // SO3, SE3
+    if constexpr (has_exp_backward_block<G>::value) {  // SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       if constexpr (has_blocked_exp_backward<G>::value) check_same_dtype(G::name, "exp_backward", v, X);
-      if (v.scalar_type() == X.scalar_type() && float_or_double(v)) {
-        AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp_backward", [&] {
-          const scalar_t *vp = v.const_data_ptr<scalar_t>(), *Xp = X.const_data_ptr<scalar_t>(),
-                         *gp = g.const_data_ptr<scalar_t>();
-          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
-          for_each_block(B, kGrainLight, [&](int64_t s, int n) {
+      // SL3 / Aff2 float16 / bfloat16 through float, as in exp
+      const bool via_float = !float_or_double(v) && !has_blocked_exp<G>::value;
+      if (v.scalar_type() == X.scalar_type() && (float_or_double(v) || via_float)) {
+        const at::Tensor vv = via_float ? v.to(at::kFloat) : v, Xv = via_float ? X.to(at::kFloat) : X,
+                         gg = via_float ? g.to(at::kFloat) : g;
+        at::Tensor go = via_float ? at::empty(concat(batch, {K}), vv.options()) : out[0];
+        AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp_backward", [&] {
+          const scalar_t *vp = vv.const_data_ptr<scalar_t>(), *Xp = Xv.const_data_ptr<scalar_t>(),
+                         *gp = gg.const_data_ptr<scalar_t>();
+          scalar_t* op = go.mutable_data_ptr<scalar_t>();
+          for_each_block(B, has_blocked_exp<G>::value ? kGrainLight : kGrainHeavy * 4, [&](int64_t s, int n) {
             G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
           });
         });
+        if (via_float) out[0].copy_(go);
         return out[0];
       }
     }
@@ -585,7 +594,7 @@ struct Ops {
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
     // the block loops need dense, same-dtype operands (no broadcasting of v / g)
     const bool dense = batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type();
-    if constexpr (has_backward_blocks<G>::value) {  // SO3, SE3
+    if constexpr (has_log_backward_block<G>::value) {  // SO3, SE3
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       if (dense && float_or_double(X)) {

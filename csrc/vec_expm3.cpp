@@ -127,6 +127,150 @@ __attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, in
   }
 }
 
+// exp backward: gv_i = <G_i, L(A^T, g)> (d exp(A)[dA] = L(A, dA), whose adjoint in the Frobenius
+// product is L(A^T, .)), A = hat(v), with the Frechet derivative L of the same scaled Taylor
+// polynomial and squarings, differentiated product by product (Al-Mohy and Higham 2009):
+// d(PQ) = dP Q + P dQ, d(Q^2) = Q dQ + dQ Q. The scaling is to ||B / 2^s||_1 <= 1/2 here: the
+// derivative of the omitted terms is bounded by sum_{m>=18} r^m / m! (1/18! ~ 1.6e-16 at r = 1,
+// 5e-22 at r = 1/2), so one more squaring buys the last digit. Lanes with a huge norm take the
+// scalar path (Generic::exp_backward, jr by the series of ad_v), a non-finite input gives NaN.
+// the scalar formula for one element, out of line (it is rare)
+template <class G>
+__attribute__((noinline)) void exp_backward_scalar(const real* v, const real* X, const real* g, real* gv) {
+  Generic<G>::exp_backward(v, X, g, gv);
+}
+
+template <class G, class T>
+__attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v, const T* X, const T* g, T* gv, int n) {
+  constexpr int K = G::K;
+  const int np = (n + 3) & ~3;  // pad4, as above
+  alignas(64) double vs[K][kCoeffBlock], Bm[9][kCoeffBlock], Em[9][kCoeffBlock], sl[kCoeffBlock];
+  uint64_t bad = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k], z += vs[k][l] * 0;
+    for (int e = 0; e < 9; ++e) Em[e][l] = g[l * 9 + e], z += Em[e][l] * 0;
+    if (z != z) bad |= uint64_t{1} << l;
+  }
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < K; ++k) vs[k][l] = 0;
+    for (int e = 0; e < 9; ++e) Em[e][l] = 0;
+  }
+  // B = hat(v)^T, its 1-norm (the largest row sum of hat(v)) and s; E = g / 2^s alongside
+  double smax = 0;
+#pragma GCC ivdep
+  for (int l = 0; l < np; ++l) {
+    double h[9];
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) {
+      double acc = 0;
+#pragma GCC unroll 8
+      for (int i = 0; i < K; ++i)
+        if (G::gens[i][e] != 0) acc += G::gens[i][e] * vs[i][l];
+      h[e] = acc;
+    }
+    const double r0 = std::abs(h[0]) + std::abs(h[1]) + std::abs(h[2]);
+    const double r1 = std::abs(h[3]) + std::abs(h[4]) + std::abs(h[5]);
+    const double r2 = std::abs(h[6]) + std::abs(h[7]) + std::abs(h[8]);
+    const double nrm = 2 * std::max(r0, std::max(r1, r2));  // scale 2 ||B|| to <= 1
+    double s = 0, scale = 1, p = 1;
+#pragma GCC unroll 24
+    for (int k = 0; k < kMaxLaneSquarings; ++k, p *= 2) {
+      const bool above = nrm > p;
+      s += above ? 1.0 : 0.0;
+      scale *= above ? 0.5 : 1.0;
+    }
+    s = nrm <= p ? s : kMaxLaneSquarings + 1.0;
+    sl[l] = s;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Bm[e][l] = h[e % 3 * 3 + e / 3] * scale;  // transposed
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Em[e][l] *= scale;
+  }
+  for (int l = 0; l < n; ++l) smax = std::max(smax, sl[l] <= kMaxLaneSquarings ? sl[l] : 0.0);
+  // the polynomial and its derivative: Bm <- exp(Bs), Em <- L(Bs, Es)
+#pragma GCC ivdep
+  for (int l = 0; l < np; ++l) {
+    M3 Bs, D1;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Bs.m[e] = Bm[e][l], D1.m[e] = Em[e][l];
+    const M3 B2 = mul(Bs, Bs), B3 = mul(B2, Bs), B4 = mul(B2, B2);
+    M3 D2 = mul(Bs, D1), D3, D4;
+    {
+      const M3 t = mul(D1, Bs);
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) D2.m[e] += t.m[e];
+    }
+    {
+      const M3 t1 = mul(B2, D1), t2 = mul(D2, Bs);
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) D3.m[e] = t1.m[e] + t2.m[e];
+    }
+    {
+      const M3 t1 = mul(B2, D2), t2 = mul(D2, B2);
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) D4.m[e] = t1.m[e] + t2.m[e];
+    }
+    M3 Q, dQ;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) {
+      Q.m[e] = Bs.m[e] * kInvFactorial.v[17] + B2.m[e] * kInvFactorial.v[18] + (e % 4 == 0 ? kInvFactorial.v[16] : 0.0);
+      dQ.m[e] = D1.m[e] * kInvFactorial.v[17] + D2.m[e] * kInvFactorial.v[18];
+    }
+#pragma GCC unroll 4
+    for (int j = 3; j >= 0; --j) {
+      const M3 P = mul(B4, Q), dP1 = mul(D4, Q), dP2 = mul(B4, dQ);
+      const double k0 = kInvFactorial.v[4 * j], k1 = kInvFactorial.v[4 * j + 1], k2 = kInvFactorial.v[4 * j + 2],
+                   k3 = kInvFactorial.v[4 * j + 3];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) {
+        Q.m[e] = P.m[e] + k1 * Bs.m[e] + k2 * B2.m[e] + k3 * B3.m[e] + (e % 4 == 0 ? k0 : 0.0);
+        dQ.m[e] = (dP1.m[e] + dP2.m[e]) + k1 * D1.m[e] + k2 * D2.m[e] + k3 * D3.m[e];
+      }
+    }
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Bm[e][l] = Q.m[e], Em[e][l] = dQ.m[e];
+  }
+  for (int k = 0; k < smax; ++k) {  // squarings, each lane up to its own s
+#pragma GCC ivdep
+    for (int l = 0; l < np; ++l) {
+      M3 Q, dQ;
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Q.m[e] = Bm[e][l], dQ.m[e] = Em[e][l];
+      const M3 Q2 = mul(Q, Q), t1 = mul(Q, dQ), t2 = mul(dQ, Q);
+      const bool more = k < sl[l];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) {
+        Bm[e][l] = more ? Q2.m[e] : Q.m[e];
+        Em[e][l] = more ? t1.m[e] + t2.m[e] : dQ.m[e];
+      }
+    }
+  }
+  for (int l = 0; l < n; ++l) {
+    if (bad >> l & 1) {
+      for (int k = 0; k < K; ++k) gv[l * K + k] = std::numeric_limits<T>::quiet_NaN();
+      continue;
+    }
+    if (sl[l] > kMaxLaneSquarings) {  // a huge norm: the scalar formula
+      real vb[K], Xb[9], gb[9], gvb[K];
+      for (int k = 0; k < K; ++k) vb[k] = vs[k][l];
+      for (int e = 0; e < 9; ++e) Xb[e] = X[l * 9 + e], gb[e] = g[l * 9 + e];
+      exp_backward_scalar<G>(vb, Xb, gb, gvb);
+      for (int k = 0; k < K; ++k) gv[l * K + k] = static_cast<T>(gvb[k]);
+      continue;
+    }
+    // gv_k = <G_k, L> (hat transposed; the zeros of the constexpr table fold away)
+#pragma GCC unroll 8
+    for (int k = 0; k < K; ++k) {
+      double acc = 0;
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e)
+        if (G::gens[k][e] != 0) acc += G::gens[k][e] * Em[e][l];
+      gv[l * K + k] = static_cast<T>(acc);
+    }
+  }
+}
+
 #if TORCHLIE_X86
 template <class G, class T>
 __attribute__((target("avx2,fma"))) void expm3_block_avx2(const T* v, T* X, int n) {
@@ -145,11 +289,42 @@ void expm3_block(const T* v, T* X, int n) {
   expm3_block_base<G, T>(v, X, n);
 }
 
+#if TORCHLIE_X86
+template <class G, class T>
+__attribute__((target("avx2,fma"))) void expm3_backward_block_avx2(const T* v, const T* X, const T* g, T* gv, int n) {
+  expm3_backward_block_impl<G, T>(v, X, g, gv, n);
+}
+#endif
+template <class G, class T>
+void expm3_backward_block_base(const T* v, const T* X, const T* g, T* gv, int n) {
+  expm3_backward_block_impl<G, T>(v, X, g, gv, n);
+}
+template <class G, class T>
+void expm3_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return expm3_backward_block_avx2<G, T>(v, X, g, gv, n);
+#endif
+  expm3_backward_block_base<G, T>(v, X, g, gv, n);
+}
+
 }  // namespace
 
 void sl3_exp_block(const double* v, double* X, int n) { expm3_block<SL3>(v, X, n); }
 void sl3_exp_block(const float* v, float* X, int n) { expm3_block<SL3>(v, X, n); }
 void aff2_exp_block(const double* v, double* X, int n) { expm3_block<Aff2>(v, X, n); }
 void aff2_exp_block(const float* v, float* X, int n) { expm3_block<Aff2>(v, X, n); }
+
+void sl3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
+  expm3_backward_block<SL3>(v, X, g, gv, n);
+}
+void sl3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
+  expm3_backward_block<SL3>(v, X, g, gv, n);
+}
+void aff2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
+  expm3_backward_block<Aff2>(v, X, g, gv, n);
+}
+void aff2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
+  expm3_backward_block<Aff2>(v, X, g, gv, n);
+}
 
 }  // namespace torchlie

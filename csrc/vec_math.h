@@ -55,6 +55,12 @@ void sl3_exp_block(const double* v, double* X, int n);
 void sl3_exp_block(const float* v, float* X, int n);
 void aff2_exp_block(const double* v, double* X, int n);
 void aff2_exp_block(const float* v, float* X, int n);
+// and their backward: gv = dL/dv from v, X = exp(v), g = dL/dX, by the Frechet derivative of the
+// same Taylor polynomial and squarings (X is read only by the scalar fallback for huge norms)
+void sl3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
+void sl3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
+void aff2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
+void aff2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 
 // The same for SO3 (vec_se3_grad.cpp): gw from w, R = exp(w), g = dL/dR; gR from R, w = log(R), gv.
 void so3_exp_backward_block(const double* w, const double* R, const double* g, double* gw, int n);

@@ -496,6 +496,74 @@ def test_block_matrix_exp_lanes(name, dtype):
     assert bool(torch.isnan(Xn[70]).all()) and torch.equal(Xn[:70], X[:70])
 
 
+def _mp_exp_vjp(name, v, g):
+    """gv_k = <G_k, L(hat(v)^T, g)>: the gradient of <g, expm(hat(v))> (the adjoint of the
+    Frechet derivative L(A, .) of expm is L(A^T, .)), with L(B, E) the top-right block of
+    expm([[B, E], [0, B]]) at 40 digits."""
+    with mpmath.workdps(40):
+        A = acc.mp_hat(name, acc.mp_vec(v))
+        Z = mpmath.zeros(6, 6)
+        for i in range(3):
+            for j in range(3):
+                Z[i, j] = Z[3 + i, 3 + j] = A[j, i]
+                Z[i, 3 + j] = mpmath.mpf(float(g[i, j]))
+        L = mpmath.expm(Z)
+        gens = [acc.mp_hat(name, [1 if k == m else 0 for k in range(len(v))]) for m in range(len(v))]
+        return [float(mpmath.fsum(gens[m][i, j] * L[i, 3 + j] for i in range(3) for j in range(3)))
+                for m in range(len(v))]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+def test_block_matrix_exp_backward_lanes(name, dtype):
+    """SL3/Aff2 exp backward run lane-wise (csrc/vec_expm3.cpp: the Frechet derivative of the
+    scaled Taylor polynomial and of each squaring) in a block whose lanes need different numbers
+    of squarings, norms from 1e-9 to ~20 and two above 2^24 (the scalar path, jr by the series of
+    ad_v): float64 against mpmath to a few ulps times the conditioning (1 + ||hat v||); float32
+    is the same double arithmetic on the rounded inputs, rounded once; every element equals
+    itself computed alone; a non-finite v or g poisons only its element."""
+    G = group(name)
+    ops = torch.ops.torchlie
+    bwd = getattr(ops, f"{name.lower()}_exp_backward")
+    gen = torch.Generator().manual_seed(29)
+    B = 70
+    dirs = torch.randn(B, G.dof, generator=gen, dtype=torch.float64)
+    dirs = dirs / dirs.norm(dim=-1, keepdim=True)
+    scale = 10.0 ** torch.linspace(-9, 1.3, B, dtype=torch.float64)
+    v = (dirs * scale[:, None]).to(dtype)
+    g = torch.randn(B, 3, 3, generator=gen, dtype=torch.float64).to(dtype)
+    X = G.exp(v)
+    gv = bwd(v, X, g)
+    eps = torch.finfo(dtype).eps
+    if dtype == torch.float64:
+        for i in list(range(0, B, 7)) + [B - 1]:
+            ref = torch.tensor(_mp_exp_vjp(name, v[i].tolist(), g[i]), dtype=torch.float64)
+            cond = 1 + float(G.hat(v[i]).abs().sum(-2).max())
+            err = float((gv[i] - ref).abs().max() / ref.abs().max())
+            assert err <= 3 * eps * cond, (i, err, cond)  # measured <= 1.0 eps * cond
+    else:
+        ref = bwd(v.double(), X.double(), g.double())
+        assert torch.allclose(gv.double(), ref, rtol=eps, atol=eps * ref.abs().max())
+    for i in (0, 1, 3, 64, 66, 67, 68, 69):
+        sl = slice(i, i + 1)
+        assert torch.equal(bwd(v[sl], X[sl], g[sl])[0], gv[i])
+    vh = v.clone()
+    vh[[5, 66]] = dirs[[5, 66]].to(dtype) * 3e7  # > 2^24: the scalar formula
+    gh = bwd(vh, G.exp(vh), g)
+    keep = [i for i in range(B) if i not in (5, 66)]
+    assert torch.equal(gh[keep], gv[keep])
+    for i in (5, 66):
+        torch.testing.assert_close(gh[i], bwd(vh[i:i + 1], G.exp(vh[i:i + 1]), g[i:i + 1])[0], rtol=0, atol=0,
+                                   equal_nan=True)
+    for k, (a, b) in enumerate([(v.clone(), g.clone()), (v.clone(), g.clone())]):
+        if k == 0:
+            a[69, 1] = float("nan")
+        else:
+            b[69, 2, 0] = float("inf")
+        out = bwd(a, X, b)
+        assert bool(torch.isnan(out[69]).all()) and torch.equal(out[:69], gv[:69])
+
+
 _BASELINE_SCRIPT = r"""
 import sys, torch, torchlie, torchlie._C
 ops = torch.ops.torchlie
@@ -515,7 +583,11 @@ for dt in (torch.float64, torch.float32):
            "so3_log": ops.so3_log(ops.so3_exp(w)), "se3_exp_backward": ops.se3_exp_backward(v, X, g16),
            "se3_log_backward": ops.se3_log_backward(X, v, g6),
            "so3_exp_backward": ops.so3_exp_backward(w, ops.so3_exp(w), g16[:, :3, :3].contiguous()),
-           "so3_log_backward": ops.so3_log_backward(ops.so3_exp(w), w, g6[:, 3:].contiguous())}
+           "so3_log_backward": ops.so3_log_backward(ops.so3_exp(w), w, g6[:, 3:].contiguous()),
+           "sl3_exp_backward": ops.sl3_exp_backward(torch.cat([v, v[:, :2]], 1) * 2,
+                                                    ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 2),
+                                                    g16[:, :3, :3].contiguous()),
+           "aff2_exp_backward": ops.aff2_exp_backward(v * 2, ops.aff2_exp(v * 2), g16[:, 1:, 1:].contiguous())}
     # position independence in this build too
     for i in (0, 65, 66):
         assert torch.equal(ops.se3_exp(v[i:i + 1])[0], X[i])

@@ -25,6 +25,10 @@ struct Aff2 {
   }
   template <class T>  // float / double: n <= kCoeffBlock elements at once (vec_math.h)
   static void exp_block(const T* v, T* X, int n) { aff2_exp_block(v, X, n); }
+  template <class T>
+  static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+    aff2_exp_backward_block(v, X, g, gv, n);
+  }
   static void log(const real* X, real* v) {
     if (has_nonpositive_real_eigenvalue3(X)) {
       for (int i = 0; i < K; ++i) v[i] = std::numeric_limits<real>::quiet_NaN();
