@@ -6,6 +6,7 @@
 // buffer, transformed by the group's per-element function and rounded back on store: no
 // per-element allocation, data pointers only inside the loop.
 #pragma once
+#include <cstring>
 
 #include <ATen/ATen.h>
 #include <ATen/Dispatch.h>
@@ -153,6 +154,80 @@ inline int64_t numel_of(at::IntArrayRef batch) {
   return n;
 }
 
+// Does x[0..n) hold a NaN or +-Inf? By the exponent bits: (u & exp_mask) + 2^52 sets bit 63
+// exactly when the exponent is all ones. AND, ADD and OR vectorise (SSE2 has no 64-bit compare)
+// and leave no floating-point dependency chain (a running sum of x * 0 cost one add latency per
+// entry: half the time of a 4 x 4 compose).
+inline bool has_nonfinite(const real* x, int64_t n) {
+  constexpr uint64_t kExp = 0x7ff0000000000000ull, kOne = 0x0010000000000000ull;
+  uint64_t acc = 0;
+  for (int64_t e = 0; e < n; ++e) {
+    uint64_t u;
+    std::memcpy(&u, x + e, sizeof u);
+    acc |= (u & kExp) + kOne;
+  }
+  return (acc >> 63) != 0;
+}
+
+// The per-element loop over [b0, b1), compiled twice (below): for AVX2+FMA, so that the
+// per-element functions inlined into it (matrix products, adjoints, the act and jacobian
+// formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64; picked at
+// run time like the block functions (vec_math.h).
+template <class T, int NIN, int NOUT, class F>
+__attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, NIN>& idx,
+                                                     const std::array<const void*, NIN>& ip,
+                                                     const std::array<void*, NOUT>& op,
+                                                     const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1,
+                                                     F& f) {
+  constexpr bool direct = std::is_same_v<T, real>;
+  real inb[direct ? 1 : NIN][kMaxElem];
+  real outb[direct ? 1 : NOUT][kMaxElem];
+  const real* in[NIN];
+  real* out[NOUT];
+  for (int64_t b = b0; b < b1; ++b) {
+    // A non-finite input element gives an all-NaN output element (never a finite answer such
+    // as q / inf = 0), and leaves the rest of the batch alone.
+    bool nonfinite = false;
+    for (int i = 0; i < NIN; ++i) {
+      const T* src = static_cast<const T*>(ip[i]) + idx[i].offset(b);
+      if constexpr (direct) {
+        in[i] = src;
+      } else {
+        for (int64_t e = 0; e < idx[i].elem; ++e) inb[i][e] = static_cast<real>(static_cast<float>(src[e]));
+        in[i] = inb[i];
+      }
+      nonfinite |= has_nonfinite(in[i], idx[i].elem);
+    }
+    for (int j = 0; j < NOUT; ++j) {
+      if constexpr (direct)
+        out[j] = static_cast<T*>(op[j]) + b * out_elem[j];
+      else
+        out[j] = outb[j];
+    }
+    f(in, out);
+    if (nonfinite) {
+      for (int j = 0; j < NOUT; ++j)
+        for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
+    }
+    if constexpr (!direct) {
+      for (int j = 0; j < NOUT; ++j) {
+        T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
+        for (int64_t e = 0; e < out_elem[j]; ++e) dst[e] = static_cast<T>(static_cast<float>(outb[j][e]));
+      }
+    }
+  }
+}
+#if TORCHLIE_X86
+template <class T, int NIN, int NOUT, class F>
+__attribute__((target("avx2,fma"), noinline)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
+                                                                  const std::array<const void*, NIN>& ip,
+                                                                  const std::array<void*, NOUT>& op,
+                                                                  const std::array<int64_t, NOUT>& out_elem,
+                                                                  int64_t b0, int64_t b1, F& f) {
+  run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
+#endif
+
 // Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
 // elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
 // dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
@@ -162,48 +237,14 @@ template <class T, int NIN, int NOUT, class F>
 void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
                const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t B,
                int64_t grain, F& f) {
+#if TORCHLIE_X86
+  const bool avx2 = cpu_has_avx2_fma();
+#endif
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-    constexpr bool direct = std::is_same_v<T, real>;
-    real inb[direct ? 1 : NIN][kMaxElem];
-    real outb[direct ? 1 : NOUT][kMaxElem];
-    const real* in[NIN];
-    real* out[NOUT];
-    for (int64_t b = b0; b < b1; ++b) {
-      // x * 0 is NaN exactly when x is NaN or +-Inf: one multiply-add per entry tells whether
-      // the element is finite. A non-finite input element gives an all-NaN output element
-      // (never a finite answer such as q / inf = 0), and leaves the rest of the batch alone.
-      real nonfinite = 0;
-      for (int i = 0; i < NIN; ++i) {
-        const T* src = static_cast<const T*>(ip[i]) + idx[i].offset(b);
-        if constexpr (direct) {
-          in[i] = src;
-          for (int64_t e = 0; e < idx[i].elem; ++e) nonfinite += src[e] * 0;
-        } else {
-          for (int64_t e = 0; e < idx[i].elem; ++e) {
-            inb[i][e] = static_cast<real>(static_cast<float>(src[e]));
-            nonfinite += inb[i][e] * 0;
-          }
-          in[i] = inb[i];
-        }
-      }
-      for (int j = 0; j < NOUT; ++j) {
-        if constexpr (direct)
-          out[j] = static_cast<T*>(op[j]) + b * out_elem[j];
-        else
-          out[j] = outb[j];
-      }
-      f(in, out);
-      if (nonfinite != 0 || nonfinite != nonfinite) {
-        for (int j = 0; j < NOUT; ++j)
-          for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
-      }
-      if constexpr (!direct) {
-        for (int j = 0; j < NOUT; ++j) {
-          T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
-          for (int64_t e = 0; e < out_elem[j]; ++e) dst[e] = static_cast<T>(static_cast<float>(outb[j][e]));
-        }
-      }
-    }
+#if TORCHLIE_X86
+    if (avx2) return run_chunk_avx2<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+#endif
+    run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
   });
 }
 

@@ -14,6 +14,15 @@
 #pragma once
 #include <cstdint>
 
+// x86: AVX2+FMA bodies chosen at run time; elsewhere (or with -DTORCHLIE_X86=0) the baseline only
+#ifndef TORCHLIE_X86
+#if defined(__x86_64__) || defined(__i386__)
+#define TORCHLIE_X86 1
+#else
+#define TORCHLIE_X86 0
+#endif
+#endif
+
 namespace torchlie {
 
 constexpr int kCoeffBlock = 64;  // elements per block: fits L1 with its inputs and outputs

@@ -12,14 +12,6 @@
 #include <cmath>
 #include <limits>
 
-// x86: AVX2+FMA bodies chosen at run time; elsewhere (or with -DTORCHLIE_X86=0) the baseline only
-#ifndef TORCHLIE_X86
-#if defined(__x86_64__) || defined(__i386__)
-#define TORCHLIE_X86 1
-#else
-#define TORCHLIE_X86 0
-#endif
-#endif
 #if TORCHLIE_X86
 #include <immintrin.h>
 #endif
