@@ -587,7 +587,13 @@ for dt in (torch.float64, torch.float32):
            "sl3_exp_backward": ops.sl3_exp_backward(torch.cat([v, v[:, :2]], 1) * 2,
                                                     ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 2),
                                                     g16[:, :3, :3].contiguous()),
-           "aff2_exp_backward": ops.aff2_exp_backward(v * 2, ops.aff2_exp(v * 2), g16[:, 1:, 1:].contiguous())}
+           "aff2_exp_backward": ops.aff2_exp_backward(v * 2, ops.aff2_exp(v * 2), g16[:, 1:, 1:].contiguous()),
+           # the generic per-element loop (kernels.h run_chunk) has both bodies too
+           "se3_compose": ops.se3_compose(X, X.flip(0)), "se3_inv": ops.se3_inv(X),
+           "se3_compose_backward": torch.cat([t.flatten(1) for t in ops.se3_compose_backward(X, X.flip(0), g16)], 1),
+           "se3_act": ops.se3_act(X, g6[:, :3].contiguous()), "se3_adjoint": ops.se3_adjoint(X),
+           "se3_act_jacobian": ops.se3_act_jacobian(X, g6[:, 3:].contiguous()),
+           "sl3_act": ops.sl3_act(ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 0.3), g6[:, :2].contiguous())}
     # position independence in this build too
     for i in (0, 65, 66):
         assert torch.equal(ops.se3_exp(v[i:i + 1])[0], X[i])
