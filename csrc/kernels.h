@@ -729,7 +729,15 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd}), X.options())};
     run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
-                      [pd](const real* const* in, real* const* o) { Gen::act(in[0], in[1], pd, o[0]); });
+                      [pd](const real* const* in, real* const* o) {
+                        // pd as a constant of each branch: the point's lift then lives in registers
+                        // (a run-time pd left it on the stack, and the AVX2 body's vector loads of
+                        // it stalled on store forwarding)
+                        if (pd == G::D)
+                          Gen::act(in[0], in[1], G::D, o[0]);
+                        else
+                          Gen::act(in[0], in[1], N, o[0]);
+                      });
     return out[0];
   }
 
@@ -743,7 +751,10 @@ struct Ops {
                                   at::empty(concat(batch, {pd}), X.options())};
     run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
-                        Gen::act_backward(in[0], in[1], in[2], pd, o[0], o[1]);
+                        if (pd == G::D)  // (pd constant in each branch, as in act)
+                          Gen::act_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
+                        else
+                          Gen::act_backward(in[0], in[1], in[2], N, o[0], o[1]);
                       });
     return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
   }
@@ -757,7 +768,10 @@ struct Ops {
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd, K}), X.options())};
     run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
-                        Gen::act_jacobian(in[0], in[1], pd, o[0]);
+                        if (pd == G::D)  // (pd constant in each branch, as in act)
+                          Gen::act_jacobian(in[0], in[1], G::D, o[0]);
+                        else
+                          Gen::act_jacobian(in[0], in[1], N, o[0]);
                       });
     return out[0];
   }
@@ -772,7 +786,10 @@ struct Ops {
                                   at::empty(concat(batch, {pd}), X.options())};
     run_batched<3, 2>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
-                        Gen::act_jacobian_backward(in[0], in[1], in[2], pd, o[0], o[1]);
+                        if (pd == G::D)  // (pd constant in each branch, as in act)
+                          Gen::act_jacobian_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
+                        else
+                          Gen::act_jacobian_backward(in[0], in[1], in[2], N, o[0], o[1]);
                       });
     return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
   }
