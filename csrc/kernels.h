@@ -601,7 +601,7 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
-    if constexpr (has_log_block<G>::value) {  // SE3 float / double
+    if constexpr (has_log_block<G>::value) {  // SO3, SE3 float / double
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       if (float_or_double(X)) {

@@ -3,6 +3,7 @@
 #include "vec_math_impl.h"
 
 #include <cstdlib>
+#include <cstring>
 
 namespace torchlie {
 
@@ -358,5 +359,58 @@ void se3_log_block_dispatch(const T* X, T* v, int n) {
 }
 void se3_log_block(const double* X, double* v, int n) { se3_log_block_dispatch(X, v, n); }
 void se3_log_block(const float* X, float* v, int n) { se3_log_block_dispatch(X, v, n); }
+
+// The whole SO3 log of n <= kCoeffBlock contiguous 3 x 3 matrices: staged entry-wise,
+// so3_log_block_impl, w stored rounded once; a matrix with a non-finite entry gives NaN.
+namespace {
+struct So3LogStage {
+  alignas(64) double R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
+};
+template <class T>
+__attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* w, int n) {
+  So3LogStage S;
+  uint64_t bad = 0;
+  for (int l = 0; l < n; ++l) {
+    // non-finite by the exponent bits ((u & exp) + 2^52 sets bit 63 for NaN / Inf): no
+    // floating-point add chain (a running x * 0 sum cost a quarter of this function)
+    uint64_t acc = 0;
+#pragma GCC unroll 9
+    for (int k = 0; k < 9; ++k) {
+      const double x = R[l * 9 + k];
+      S.R[k][l] = x;
+      uint64_t u;
+      std::memcpy(&u, &x, sizeof u);
+      acc |= (u & 0x7ff0000000000000ull) + 0x0010000000000000ull;
+    }
+    bad |= (acc >> 63) << l;
+  }
+  for (int l = n; l < pad4(n); ++l)  // identity padding (see pad4)
+    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, pad4(n));
+  for (int l = 0; l < n; ++l) {
+    const bool b = bad >> l & 1;
+    for (int k = 0; k < 3; ++k) w[l * 3 + k] = b ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.w[k][l]);
+  }
+}
+#if TORCHLIE_X86
+template <class T>
+__attribute__((target("avx2,fma"))) void so3_log_matrices_avx2(const T* R, T* w, int n) {
+  so3_log_matrices_impl(R, w, n);
+}
+#endif
+template <class T>
+void so3_log_matrices_base(const T* R, T* w, int n) {
+  so3_log_matrices_impl(R, w, n);
+}
+template <class T>
+void so3_log_matrices_dispatch(const T* R, T* w, int n) {
+#if TORCHLIE_X86
+  if (cpu_has_avx2_fma()) return so3_log_matrices_avx2(R, w, n);
+#endif
+  so3_log_matrices_base(R, w, n);
+}
+}  // namespace
+void so3_log_matrices_block(const double* R, double* w, int n) { so3_log_matrices_dispatch(R, w, n); }
+void so3_log_matrices_block(const float* R, float* w, int n) { so3_log_matrices_dispatch(R, w, n); }
 
 }  // namespace torchlie

@@ -49,6 +49,9 @@ void se3_exp_block(const float* v, float* X, int n);
 // (n x 6), in double, rounded once on the store; a matrix with a non-finite entry gives NaN.
 void se3_log_block(const double* X, double* v, int n);
 void se3_log_block(const float* X, float* v, int n);
+// and the SO3 log of n <= kCoeffBlock contiguous 3 x 3 matrices into n x 3 tangents, likewise
+void so3_log_matrices_block(const double* R, double* w, int n);
+void so3_log_matrices_block(const float* R, float* w, int n);
 
 // SE3 exp and log backward of n <= kCoeffBlock contiguous elements (vec_se3_grad.cpp):
 // gv = dL/dv from v, X = exp(v), g = dL/dX; gX = dL/dX from X, v = log(X), gv = dL/dv.

@@ -74,6 +74,8 @@ struct SO3 {
   }
   // the blocked log kernel (kernels.h) computes w, theta and the V^-1 coefficient of many
   // rotations at once (so3_log_block, vec_math.h) and finishes each element here
+  template <class T>  // float / double: n <= kCoeffBlock whole elements at once (vec_math.h)
+  static void log_block(const T* R, T* w, int n) { so3_log_matrices_block(R, w, n); }
   static void log_from_rotation(const real* R, const real* w, real vinv, real* v) {
     v[0] = w[0], v[1] = w[1], v[2] = w[2];
   }
