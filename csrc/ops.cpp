@@ -42,8 +42,8 @@ TORCH_LIBRARY(torchlie, m) {
     for (const auto& sig : kSignatures) m.def((std::string(key) + "_" + sig[0] + sig[1]).c_str());
 }
 
-// torchlie._C is imported to run the static registrations above; its one attribute,
-// simd_avx2, says whether the vectorised kernels run their AVX2+FMA bodies (vec_math.h).
+// torchlie._C is imported to run the static registrations above; its attributes say which bodies
+// the vectorised kernels run (vec_math.h): simd_avx2 (AVX2+FMA or AVX-512) and simd_avx512.
 #include <Python.h>
 
 #include "vec_math.h"
@@ -51,7 +51,8 @@ TORCH_LIBRARY(torchlie, m) {
 extern "C" PyObject* PyInit__C(void) {
   static struct PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr};
   PyObject* m = PyModule_Create(&module_def);
-  if (m && PyModule_AddIntConstant(m, "simd_avx2", torchlie::cpu_has_avx2_fma() ? 1 : 0) < 0) {
+  if (m && (PyModule_AddIntConstant(m, "simd_avx2", torchlie::cpu_has_avx2_fma() ? 1 : 0) < 0 ||
+            PyModule_AddIntConstant(m, "simd_avx512", torchlie::cpu_has_avx512() ? 1 : 0) < 0)) {
     Py_DECREF(m);
     return nullptr;
   }

@@ -33,7 +33,7 @@ __attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
 template <class G, class T>
 __attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, int n) {
   constexpr int K = G::K;
-  const int np = (n + 3) & ~3;  // every lane loop over a multiple of 4 lanes (vec_math.cpp, pad4)
+  const int np = padded_lanes(n);  // every lane loop over a multiple of kLaneStep lanes (vec_math.h)
   alignas(64) double vs[K][kCoeffBlock], H[9][kCoeffBlock], E[9][kCoeffBlock];
   alignas(64) double sl[kCoeffBlock];
   uint64_t bad = 0;
@@ -143,7 +143,7 @@ __attribute__((noinline)) void exp_backward_scalar(const real* v, const real* X,
 template <class G, class T>
 __attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   constexpr int K = G::K;
-  const int np = (n + 3) & ~3;  // pad4, as above
+  const int np = padded_lanes(n);  // as above
   alignas(64) double vs[K][kCoeffBlock], Bm[9][kCoeffBlock], Em[9][kCoeffBlock], sl[kCoeffBlock];
   uint64_t bad = 0;
   for (int l = 0; l < n; ++l) {
@@ -273,7 +273,11 @@ __attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v,
 
 #if TORCHLIE_X86
 template <class G, class T>
-__attribute__((target("avx2,fma"))) void expm3_block_avx2(const T* v, T* X, int n) {
+TORCHLIE_TARGET_AVX512 void expm3_block_avx512(const T* v, T* X, int n) {
+  expm3_block_impl<G, T>(v, X, n);
+}
+template <class G, class T>
+TORCHLIE_TARGET_AVX2 void expm3_block_avx2(const T* v, T* X, int n) {
   expm3_block_impl<G, T>(v, X, n);
 }
 #endif
@@ -284,6 +288,7 @@ void expm3_block_base(const T* v, T* X, int n) {
 template <class G, class T>
 void expm3_block(const T* v, T* X, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return expm3_block_avx512<G, T>(v, X, n);
   if (cpu_has_avx2_fma()) return expm3_block_avx2<G, T>(v, X, n);
 #endif
   expm3_block_base<G, T>(v, X, n);
@@ -291,7 +296,11 @@ void expm3_block(const T* v, T* X, int n) {
 
 #if TORCHLIE_X86
 template <class G, class T>
-__attribute__((target("avx2,fma"))) void expm3_backward_block_avx2(const T* v, const T* X, const T* g, T* gv, int n) {
+TORCHLIE_TARGET_AVX512 void expm3_backward_block_avx512(const T* v, const T* X, const T* g, T* gv, int n) {
+  expm3_backward_block_impl<G, T>(v, X, g, gv, n);
+}
+template <class G, class T>
+TORCHLIE_TARGET_AVX2 void expm3_backward_block_avx2(const T* v, const T* X, const T* g, T* gv, int n) {
   expm3_backward_block_impl<G, T>(v, X, g, gv, n);
 }
 #endif
@@ -302,6 +311,7 @@ void expm3_backward_block_base(const T* v, const T* X, const T* g, T* gv, int n)
 template <class G, class T>
 void expm3_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return expm3_backward_block_avx512<G, T>(v, X, g, gv, n);
   if (cpu_has_avx2_fma()) return expm3_backward_block_avx2<G, T>(v, X, g, gv, n);
 #endif
   expm3_backward_block_base<G, T>(v, X, g, gv, n);

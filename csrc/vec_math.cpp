@@ -7,35 +7,43 @@
 
 namespace torchlie {
 
-// Every lane loop runs over a multiple of 4 lanes (the AVX2 vector width), its inputs padded,
-// so that every element goes through the same vector code: a scalar epilogue may contract
-// multiply-adds differently, and an element's result would then depend on its position.
-// (The output arrays are kCoeffBlock long, as vec_math.h requires.)
+// Lane loops over padded_lanes(n) lanes, inputs padded (vec_math.h); the output arrays are
+// kCoeffBlock long, as vec_math.h requires. The AVX2 staging moves four elements at a time:
+// pad4 is its count.
 inline int pad4(int n) { return (n + 3) & ~3; }
 inline const double* pad_lanes(const double* x, double* buf, int n) {
-  if (!(n & 3)) return x;
+  if (n == padded_lanes(n)) return x;
   for (int l = 0; l < n; ++l) buf[l] = x[l];
-  for (int l = n; l < pad4(n); ++l) buf[l] = 0;
+  for (int l = n; l < padded_lanes(n); ++l) buf[l] = 0;
   return buf;
 }
 
-// Runtime dispatch on the CPU: the same loop bodies compiled for AVX2+FMA and for baseline
-// x86-64 (explicit feature test: GCC's target_clones("arch=...") keys on the CPU model name,
-// which virtual machines often hide).
-bool cpu_has_avx2_fma() {
+// Runtime dispatch on the CPU: the same loop bodies compiled for AVX-512, AVX2+FMA and baseline
+// x86-64 (explicit feature tests: GCC's target_clones("arch=...") keys on the CPU model name,
+// which virtual machines often hide; __builtin_cpu_supports also checks that the OS saves the
+// vector state).
+int simd_level() {
 #if TORCHLIE_X86
-  // TORCHLIE_DISABLE_AVX2=1 forces the baseline bodies (the tests compare the two)
-  static const bool ok = !std::getenv("TORCHLIE_DISABLE_AVX2") && __builtin_cpu_supports("avx2") &&
-                         __builtin_cpu_supports("fma");
-  return ok;
+  static const int level = [] {
+    if (std::getenv("TORCHLIE_DISABLE_AVX2") || !__builtin_cpu_supports("avx2") || !__builtin_cpu_supports("fma"))
+      return int{kSimdBaseline};
+    if (std::getenv("TORCHLIE_DISABLE_AVX512") || !__builtin_cpu_supports("avx512f") ||
+        !__builtin_cpu_supports("avx512dq") || !__builtin_cpu_supports("avx512vl") ||
+        !__builtin_cpu_supports("avx512bw"))
+      return int{kSimdAvx2};
+    return int{kSimdAvx512};
+  }();
+  return level;
 #else
-  return false;  // other architectures: the baseline bodies (auto-vectorised for their SIMD)
+  return kSimdBaseline;  // other architectures: the baseline bodies (auto-vectorised for their SIMD)
 #endif
 }
 
 #if TORCHLIE_X86
-__attribute__((target("avx2,fma"))) static void rot_coeffs_block_avx2(const double* t2, double* A, double* B,
-                                                                       double* C, int n) {
+TORCHLIE_TARGET_AVX512 static void rot_coeffs_block_avx512(const double* t2, double* A, double* B, double* C, int n) {
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+}
+TORCHLIE_TARGET_AVX2 static void rot_coeffs_block_avx2(const double* t2, double* A, double* B, double* C, int n) {
   rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
 }
 #endif
@@ -44,16 +52,21 @@ static void rot_coeffs_block_base(const double* t2, double* A, double* B, double
 }
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
   alignas(64) double tp[kCoeffBlock];
-  t2 = pad_lanes(t2, tp, n), n = pad4(n);
+  t2 = pad_lanes(t2, tp, n), n = padded_lanes(n);
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return rot_coeffs_block_avx512(t2, A, B, C, n);
   if (cpu_has_avx2_fma()) return rot_coeffs_block_avx2(t2, A, B, C, n);
 #endif
   rot_coeffs_block_base(t2, A, B, C, n);
 }
 
 #if TORCHLIE_X86
-__attribute__((target("avx2,fma"))) static void rot_coeffs_block5_avx2(const double* t2, double* A, double* B,
-                                                                        double* C, double* D, double* E, int n) {
+TORCHLIE_TARGET_AVX512 static void rot_coeffs_block5_avx512(const double* t2, double* A, double* B, double* C,
+                                                           double* D, double* E, int n) {
+  rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
+}
+TORCHLIE_TARGET_AVX2 static void rot_coeffs_block5_avx2(const double* t2, double* A, double* B, double* C, double* D,
+                                                       double* E, int n) {
   rot_coeffs_block_impl<true>(t2, A, B, C, D, E, n);
 }
 #endif
@@ -62,17 +75,21 @@ static void rot_coeffs_block5_base(const double* t2, double* A, double* B, doubl
 }
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
   alignas(64) double tp[kCoeffBlock];
-  t2 = pad_lanes(t2, tp, n), n = pad4(n);
+  t2 = pad_lanes(t2, tp, n), n = padded_lanes(n);
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return rot_coeffs_block5_avx512(t2, A, B, C, D, E, n);
   if (cpu_has_avx2_fma()) return rot_coeffs_block5_avx2(t2, A, B, C, D, E, n);
 #endif
   rot_coeffs_block5_base(t2, A, B, C, D, E, n);
 }
 
 #if TORCHLIE_X86
-__attribute__((target("avx2,fma"))) static void rot_coeffs_block6_avx2(const double* t2, double* A, double* B,
-                                                                        double* C, double* D, double* E, double* V,
-                                                                        int n) {
+TORCHLIE_TARGET_AVX512 static void rot_coeffs_block6_avx512(const double* t2, double* A, double* B, double* C,
+                                                           double* D, double* E, double* V, int n) {
+  rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
+}
+TORCHLIE_TARGET_AVX2 static void rot_coeffs_block6_avx2(const double* t2, double* A, double* B, double* C, double* D,
+                                                       double* E, double* V, int n) {
   rot_coeffs_block_impl<true, true>(t2, A, B, C, D, E, n, V);
 }
 #endif
@@ -82,8 +99,9 @@ static void rot_coeffs_block6_base(const double* t2, double* A, double* B, doubl
 }
 void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n) {
   alignas(64) double tp[kCoeffBlock];
-  t2 = pad_lanes(t2, tp, n), n = pad4(n);
+  t2 = pad_lanes(t2, tp, n), n = padded_lanes(n);
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return rot_coeffs_block6_avx512(t2, A, B, C, D, E, V, n);
   if (cpu_has_avx2_fma()) return rot_coeffs_block6_avx2(t2, A, B, C, D, E, V, n);
 #endif
   rot_coeffs_block6_base(t2, A, B, C, D, E, V, n);
@@ -97,7 +115,7 @@ void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double
 // A non-finite tangent entry makes every entry of that element NaN: bad = sum(v_k * 0) is 0
 // for finite v and NaN otherwise, and is added to each stored entry.
 template <class T, bool kSE3>
-__attribute__((always_inline)) inline void rot_exp_lanes(const T* v, T* X, int n) {  // n % 4 == 0
+__attribute__((always_inline)) inline void rot_exp_lanes(const T* v, T* X, int n) {  // n % kLaneStep == 0
   constexpr int K = kSE3 ? 6 : 3, W0 = kSE3 ? 3 : 0, N = kSE3 ? 4 : 3, NN = N * N;
   alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
 #pragma omp simd
@@ -146,13 +164,13 @@ __attribute__((always_inline)) inline void rot_exp_lanes(const T* v, T* X, int n
 template <class T, bool kSE3>
 __attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, int n) {
   constexpr int K = kSE3 ? 6 : 3, NN = kSE3 ? 16 : 9;
-  const int n4 = n & ~3;
-  if (n4) rot_exp_lanes<T, kSE3>(v, X, n4);
-  if (n4 < n) {  // the last 1..3 elements through zero-padded copies (see pad4)
-    T vp[4 * K] = {}, Xp[4 * NN];
-    for (int k = 0; k < (n - n4) * K; ++k) vp[k] = v[n4 * K + k];
-    rot_exp_lanes<T, kSE3>(vp, Xp, 4);
-    for (int k = 0; k < (n - n4) * NN; ++k) X[n4 * NN + k] = Xp[k];
+  const int n8 = n & ~(kLaneStep - 1);
+  if (n8) rot_exp_lanes<T, kSE3>(v, X, n8);
+  if (n8 < n) {  // the last 1..7 elements through zero-padded copies (see padded_lanes)
+    T vp[kLaneStep * K] = {}, Xp[kLaneStep * NN];
+    for (int k = 0; k < (n - n8) * K; ++k) vp[k] = v[n8 * K + k];
+    rot_exp_lanes<T, kSE3>(vp, Xp, kLaneStep);
+    for (int k = 0; k < (n - n8) * NN; ++k) X[n8 * NN + k] = Xp[k];
   }
 }
 
@@ -162,7 +180,7 @@ __attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, 
 // registers by shuffles, and each row [R_i0 R_i1 R_i2 t_i] of the four results by a 4 x 4
 // transpose, so that every store is a full row. Same formulas as rot_exp_block_impl.
 template <class T>
-__attribute__((target("avx2,fma"))) static inline void se3_exp4(const T* v, T* X, const double* A, const double* B,
+TORCHLIE_TARGET_AVX2 static inline void se3_exp4(const T* v, T* X, const double* A, const double* B,
                                                                 const double* C) {
   __m256d c[6];
   load_tangents4(v, c);
@@ -192,8 +210,10 @@ __attribute__((target("avx2,fma"))) static inline void se3_exp4(const T* v, T* X
         for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<T>::quiet_NaN();
 }
 
+// (the body of the AVX2 and AVX-512 instances below: inlined into each, so that its lane loops
+// are vectorised for the instance's target)
 template <class T, bool kSE3>
-__attribute__((target("avx2,fma"))) void rot_exp_block_avx2(const T* v, T* X, int n) {
+TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void rot_exp_block_simd(const T* v, T* X, int n) {
   if constexpr (!kSE3) {
     rot_exp_block_impl<T, kSE3>(v, X, n);
   } else {
@@ -203,8 +223,8 @@ __attribute__((target("avx2,fma"))) void rot_exp_block_avx2(const T* v, T* X, in
       const double w0 = v[l * 6 + 3], w1 = v[l * 6 + 4], w2 = v[l * 6 + 5];
       t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
     }
-    for (int l = n; l < pad4(n); ++l) t2[l] = 0;
-    rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, pad4(n));
+    for (int l = n; l < padded_lanes(n); ++l) t2[l] = 0;
+    rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, padded_lanes(n));
     int l = 0;
     for (; l + 4 <= n; l += 4) se3_exp4(v + l * 6, X + l * 16, A + l, B + l, C + l);
     if (l < n) {  // the last 1..3 elements through zero-padded copies (the same arithmetic per lane)
@@ -218,6 +238,14 @@ __attribute__((target("avx2,fma"))) void rot_exp_block_avx2(const T* v, T* X, in
     }
   }
 }
+template <class T, bool kSE3>
+TORCHLIE_TARGET_AVX2 void rot_exp_block_avx2(const T* v, T* X, int n) {
+  rot_exp_block_simd<T, kSE3>(v, X, n);
+}
+template <class T, bool kSE3>
+TORCHLIE_TARGET_AVX512 void rot_exp_block_avx512(const T* v, T* X, int n) {
+  rot_exp_block_simd<T, kSE3>(v, X, n);
+}
 #endif
 template <class T, bool kSE3>
 void rot_exp_block_base(const T* v, T* X, int n) {
@@ -226,6 +254,7 @@ void rot_exp_block_base(const T* v, T* X, int n) {
 template <class T, bool kSE3>
 void rot_exp_block(const T* v, T* X, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return rot_exp_block_avx512<T, kSE3>(v, X, n);
   if (cpu_has_avx2_fma()) return rot_exp_block_avx2<T, kSE3>(v, X, n);
 #endif
   rot_exp_block_base<T, kSE3>(v, X, n);
@@ -236,9 +265,12 @@ void se3_exp_block(const double* v, double* X, int n) { rot_exp_block<double, tr
 void se3_exp_block(const float* v, float* X, int n) { rot_exp_block<float, true>(v, X, n); }
 
 #if TORCHLIE_X86
-__attribute__((target("avx2,fma"))) static void so3_log_block_avx2(const double (*R)[kCoeffBlock],
-                                                                    double (*w)[kCoeffBlock], double* theta,
-                                                                    double* vinv, int n) {
+TORCHLIE_TARGET_AVX512 static void so3_log_block_avx512(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
+                                                       double* theta, double* vinv, int n) {
+  so3_log_block_impl(R, w, theta, vinv, n);
+}
+TORCHLIE_TARGET_AVX2 static void so3_log_block_avx2(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
+                                                   double* theta, double* vinv, int n) {
   so3_log_block_impl(R, w, theta, vinv, n);
 }
 #endif
@@ -248,12 +280,13 @@ static void so3_log_block_base(const double (*R)[kCoeffBlock], double (*w)[kCoef
 }
 void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n) {
   alignas(64) double Rp[9][kCoeffBlock];
-  if (n & 3) {  // pad with the identity (see pad4)
+  if (n != padded_lanes(n)) {  // pad with the identity (see padded_lanes)
     for (int i = 0; i < 9; ++i)
       for (int l = 0; l < kCoeffBlock; ++l) Rp[i][l] = l < n ? R[i][l] : (i % 4 == 0 ? 1.0 : 0.0);
-    R = Rp, n = pad4(n);
+    R = Rp, n = padded_lanes(n);
   }
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return so3_log_block_avx512(R, w, theta, vinv, n);
   if (cpu_has_avx2_fma()) return so3_log_block_avx2(R, w, theta, vinv, n);
 #endif
   so3_log_block_base(R, w, theta, vinv, n);
@@ -269,6 +302,13 @@ struct Se3LogStage {
   alignas(64) double u[3][kCoeffBlock];
   uint64_t bad = 0;  // bit l: element l has a non-finite entry
 };
+
+inline void se3_log_pad(Se3LogStage& S, int n) {  // lanes n .. padded_lanes(n): the identity
+  for (int l = n; l < padded_lanes(n); ++l) {
+    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
+    for (int k = 0; k < 3; ++k) S.t[k][l] = 0;
+  }
+}
 
 __attribute__((always_inline)) inline void se3_log_finish(Se3LogStage& S, int n) {
 #pragma omp simd
@@ -295,12 +335,9 @@ __attribute__((always_inline)) inline void se3_log_block_generic(const T* X, T* 
       S.t[i][l] = X[l * 16 + 4 * i + 3];
     }
   }
-  for (int l = n; l < pad4(n); ++l) {  // identity padding (see pad4)
-    for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
-    for (int k = 0; k < 3; ++k) S.t[k][l] = 0;
-  }
-  so3_log_block_impl(S.R, S.w, S.th, S.vi, pad4(n));
-  se3_log_finish(S, pad4(n));
+  se3_log_pad(S, n);
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
+  se3_log_finish(S, padded_lanes(n));
   for (int l = 0; l < n; ++l) {
     const bool bad = S.bad >> l & 1;
     for (int k = 0; k < 3; ++k) {
@@ -313,8 +350,8 @@ __attribute__((always_inline)) inline void se3_log_block_generic(const T* X, T* 
 
 #if TORCHLIE_X86
 namespace {
-template <class T>
-__attribute__((target("avx2,fma"))) void se3_log_block_avx2(const T* X, T* v, int n) {
+template <class T>  // (the body of the AVX2 and AVX-512 instances, as rot_exp_block_simd)
+TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void se3_log_block_simd(const T* X, T* v, int n) {
   Se3LogStage S;
   const int n4 = n & ~3;
   for (int l = 0; l < n4; l += 4) stage_matrices4(S.R, S.t, l, X + l * 16, S.bad);
@@ -324,10 +361,10 @@ __attribute__((target("avx2,fma"))) void se3_log_block_avx2(const T* X, T* v, in
     for (int e = n - n4; e < 4; ++e) Xp[e * 16] = Xp[e * 16 + 5] = Xp[e * 16 + 10] = Xp[e * 16 + 15] = 1;
     stage_matrices4(S.R, S.t, n4, Xp, S.bad);
   }
-  const int np = (n + 3) & ~3;
-  so3_log_block_impl(S.R, S.w, S.th, S.vi, np);
-  se3_log_finish(S, np);
-  for (int l = 0; l < np; l += 4) {
+  se3_log_pad(S, pad4(n));
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
+  se3_log_finish(S, padded_lanes(n));
+  for (int l = 0; l < pad4(n); l += 4) {
     const __m256d c[6] = {_mm256_load_pd(&S.u[0][l]), _mm256_load_pd(&S.u[1][l]), _mm256_load_pd(&S.u[2][l]),
                           _mm256_load_pd(&S.w[0][l]), _mm256_load_pd(&S.w[1][l]), _mm256_load_pd(&S.w[2][l])};
     if (l < n4) {
@@ -343,6 +380,14 @@ __attribute__((target("avx2,fma"))) void se3_log_block_avx2(const T* X, T* v, in
       if (S.bad >> l & 1)
         for (int k = 0; k < 6; ++k) v[l * 6 + k] = std::numeric_limits<T>::quiet_NaN();
 }
+template <class T>
+TORCHLIE_TARGET_AVX2 void se3_log_block_avx2(const T* X, T* v, int n) {
+  se3_log_block_simd(X, v, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX512 void se3_log_block_avx512(const T* X, T* v, int n) {
+  se3_log_block_simd(X, v, n);
+}
 }  // namespace
 #endif
 
@@ -353,6 +398,7 @@ void se3_log_block_base(const T* X, T* v, int n) {
 template <class T>
 void se3_log_block_dispatch(const T* X, T* v, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return se3_log_block_avx512(X, v, n);
   if (cpu_has_avx2_fma()) return se3_log_block_avx2(X, v, n);
 #endif
   se3_log_block_base(X, v, n);
@@ -384,9 +430,9 @@ __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* 
     }
     bad |= (acc >> 63) << l;
   }
-  for (int l = n; l < pad4(n); ++l)  // identity padding (see pad4)
+  for (int l = n; l < padded_lanes(n); ++l)  // identity padding (see padded_lanes)
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
-  so3_log_block_impl(S.R, S.w, S.th, S.vi, pad4(n));
+  so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
   for (int l = 0; l < n; ++l) {
     const bool b = bad >> l & 1;
     for (int k = 0; k < 3; ++k) w[l * 3 + k] = b ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.w[k][l]);
@@ -394,7 +440,11 @@ __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* 
 }
 #if TORCHLIE_X86
 template <class T>
-__attribute__((target("avx2,fma"))) void so3_log_matrices_avx2(const T* R, T* w, int n) {
+TORCHLIE_TARGET_AVX512 void so3_log_matrices_avx512(const T* R, T* w, int n) {
+  so3_log_matrices_impl(R, w, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX2 void so3_log_matrices_avx2(const T* R, T* w, int n) {
   so3_log_matrices_impl(R, w, n);
 }
 #endif
@@ -405,6 +455,7 @@ void so3_log_matrices_base(const T* R, T* w, int n) {
 template <class T>
 void so3_log_matrices_dispatch(const T* R, T* w, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return so3_log_matrices_avx512(R, w, n);
   if (cpu_has_avx2_fma()) return so3_log_matrices_avx2(R, w, n);
 #endif
   so3_log_matrices_base(R, w, n);

@@ -26,11 +26,29 @@
 namespace torchlie {
 
 constexpr int kCoeffBlock = 64;  // elements per block: fits L1 with its inputs and outputs
+// Every lane loop runs over a multiple of kLaneStep lanes (the AVX-512 width in doubles; a
+// multiple of the AVX2 and SSE2 widths too), its inputs padded with harmless values, so that every
+// element goes through the same vector code: an epilogue (scalar, or narrower vectors) may contract
+// multiply-adds differently, and an element's result would then depend on its position in the batch.
+constexpr int kLaneStep = 8;
+inline int padded_lanes(int n) { return (n + kLaneStep - 1) & ~(kLaneStep - 1); }
 
-bool cpu_has_avx2_fma();
+// The SIMD level the block functions (and kernels.h's generic loop) run at, picked once at run
+// time from the CPU: each is compiled for baseline x86-64, for AVX2+FMA and for AVX-512
+// (F/DQ/VL/BW, 512-bit vectors preferred: the lane loops run eight doubles a step). The same
+// arithmetic in every body (the lane loops are written once; multiply-add contraction is the
+// only difference, and AVX2 and AVX-512 contract alike). TORCHLIE_DISABLE_AVX512=1 caps the
+// level at AVX2, TORCHLIE_DISABLE_AVX2=1 forces the baseline (the tests compare all three).
+enum SimdLevel : int { kSimdBaseline = 0, kSimdAvx2 = 1, kSimdAvx512 = 2 };
+int simd_level();
+inline bool cpu_has_avx2_fma() { return simd_level() >= kSimdAvx2; }
+inline bool cpu_has_avx512() { return simd_level() >= kSimdAvx512; }
+#define TORCHLIE_TARGET_AVX2 __attribute__((target("avx2,fma")))
+#define TORCHLIE_TARGET_AVX512 \
+  __attribute__((target("avx512f,avx512dq,avx512vl,avx512bw,avx2,fma,prefer-vector-width=512")))
 
-// (n <= kCoeffBlock; the output arrays must hold kCoeffBlock values: lanes up to n rounded up
-// to 4 are written, so that every element runs through the same vector code)
+// (n <= kCoeffBlock; the output arrays must hold kCoeffBlock values: lanes up to padded_lanes(n)
+// are written, so that every element runs through the same vector code)
 void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n);
 // also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5), for the SE3 backward
 void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n);

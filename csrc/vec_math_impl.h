@@ -196,7 +196,7 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
 #if TORCHLIE_X86
 // Four elements between storage and registers (one __m256d per entry, lane e = element e).
 // Tangents (n x 6): a 6 x 4 transpose of 24 contiguous entries.
-__attribute__((target("avx2,fma"))) inline void load_tangents4(const double* v, __m256d* c) {
+TORCHLIE_TARGET_AVX2 inline void load_tangents4(const double* v, __m256d* c) {
   const __m256d L0 = _mm256_loadu_pd(v), L1 = _mm256_loadu_pd(v + 4), L2 = _mm256_loadu_pd(v + 8),
                 L3 = _mm256_loadu_pd(v + 12), L4 = _mm256_loadu_pd(v + 16), L5 = _mm256_loadu_pd(v + 20);
   const __m256d P0 = _mm256_permute2f128_pd(L0, L3, 0x20), Q0 = _mm256_permute2f128_pd(L1, L4, 0x31);
@@ -206,7 +206,7 @@ __attribute__((target("avx2,fma"))) inline void load_tangents4(const double* v, 
   c[2] = _mm256_unpacklo_pd(P1, Q1), c[3] = _mm256_unpackhi_pd(P1, Q1);
   c[4] = _mm256_unpacklo_pd(P2, Q2), c[5] = _mm256_unpackhi_pd(P2, Q2);
 }
-__attribute__((target("avx2,fma"))) inline void load_tangents4(const float* v, __m256d* c) {
+TORCHLIE_TARGET_AVX2 inline void load_tangents4(const float* v, __m256d* c) {
   // element e's entries 0..3 and 2..5 as two 4-float rows; two 4 x 4 transposes give the columns
   __m128 a0 = _mm_loadu_ps(v), a1 = _mm_loadu_ps(v + 6), a2 = _mm_loadu_ps(v + 12), a3 = _mm_loadu_ps(v + 18);
   __m128 b0 = _mm_loadu_ps(v + 2), b1 = _mm_loadu_ps(v + 8), b2 = _mm_loadu_ps(v + 14), b3 = _mm_loadu_ps(v + 20);
@@ -215,7 +215,7 @@ __attribute__((target("avx2,fma"))) inline void load_tangents4(const float* v, _
   c[0] = _mm256_cvtps_pd(a0), c[1] = _mm256_cvtps_pd(a1), c[2] = _mm256_cvtps_pd(a2);
   c[3] = _mm256_cvtps_pd(a3), c[4] = _mm256_cvtps_pd(b2), c[5] = _mm256_cvtps_pd(b3);
 }
-__attribute__((target("avx2,fma"))) inline void store_tangents4(const __m256d* c, double* v) {
+TORCHLIE_TARGET_AVX2 inline void store_tangents4(const __m256d* c, double* v) {
   const __m256d P0 = _mm256_unpacklo_pd(c[0], c[1]), Q0 = _mm256_unpackhi_pd(c[0], c[1]);
   const __m256d P1 = _mm256_unpacklo_pd(c[2], c[3]), Q1 = _mm256_unpackhi_pd(c[2], c[3]);
   const __m256d P2 = _mm256_unpacklo_pd(c[4], c[5]), Q2 = _mm256_unpackhi_pd(c[4], c[5]);
@@ -226,7 +226,7 @@ __attribute__((target("avx2,fma"))) inline void store_tangents4(const __m256d* c
   _mm256_storeu_pd(v + 16, _mm256_permute2f128_pd(P2, Q0, 0x31));
   _mm256_storeu_pd(v + 20, _mm256_permute2f128_pd(Q1, Q2, 0x31));
 }
-__attribute__((target("avx2,fma"))) inline void store_tangents4(const __m256d* c, float* v) {
+TORCHLIE_TARGET_AVX2 inline void store_tangents4(const __m256d* c, float* v) {
   __m128 a0 = _mm256_cvtpd_ps(c[0]), a1 = _mm256_cvtpd_ps(c[1]), a2 = _mm256_cvtpd_ps(c[2]), a3 = _mm256_cvtpd_ps(c[3]);
   __m128 b0 = _mm256_cvtpd_ps(c[4]), b1 = _mm256_cvtpd_ps(c[5]), b2 = _mm_setzero_ps(), b3 = _mm_setzero_ps();
   _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // element e: entries 0..3
@@ -238,27 +238,27 @@ __attribute__((target("avx2,fma"))) inline void store_tangents4(const __m256d* c
   }
 }
 // 4 x 4 matrices: row[e][i] = row i of element e
-__attribute__((target("avx2,fma"))) inline void load_rows4(const double* X, __m256d (*row)[4]) {
+TORCHLIE_TARGET_AVX2 inline void load_rows4(const double* X, __m256d (*row)[4]) {
   for (int e = 0; e < 4; ++e)
     for (int i = 0; i < 4; ++i) row[e][i] = _mm256_loadu_pd(X + e * 16 + 4 * i);
 }
-__attribute__((target("avx2,fma"))) inline void load_rows4(const float* X, __m256d (*row)[4]) {
+TORCHLIE_TARGET_AVX2 inline void load_rows4(const float* X, __m256d (*row)[4]) {
   for (int e = 0; e < 4; ++e)
     for (int i = 0; i < 4; ++i) row[e][i] = _mm256_cvtps_pd(_mm_loadu_ps(X + e * 16 + 4 * i));
 }
 // the 4 x 4 transpose: (row i of elements 0..3) <-> (entries (i, 0..3) across the elements)
-__attribute__((target("avx2,fma"))) inline void transpose4(const __m256d* in, __m256d* out) {
+TORCHLIE_TARGET_AVX2 inline void transpose4(const __m256d* in, __m256d* out) {
   const __m256d T0 = _mm256_unpacklo_pd(in[0], in[1]), T1 = _mm256_unpackhi_pd(in[0], in[1]);
   const __m256d T2 = _mm256_unpacklo_pd(in[2], in[3]), T3 = _mm256_unpackhi_pd(in[2], in[3]);
   out[0] = _mm256_permute2f128_pd(T0, T2, 0x20), out[1] = _mm256_permute2f128_pd(T1, T3, 0x20);
   out[2] = _mm256_permute2f128_pd(T0, T2, 0x31), out[3] = _mm256_permute2f128_pd(T1, T3, 0x31);
 }
-__attribute__((target("avx2,fma"))) inline void store_row4(const __m256d& r, double* X) { _mm256_storeu_pd(X, r); }
-__attribute__((target("avx2,fma"))) inline void store_row4(const __m256d& r, float* X) {
+TORCHLIE_TARGET_AVX2 inline void store_row4(const __m256d& r, double* X) { _mm256_storeu_pd(X, r); }
+TORCHLIE_TARGET_AVX2 inline void store_row4(const __m256d& r, float* X) {
   _mm_storeu_ps(X, _mm256_cvtpd_ps(r));
 }
 // element-wise: does any of the given 4-entry rows of one element hold a non-finite value
-__attribute__((target("avx2,fma"))) inline bool any_nonfinite(const __m256d* r, int m) {
+TORCHLIE_TARGET_AVX2 inline bool any_nonfinite(const __m256d* r, int m) {
   const __m256d z = _mm256_setzero_pd();
   __m256d q = z;
   for (int i = 0; i < m; ++i) q = q + r[i] * z;
@@ -266,7 +266,7 @@ __attribute__((target("avx2,fma"))) inline bool any_nonfinite(const __m256d* r, 
 }
 // four elements at a time between storage and the staging buffers, by register transposes
 template <class T>
-__attribute__((target("avx2,fma"))) inline void stage_tangents4(double (*dst)[kCoeffBlock], int l, const T* v,
+TORCHLIE_TARGET_AVX2 inline void stage_tangents4(double (*dst)[kCoeffBlock], int l, const T* v,
                                                                uint64_t& bad) {
   __m256d c[6];
   load_tangents4(v, c);
@@ -277,7 +277,7 @@ __attribute__((target("avx2,fma"))) inline void stage_tangents4(double (*dst)[kC
 }
 // rows 0..2 of four 4 x 4 matrices -> entries (i, 0..2) into R3x3 and (i, 3) into col3
 template <class T>
-__attribute__((target("avx2,fma"))) inline void stage_matrices4(double (*R3)[kCoeffBlock], double (*col3)[kCoeffBlock],
+TORCHLIE_TARGET_AVX2 inline void stage_matrices4(double (*R3)[kCoeffBlock], double (*col3)[kCoeffBlock],
                                                                int l, const T* X, uint64_t& bad) {
   __m256d row[4][4];
   load_rows4(X, row);

@@ -95,10 +95,10 @@ __attribute__((always_inline)) inline void nan_fill(uint64_t bad, T* out, int n,
         for (int k = 0; k < m; ++k) out[l * m + k] = std::numeric_limits<T>::quiet_NaN();
 }
 
-// lanes n .. (n rounded up to 4) get the identity and zero gradients: every lane loop runs over a
-// multiple of 4 lanes, so an element's result does not depend on its position (vec_math.cpp, pad4)
+// lanes n .. padded_lanes(n) get the identity and zero gradients: every lane loop runs over a
+// multiple of kLaneStep lanes, so an element's result does not depend on its position (vec_math.h)
 inline void exp_bwd_pad(ExpBwdStage& S, int n) {
-  for (int l = n; l < ((n + 3) & ~3); ++l) {
+  for (int l = n; l < padded_lanes(n); ++l) {
     for (int k = 0; k < 6; ++k) S.v[k][l] = 0;
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0), S.gR[k][l] = 0;
     for (int k = 0; k < 3; ++k) S.gt[k][l] = 0;
@@ -110,7 +110,7 @@ void exp_bwd_block_base(const T* v, const T* X, const T* g, T* gv, int n) {
   ExpBwdStage S;
   for (int l = 0; l < n; ++l) exp_bwd_stage_scalar(S, l, v + 6 * l, X + 16 * l, g + 16 * l);
   exp_bwd_pad(S, n);
-  exp_bwd_math(S, (n + 3) & ~3);
+  exp_bwd_math(S, padded_lanes(n));
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 6; ++k) gv[6 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gv, n, 6);
@@ -177,7 +177,7 @@ __attribute__((always_inline)) inline void log_bwd_stage_scalar(LogBwdStage& S, 
 }
 
 inline void log_bwd_pad(LogBwdStage& S, int n) {
-  for (int l = n; l < ((n + 3) & ~3); ++l) {
+  for (int l = n; l < padded_lanes(n); ++l) {
     for (int k = 0; k < 6; ++k) S.v[k][l] = 0, S.gv[k][l] = 0;
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
     for (int k = 0; k < 3; ++k) S.t[k][l] = 0;
@@ -189,15 +189,18 @@ void log_bwd_block_base(const T* X, const T* v, const T* gv, T* gX, int n) {
   LogBwdStage S;
   for (int l = 0; l < n; ++l) log_bwd_stage_scalar(S, l, X + 16 * l, v + 6 * l, gv + 6 * l);
   log_bwd_pad(S, n);
-  log_bwd_math(S, (n + 3) & ~3);
+  log_bwd_math(S, padded_lanes(n));
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gX, n, 16);
 }
 
 #if TORCHLIE_X86
+// (exp_bwd_block_simd, log_bwd_block_simd: the bodies of the AVX2 and AVX-512 instances, inlined
+// into each so that the lane loops are vectorised for its target)
 template <class T>
-__attribute__((target("avx2,fma"))) void exp_bwd_block_avx2(const T* v, const T* X, const T* g, T* gv, int n) {
+TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void exp_bwd_block_simd(const T* v, const T* X, const T* g,
+                                                                                   T* gv, int n) {
   ExpBwdStage S;
   const int n4 = n & ~3;
   for (int l = 0; l < n4; l += 4) {
@@ -207,7 +210,7 @@ __attribute__((target("avx2,fma"))) void exp_bwd_block_avx2(const T* v, const T*
   }
   for (int l = n4; l < n; ++l) exp_bwd_stage_scalar(S, l, v + 6 * l, X + 16 * l, g + 16 * l);
   exp_bwd_pad(S, n);
-  const int np = (n + 3) & ~3;
+  const int np = padded_lanes(n);
   exp_bwd_math(S, np);
   for (int l = 0; l < n4; l += 4) {
     __m256d c[6];
@@ -220,7 +223,8 @@ __attribute__((target("avx2,fma"))) void exp_bwd_block_avx2(const T* v, const T*
 }
 
 template <class T>
-__attribute__((target("avx2,fma"))) void log_bwd_block_avx2(const T* X, const T* v, const T* gv, T* gX, int n) {
+TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void log_bwd_block_simd(const T* X, const T* v, const T* gv,
+                                                                                   T* gX, int n) {
   LogBwdStage S;
   const int n4 = n & ~3;
   for (int l = 0; l < n4; l += 4) {
@@ -230,7 +234,7 @@ __attribute__((target("avx2,fma"))) void log_bwd_block_avx2(const T* X, const T*
   }
   for (int l = n4; l < n; ++l) log_bwd_stage_scalar(S, l, X + 16 * l, v + 6 * l, gv + 6 * l);
   log_bwd_pad(S, n);
-  const int np = (n + 3) & ~3;
+  const int np = padded_lanes(n);
   log_bwd_math(S, np);
   for (int l = 0; l < n4; l += 4)
     for (int i = 0; i < 4; ++i) {  // row i of the four gradients
@@ -244,11 +248,28 @@ __attribute__((target("avx2,fma"))) void log_bwd_block_avx2(const T* X, const T*
     for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gX, n, 16);
 }
+template <class T>
+TORCHLIE_TARGET_AVX2 void exp_bwd_block_avx2(const T* v, const T* X, const T* g, T* gv, int n) {
+  exp_bwd_block_simd(v, X, g, gv, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX512 void exp_bwd_block_avx512(const T* v, const T* X, const T* g, T* gv, int n) {
+  exp_bwd_block_simd(v, X, g, gv, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX2 void log_bwd_block_avx2(const T* X, const T* v, const T* gv, T* gX, int n) {
+  log_bwd_block_simd(X, v, gv, gX, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX512 void log_bwd_block_avx512(const T* X, const T* v, const T* gv, T* gX, int n) {
+  log_bwd_block_simd(X, v, gv, gX, n);
+}
 #endif
 
 template <class T>
 void exp_bwd_dispatch(const T* v, const T* X, const T* g, T* gv, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return exp_bwd_block_avx512(v, X, g, gv, n);
   if (cpu_has_avx2_fma()) return exp_bwd_block_avx2(v, X, g, gv, n);
 #endif
   exp_bwd_block_base(v, X, g, gv, n);
@@ -256,6 +277,7 @@ void exp_bwd_dispatch(const T* v, const T* X, const T* g, T* gv, int n) {
 template <class T>
 void log_bwd_dispatch(const T* X, const T* v, const T* gv, T* gX, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return log_bwd_block_avx512(X, v, gv, gX, n);
   if (cpu_has_avx2_fma()) return log_bwd_block_avx2(X, v, gv, gX, n);
 #endif
   log_bwd_block_base(X, v, gv, gX, n);
@@ -271,7 +293,7 @@ struct So3BwdStage {
   uint64_t bad = 0;
 };
 
-// stage n elements (w: 3, R: 9, g: 3 or 9 entries each), padding to a multiple of 4 lanes
+// stage n elements (w: 3, R: 9, g: 3 or 9 entries each), padding to padded_lanes(n) lanes
 template <class T>
 __attribute__((always_inline)) inline int so3_stage(So3BwdStage& S, const T* w, const T* R, const T* g, int gsize,
                                                    int n) {
@@ -282,7 +304,7 @@ __attribute__((always_inline)) inline int so3_stage(So3BwdStage& S, const T* w, 
     for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k], z += S.g[k][l] * 0;
     if (z != z) S.bad |= uint64_t{1} << l;
   }
-  const int np = (n + 3) & ~3;
+  const int np = padded_lanes(n);
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 3; ++k) S.w[k][l] = 0;
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0), S.g[k][l] = 0;
@@ -334,11 +356,19 @@ __attribute__((always_inline)) inline void so3_log_bwd_impl(const T* R, const T*
 
 #if TORCHLIE_X86
 template <class T>
-__attribute__((target("avx2,fma"))) void so3_exp_bwd_avx2(const T* w, const T* R, const T* g, T* gw, int n) {
+TORCHLIE_TARGET_AVX512 void so3_exp_bwd_avx512(const T* w, const T* R, const T* g, T* gw, int n) {
   so3_exp_bwd_impl(w, R, g, gw, n);
 }
 template <class T>
-__attribute__((target("avx2,fma"))) void so3_log_bwd_avx2(const T* R, const T* w, const T* gv, T* gR, int n) {
+TORCHLIE_TARGET_AVX2 void so3_exp_bwd_avx2(const T* w, const T* R, const T* g, T* gw, int n) {
+  so3_exp_bwd_impl(w, R, g, gw, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX512 void so3_log_bwd_avx512(const T* R, const T* w, const T* gv, T* gR, int n) {
+  so3_log_bwd_impl(R, w, gv, gR, n);
+}
+template <class T>
+TORCHLIE_TARGET_AVX2 void so3_log_bwd_avx2(const T* R, const T* w, const T* gv, T* gR, int n) {
   so3_log_bwd_impl(R, w, gv, gR, n);
 }
 #endif
@@ -353,6 +383,7 @@ void so3_log_bwd_base(const T* R, const T* w, const T* gv, T* gR, int n) {
 template <class T>
 void so3_exp_bwd_dispatch(const T* w, const T* R, const T* g, T* gw, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return so3_exp_bwd_avx512(w, R, g, gw, n);
   if (cpu_has_avx2_fma()) return so3_exp_bwd_avx2(w, R, g, gw, n);
 #endif
   so3_exp_bwd_base(w, R, g, gw, n);
@@ -360,6 +391,7 @@ void so3_exp_bwd_dispatch(const T* w, const T* R, const T* g, T* gw, int n) {
 template <class T>
 void so3_log_bwd_dispatch(const T* R, const T* w, const T* gv, T* gR, int n) {
 #if TORCHLIE_X86
+  if (cpu_has_avx512()) return so3_log_bwd_avx512(R, w, gv, gR, n);
   if (cpu_has_avx2_fma()) return so3_log_bwd_avx2(R, w, gv, gR, n);
 #endif
   so3_log_bwd_base(R, w, gv, gR, n);

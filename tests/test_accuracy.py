@@ -349,13 +349,13 @@ def test_blocked_exp_isolates_non_finite_lanes():
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 def test_blocked_kernels_lane_position_independent(name, dtype):
-    """The SE3 exp/log block functions run four elements per AVX2 step and pad the last 1..3
-    of a block: an element's result must not depend on its position (full step, padded tail,
-    batch of one), and a non-finite entry (also in the bottom row of an SE3 matrix, which the
+    """The SE3 exp/log block functions stage four elements per AVX2 step and run their lane
+    loops over multiples of 8 lanes (the AVX-512 width), padding the tail: an element's result
+    must not depend on its position (full step, padded tail of 1..7, batch of one), and a non-finite entry (also in the bottom row of an SE3 matrix, which the
     log does not otherwise read) poisons its own element only, wherever it sits."""
     G = group(name)
     gen = torch.Generator().manual_seed(5)
-    for B in (1, 2, 3, 5, 6, 7, 67):
+    for B in (1, 2, 3, 4, 5, 6, 7, 12, 13, 67):
         v = torch.randn(B, G.dof, generator=gen, dtype=torch.float64).to(dtype)
         X = G.exp(v)
         back = G.log(X)
@@ -378,14 +378,15 @@ def test_blocked_kernels_lane_position_independent(name, dtype):
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_blocked_se3_backward_lane_position_independent(dtype):
     """The SE3 exp/log backward block functions (csrc/vec_se3_grad.cpp, four elements per AVX2
-    step, the last 1..3 staged one by one): each element's gradient equals the one computed
+    step, the last 1..3 staged one by one, lane loops over multiples of 8 lanes): each element's
+    gradient equals the one computed
     alone, and equals the float64 result to one rounding of dtype; a non-finite entry in any
     input (v, X including its bottom row, or the incoming gradient) poisons its own element."""
     group("SE3")  # (loads the extension, which registers torch.ops.torchlie)
     ops = torch.ops.torchlie
     gen = torch.Generator().manual_seed(9)
     eps = torch.finfo(dtype).eps
-    for B in (1, 3, 5, 6, 7, 70):
+    for B in (1, 3, 4, 5, 6, 7, 12, 13, 70):
         v = torch.randn(B, 6, generator=gen, dtype=torch.float64)
         v[::3, 3:] *= 1e-4  # series lanes mixed with closed-form lanes
         X = ops.se3_exp(v)
@@ -567,7 +568,7 @@ def test_block_matrix_exp_backward_lanes(name, dtype):
 _BASELINE_SCRIPT = r"""
 import sys, torch, torchlie, torchlie._C
 ops = torch.ops.torchlie
-out = {"simd_avx2": torchlie._C.simd_avx2}
+out = {"simd_avx2": torchlie._C.simd_avx2, "simd_avx512": torchlie._C.simd_avx512}
 gen = torch.Generator().manual_seed(21)
 for dt in (torch.float64, torch.float32):
     v = torch.randn(67, 6, generator=gen, dtype=torch.float64)
@@ -603,32 +604,39 @@ torch.save(out, sys.argv[1])
 """
 
 
-def test_baseline_and_avx2_bodies_agree(tmp_path):
-    """The vectorised kernels have an AVX2+FMA body and a baseline x86-64 one (picked at run
-    time; TORCHLIE_DISABLE_AVX2=1 forces the baseline). Both must give the same numbers to a
-    few ulps (multiply-add contraction differs) and the same NaN pattern."""
+def test_baseline_avx2_and_avx512_bodies_agree(tmp_path):
+    """The vectorised kernels have AVX-512, AVX2+FMA and baseline x86-64 bodies (picked at run
+    time; TORCHLIE_DISABLE_AVX512=1 caps the choice at AVX2, TORCHLIE_DISABLE_AVX2=1 forces the
+    baseline). All must give the same numbers to a few ulps (multiply-add contraction differs
+    between the baseline and the FMA bodies) and the same NaN pattern."""
     import subprocess
     import sys
 
+    settings = {"default": {}, "avx2": {"TORCHLIE_DISABLE_AVX512": "1"}, "baseline": {"TORCHLIE_DISABLE_AVX2": "1"}}
     results = {}
-    for flag in ("0", "1"):
-        env = {k: v for k, v in os.environ.items() if k != "TORCHLIE_DISABLE_AVX2"}
-        if flag == "1":
-            env["TORCHLIE_DISABLE_AVX2"] = "1"
-        path = tmp_path / f"out{flag}.pt"
+    for key, extra in settings.items():
+        env = {k: v for k, v in os.environ.items() if k not in ("TORCHLIE_DISABLE_AVX2", "TORCHLIE_DISABLE_AVX512")}
+        env.update(extra)
+        path = tmp_path / f"out_{key}.pt"
         subprocess.run([sys.executable, "-c", _BASELINE_SCRIPT, str(path)], env=env, check=True)
-        results[flag] = torch.load(path)
-    assert results["1"]["simd_avx2"] == 0
-    if not results["0"]["simd_avx2"]:
-        pytest.skip("this CPU has no AVX2+FMA: both runs used the baseline bodies")
+        results[key] = torch.load(path)
+    assert results["baseline"]["simd_avx2"] == 0 and results["baseline"]["simd_avx512"] == 0
+    assert results["avx2"]["simd_avx512"] == 0
+    assert results["avx2"]["simd_avx2"] == results["default"]["simd_avx2"]
+    if not results["default"]["simd_avx2"]:
+        pytest.skip("this CPU has no AVX2+FMA: every run used the baseline bodies")
+    pairs = [("avx2", "baseline")]
+    if results["default"]["simd_avx512"]:
+        pairs.append(("default", "avx2"))
     for dt in (torch.float64, torch.float32):
         eps = torch.finfo(dt).eps
-        for name, a in results["0"][str(dt)].items():
-            b = results["1"][str(dt)][name]
-            assert torch.equal(torch.isnan(a), torch.isnan(b)), name
-            fin = ~torch.isnan(a)
-            scale = a[fin].abs().max()
-            assert torch.allclose(a[fin], b[fin], rtol=8 * eps, atol=8 * eps * scale), (name, dt)
+        for first, second in pairs:
+            for name, a in results[first][str(dt)].items():
+                b = results[second][str(dt)][name]
+                assert torch.equal(torch.isnan(a), torch.isnan(b)), (name, first, second)
+                fin = ~torch.isnan(a)
+                scale = a[fin].abs().max()
+                assert torch.allclose(a[fin], b[fin], rtol=8 * eps, atol=8 * eps * scale), (name, dt, first, second)
 
 
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
