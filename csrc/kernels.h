@@ -337,7 +337,7 @@ void exp_blocked(const T* v, T* X, int64_t B, int64_t grain) {
 }
 
 // exp_backward of SE3 in blocks, the same way (its J and Q need A..E of each element).
-// a whole-element block exp (SO3, SE3: vec_math.cpp; SL3, Aff2: vec_expm3.cpp)
+// a whole-element block exp (SO2, SE2, SO3, SE3: vec_math.cpp; SL3, Aff2: vec_expm3.cpp)
 template <class G, class = void>
 struct has_exp_block : std::false_type {};
 template <class G>
@@ -512,10 +512,10 @@ struct Ops {
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), v.options())};
-    if constexpr (has_exp_block<G>::value) {  // SO3, SE3, SL3, Aff2
+    if constexpr (has_exp_block<G>::value) {  // SO2, SE2, SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      // SL3 / Aff2 float16 / bfloat16 through float (exact widening; double -> float -> half on the
+      // SO2, SE2, SL3 / Aff2 float16 / bfloat16 through float (exact widening; double -> float -> half on the
       // way out is the rounding every kernel uses for them), so every dtype runs the same
       // arithmetic -- also where the exponential overflows and inf or NaN depends on the order of
       // operations. (SO3 / SE3 float16 / bfloat16: exp_blocked below.)
@@ -526,7 +526,8 @@ struct Ops {
         AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
           const scalar_t* vp = vv.const_data_ptr<scalar_t>();
           scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
-          for_each_block(B, has_blocked_exp<G>::value ? kGrainLight : kGrainHeavy * 4,
+          // (the 3 x 3 Taylor exponential of SL3 / Aff2 is worth splitting into smaller chunks)
+          for_each_block(B, has_blocked_exp<G>::value || K <= 3 ? kGrainLight : kGrainHeavy * 4,
                          [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
         });
         if (via_float) out[0].copy_(Xo);
@@ -569,7 +570,8 @@ struct Ops {
           const scalar_t *vp = vv.const_data_ptr<scalar_t>(), *Xp = Xv.const_data_ptr<scalar_t>(),
                          *gp = gg.const_data_ptr<scalar_t>();
           scalar_t* op = go.mutable_data_ptr<scalar_t>();
-          for_each_block(B, has_blocked_exp<G>::value ? kGrainLight : kGrainHeavy * 4, [&](int64_t s, int n) {
+          // (the 3 x 3 Taylor exponential of SL3 / Aff2 is worth splitting into smaller chunks)
+          for_each_block(B, has_blocked_exp<G>::value || K <= 3 ? kGrainLight : kGrainHeavy * 4, [&](int64_t s, int n) {
             G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
           });
         });
@@ -601,7 +603,7 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
-    if constexpr (has_log_block<G>::value) {  // SO3, SE3 float / double
+    if constexpr (has_log_block<G>::value) {  // SO2, SO3, SE3 float / double
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       if (float_or_double(X)) {

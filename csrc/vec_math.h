@@ -63,6 +63,16 @@ void so3_exp_block(const float* w, float* R, int n);
 void se3_exp_block(const double* v, double* X, int n);
 void se3_exp_block(const float* v, float* X, int n);
 
+// The exp of n <= kCoeffBlock contiguous SO2 / SE2 tangents (n x 1 / n x 3) into n x 2 x 2 /
+// n x 3 x 3 matrices, likewise (lane-wise sin and cos)
+void so2_exp_block(const double* v, double* X, int n);
+void so2_exp_block(const float* v, float* X, int n);
+void se2_exp_block(const double* v, double* X, int n);
+void se2_exp_block(const float* v, float* X, int n);
+// and the SO2 log of n <= kCoeffBlock contiguous 2 x 2 matrices into angles (lane-wise atan2)
+void so2_log_block(const double* X, double* v, int n);
+void so2_log_block(const float* X, float* v, int n);
+
 // The whole log of n <= kCoeffBlock contiguous SE3 matrices (n x 4 x 4) into tangents
 // (n x 6), in double, rounded once on the store; a matrix with a non-finite entry gives NaN.
 void se3_log_block(const double* X, double* v, int n);

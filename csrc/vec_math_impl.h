@@ -109,6 +109,31 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
       }
 }
 
+// sin and cos of x lane-wise: the reduction and polynomials of rot_coeffs_block_impl, for the
+// full angle and either sign (exact reduction for |x| < 2^20 pi/2 = kMaxSinCos; the caller clamps
+// other lanes and patches them). Returned by value, so that the calling loop still vectorises.
+constexpr double kMaxSinCos = kMaxReduce * 1.5707963267948966;
+struct SinCosLane {
+  double s, c;
+};
+__attribute__((always_inline)) inline SinCosLane sincos_lane(double x) {
+  const double kd = (x * kTwoOverPi + kRoundMagic) - kRoundMagic;
+  const double r1 = x - kd * kP1, w = kd * kP2;
+  const double r0 = r1 - w;
+  const double t0 = ((r1 - r0) - w) - kd * kP3;
+  // renormalise (TwoSum): kd * kP3 reaches 2e-15 for |kd| near 2^20, many ulps of r0, and the
+  // polynomials below add the tail to first order only (sin(r + d) ~ sin r + d): 3.5 ulp at
+  // |x| = 1.6e6 without this
+  const double r = r0 + t0, bv = r - r0;
+  const double tail = (r0 - (r - bv)) + (t0 - bv);
+  const double z = r * r;
+  const double sr = r + (r * z * (((((S0 * z + S1) * z + S2) * z + S3) * z + S4) * z + S5) + tail);
+  const double cr = 1 - 0.5 * z + (z * z * (((((C0 * z + C1) * z + C2) * z + C3) * z + C4) * z + C5) - tail * r);
+  const int q = static_cast<int>(kd) & 3;  // x = kd pi/2 + r: the quadrant (two's complement for kd < 0)
+  const double sw = (q & 1) ? cr : sr, cw = (q & 1) ? sr : cr;
+  return {(q & 2) ? -sw : sw, ((q + 1) & 2) ? -cw : cw};
+}
+
 namespace {
 constexpr double kPi4 = 7.85398163397448309616e-01, kPi2 = 1.57079632679489661923e+00;
 constexpr double kTanPi8 = 4.14213562373095048802e-01;

@@ -334,6 +334,82 @@ def test_blocked_exp_wide_angle_range(name, dtype):
             assert err <= bound, f"{name} theta={float(t):.6g}: {err:.2e} > {bound:.2e}"
 
 
+@pytest.mark.parametrize("name", ["SO2", "SE2"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_planar_exp_block_angles(name, dtype):
+    """The SO2/SE2 exp block (lane-wise sin/cos, csrc/vec_math.cpp planar_exp_block_impl): angles
+    of both signs, log-uniform over [1e-9, 1e7] and the doubles nearest k pi/2 (k up to 1e5,
+    where sin or cos nearly vanishes), mixed within each block -- series lanes, closed-form lanes
+    and, above 2^20 pi/2, the scalar fallback -- against 40-digit mpmath of the exact input.
+    sin and cos must be accurate relative to themselves (the reduction is exact), and V u to the
+    size of its terms; float32 = the double result rounded once."""
+    rng = np.random.default_rng(17)
+    B = 600
+    theta = 10.0 ** rng.uniform(-9, 7, B) * rng.choice([-1.0, 1.0], B)
+    k = rng.integers(1, 100000, B // 4)
+    theta[::4] = k * (math.pi / 2) * rng.choice([-1.0, 1.0], B // 4)
+    v = np.concatenate([rng.standard_normal((B, 2)), theta[:, None]], 1) if name == "SE2" else theta[:, None]
+    vt = torch.tensor(v, dtype=dtype)
+    X = group(name).exp(vt).double().numpy()
+    vx = vt.double().numpy()  # the exact (dtype-rounded) input
+    eps = float(np.finfo(np.float64 if dtype == torch.float64 else np.float32).eps)
+    worst = 0.0
+    with mpmath.workdps(40):
+        for b in range(B):
+            t = mpmath.mpf(float(vx[b, -1]))
+            s, c = mpmath.sin(t), mpmath.cos(t)
+            for got, ref in ((X[b, 1, 0], s), (X[b, 0, 1], -s), (X[b, 0, 0], c), (X[b, 1, 1], c)):
+                worst = max(worst, abs(got - float(ref)) / (eps * abs(float(ref))))
+            if name == "SE2":
+                a, bb = s / t, (1 - c) / t
+                x, y = (mpmath.mpf(float(q)) for q in vx[b, :2])
+                for got, p, q in ((X[b, 0, 2], a * x, -bb * y), (X[b, 1, 2], bb * x, a * y)):
+                    worst = max(worst, abs(got - float(p + q)) / (eps * (abs(float(p)) + abs(float(q)))))
+                assert X[b, 2].tolist() == [0.0, 0.0, 1.0]
+    # measured: float64 0.91 (SO2: sin/cos in ulps of themselves), 1.79 (SE2: V u in ulps of its
+    # terms); float32 0.48 (the double result rounded once)
+    assert worst <= (3.0 if dtype == torch.float64 else 1.0), worst
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_so2_log_block_atan2(dtype):
+    """The SO2 log block (lane-wise atan2, csrc/vec_math.cpp so2_log_block_impl): on matrices
+    [[c, -s], [s, c]] with (s, c) of every sign and scale, both reductions and all quadrants in one
+    block, the angle equals 40-digit mpmath atan2(s, c) of the exact entries to about one ulp;
+    the principal range is (-pi, pi] (y = +-0 with x < 0 gives +pi), 0 at s = c = 0, NaN for a
+    non-finite entry (only in its own element)."""
+    rng = np.random.default_rng(23)
+    B = 500
+    ang = rng.uniform(-math.pi, math.pi, B)
+    ang[::5] = 10.0 ** rng.uniform(-12, 0, B // 5) * rng.choice([-1.0, 1.0], B // 5)  # near 0
+    ang[1::5] = (math.pi - 10.0 ** rng.uniform(-12, 0, B // 5)) * rng.choice([-1.0, 1.0], B // 5)  # near pi
+    scale = 10.0 ** rng.uniform(-30, 30, B)
+    sc = np.stack([np.sin(ang), np.cos(ang)], 1) * scale[:, None]
+    sc[:6] = [[0.0, -1.0], [-0.0, -2.0], [0.0, 0.0], [1e-300, -1.0], [-1e-300, -1.0], [3.0, 0.0]]
+    X = np.stack([np.stack([sc[:, 1], -sc[:, 0]], 1), np.stack([sc[:, 0], sc[:, 1]], 1)], 1)
+    Xt = torch.tensor(X, dtype=dtype)
+    th = group("SO2").log(Xt)[:, 0].double().numpy()
+    Xe = Xt.double().numpy()  # the exact (dtype-rounded) entries
+    eps = float(np.finfo(np.float64 if dtype == torch.float64 else np.float32).eps)
+    worst = 0.0
+    with mpmath.workdps(40):
+        for b in range(B):
+            y = mpmath.mpf(float(Xe[b, 1, 0])) - mpmath.mpf(float(Xe[b, 0, 1]))
+            x = mpmath.mpf(float(Xe[b, 0, 0])) + mpmath.mpf(float(Xe[b, 1, 1]))
+            ref = float(mpmath.atan2(y, x)) if (y != 0 or x != 0) else 0.0
+            ref = math.pi if ref == -math.pi else ref
+            worst = max(worst, abs(th[b] - ref) / (eps * max(abs(ref), 1e-300)))
+    pi = float(torch.tensor(math.pi, dtype=dtype))
+    assert th[:3].tolist() == [pi, pi, 0.0]
+    # measured: 1.26 ulp (float64), 0.47 (float32: the double result rounded once)
+    assert worst <= (2.0 if dtype == torch.float64 else 1.0), worst
+    Xb = Xt.clone()
+    Xb[7, 0, 1] = float("nan")
+    Xb[8, 1, 1] = float("inf")
+    out = group("SO2").log(Xb)[:, 0]
+    assert torch.isnan(out).tolist() == [i in (7, 8) for i in range(B)]
+
+
 def test_blocked_exp_isolates_non_finite_lanes():
     """A NaN or Inf tangent inside a block makes only its own element NaN."""
     v = torch.randn(200, 6, dtype=torch.float64)
@@ -347,9 +423,9 @@ def test_blocked_exp_isolates_non_finite_lanes():
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("name", ["SO3", "SE3"])
+@pytest.mark.parametrize("name", ["SO2", "SE2", "SO3", "SE3"])
 def test_blocked_kernels_lane_position_independent(name, dtype):
-    """The SE3 exp/log block functions stage four elements per AVX2 step and run their lane
+    """The SO2/SE2/SO3/SE3 exp and SO3/SE3 log block functions stage four elements per AVX2 step and run their lane
     loops over multiples of 8 lanes (the AVX-512 width), padding the tail: an element's result
     must not depend on its position (full step, padded tail of 1..7, batch of one), and a non-finite entry (also in the bottom row of an SE3 matrix, which the
     log does not otherwise read) poisons its own element only, wherever it sits."""
@@ -581,7 +657,8 @@ for dt in (torch.float64, torch.float32):
     w = v[:, 3:].contiguous()
     res = {"se3_exp": X, "se3_log": ops.se3_log(X), "so3_exp": ops.so3_exp(w),
            "sl3_exp": ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 2), "aff2_exp": ops.aff2_exp(v * 2),
-           "so3_log": ops.so3_log(ops.so3_exp(w)), "se3_exp_backward": ops.se3_exp_backward(v, X, g16),
+           "so3_log": ops.so3_log(ops.so3_exp(w)), "so2_exp": ops.so2_exp(v[:, 5:] * 10),
+           "se2_exp": ops.se2_exp(v[:, 3:] * 3), "se3_exp_backward": ops.se3_exp_backward(v, X, g16),
            "se3_log_backward": ops.se3_log_backward(X, v, g6),
            "so3_exp_backward": ops.so3_exp_backward(w, ops.so3_exp(w), g16[:, :3, :3].contiguous()),
            "so3_log_backward": ops.so3_log_backward(ops.so3_exp(w), w, g6[:, 3:].contiguous()),

@@ -19,6 +19,9 @@ struct SE2 {
     b = t * trig2(t2, t);
   }
 
+  // float / double batches: the vectorised block (vec_math.cpp; same formulas lane-wise)
+  template <class T>
+  static void exp_block(const T* v, T* X, int n) { se2_exp_block(v, X, n); }
   static void exp(const real* v, real* X) {  // eq 50-53
     const real t = v[2], c = std::cos(t), s = std::sin(t);
     real a, b;
