@@ -154,18 +154,11 @@ inline int64_t numel_of(at::IntArrayRef batch) {
   return n;
 }
 
-// Does x[0..n) hold a NaN or +-Inf? By the exponent bits: (u & exp_mask) + 2^52 sets bit 63
-// exactly when the exponent is all ones. AND, ADD and OR vectorise (SSE2 has no 64-bit compare)
-// and leave no floating-point dependency chain (a running sum of x * 0 cost one add latency per
-// entry: half the time of a 4 x 4 compose).
+// Does x[0..n) hold a NaN or +-Inf? By the exponent bits (nonfinite_bits, vec_math.h; the former
+// running sum of x * 0 was half the time of a 4 x 4 compose).
 inline bool has_nonfinite(const real* x, int64_t n) {
-  constexpr uint64_t kExp = 0x7ff0000000000000ull, kOne = 0x0010000000000000ull;
   uint64_t acc = 0;
-  for (int64_t e = 0; e < n; ++e) {
-    uint64_t u;
-    std::memcpy(&u, x + e, sizeof u);
-    acc |= (u & kExp) + kOne;
-  }
+  for (int64_t e = 0; e < n; ++e) acc |= nonfinite_bits(x[e]);
   return (acc >> 63) != 0;
 }
 

@@ -30,6 +30,39 @@ __attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
   return C;
 }
 
+// hat(v) of lane l from the staged tangents vs[k][l] (the generator table is constexpr: its zeros
+// fold away); by value, as M3
+template <class G>
+__attribute__((always_inline)) inline M3 hat_lane(const double (*vs)[kCoeffBlock], int l) {
+  M3 h;
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) {
+    double acc = 0;
+#pragma GCC unroll 8
+    for (int i = 0; i < G::K; ++i)
+      if (G::gens[i][e] != 0) acc += G::gens[i][e] * vs[i][l];
+    h.m[e] = acc;
+  }
+  return h;
+}
+
+// The number of squarings s for a 1-norm: s = ceil(log2(nrm)) for 1 < nrm <= 2^kMaxLaneSquarings,
+// counted branch-free from the powers of two below it (exact), and 2^-s alongside; larger or
+// non-finite norms give s = kMaxLaneSquarings + 1 (the caller's scalar path)
+struct LaneScaling {
+  double s, scale;
+};
+__attribute__((always_inline)) inline LaneScaling lane_scaling(double nrm) {
+  double s = 0, scale = 1, p = 1;
+#pragma GCC unroll 24
+  for (int k = 0; k < kMaxLaneSquarings; ++k, p *= 2) {
+    const bool above = nrm > p;
+    s += above ? 1.0 : 0.0;
+    scale *= above ? 0.5 : 1.0;
+  }
+  return {nrm <= p ? s : kMaxLaneSquarings + 1.0, scale};
+}
+
 template <class G, class T>
 __attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, int n) {
   constexpr int K = G::K;
@@ -48,34 +81,15 @@ __attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, in
   double smax = 0;
 #pragma omp simd reduction(max : smax)
   for (int l = 0; l < np; ++l) {
-    double h[9];
+    const M3 h = hat_lane<G>(vs, l);
+    const double c0 = std::abs(h.m[0]) + std::abs(h.m[3]) + std::abs(h.m[6]);
+    const double c1 = std::abs(h.m[1]) + std::abs(h.m[4]) + std::abs(h.m[7]);
+    const double c2 = std::abs(h.m[2]) + std::abs(h.m[5]) + std::abs(h.m[8]);
+    const LaneScaling sc = lane_scaling(std::max(c0, std::max(c1, c2)));  // (scalar path above 2^24)
+    sl[l] = sc.s;
 #pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) {
-      double acc = 0;
-#pragma GCC unroll 8
-      for (int i = 0; i < K; ++i)
-        if (G::gens[i][e] != 0) acc += G::gens[i][e] * vs[i][l];
-      h[e] = acc;
-    }
-    const double c0 = std::abs(h[0]) + std::abs(h[3]) + std::abs(h[6]);
-    const double c1 = std::abs(h[1]) + std::abs(h[4]) + std::abs(h[7]);
-    const double c2 = std::abs(h[2]) + std::abs(h[5]) + std::abs(h[8]);
-    const double nrm = std::max(c0, std::max(c1, c2));
-    // s = ceil(log2(nrm)) for 1 < nrm <= 2^kMaxLaneSquarings by counting the powers of two below
-    // it (exact, branch-free), and 2^-s alongside; larger or non-finite norms: s = kMax + 1,
-    // the scalar path below
-    double s = 0, scale = 1, p = 1;
-#pragma GCC unroll 24
-    for (int k = 0; k < kMaxLaneSquarings; ++k, p *= 2) {
-      const bool above = nrm > p;
-      s += above ? 1.0 : 0.0;
-      scale *= above ? 0.5 : 1.0;
-    }
-    s = nrm <= p ? s : kMaxLaneSquarings + 1.0;
-    sl[l] = s;
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) H[e][l] = h[e] * scale;
-    smax = std::max(smax, s <= kMaxLaneSquarings ? s : 0.0);
+    for (int e = 0; e < 9; ++e) H[e][l] = h.m[e] * sc.scale;
+    smax = std::max(smax, sc.s <= kMaxLaneSquarings ? sc.s : 0.0);
   }
 #pragma omp simd
   for (int l = 0; l < np; ++l) {
@@ -160,32 +174,16 @@ __attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v,
   double smax = 0;
 #pragma GCC ivdep
   for (int l = 0; l < np; ++l) {
-    double h[9];
+    const M3 h = hat_lane<G>(vs, l);
+    const double r0 = std::abs(h.m[0]) + std::abs(h.m[1]) + std::abs(h.m[2]);
+    const double r1 = std::abs(h.m[3]) + std::abs(h.m[4]) + std::abs(h.m[5]);
+    const double r2 = std::abs(h.m[6]) + std::abs(h.m[7]) + std::abs(h.m[8]);
+    const LaneScaling sc = lane_scaling(2 * std::max(r0, std::max(r1, r2)));  // scale 2 ||B|| to <= 1
+    sl[l] = sc.s;
 #pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) {
-      double acc = 0;
-#pragma GCC unroll 8
-      for (int i = 0; i < K; ++i)
-        if (G::gens[i][e] != 0) acc += G::gens[i][e] * vs[i][l];
-      h[e] = acc;
-    }
-    const double r0 = std::abs(h[0]) + std::abs(h[1]) + std::abs(h[2]);
-    const double r1 = std::abs(h[3]) + std::abs(h[4]) + std::abs(h[5]);
-    const double r2 = std::abs(h[6]) + std::abs(h[7]) + std::abs(h[8]);
-    const double nrm = 2 * std::max(r0, std::max(r1, r2));  // scale 2 ||B|| to <= 1
-    double s = 0, scale = 1, p = 1;
-#pragma GCC unroll 24
-    for (int k = 0; k < kMaxLaneSquarings; ++k, p *= 2) {
-      const bool above = nrm > p;
-      s += above ? 1.0 : 0.0;
-      scale *= above ? 0.5 : 1.0;
-    }
-    s = nrm <= p ? s : kMaxLaneSquarings + 1.0;
-    sl[l] = s;
+    for (int e = 0; e < 9; ++e) Bm[e][l] = h.m[e % 3 * 3 + e / 3] * sc.scale;  // transposed
 #pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) Bm[e][l] = h[e % 3 * 3 + e / 3] * scale;  // transposed
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) Em[e][l] *= scale;
+    for (int e = 0; e < 9; ++e) Em[e][l] *= sc.scale;
   }
   for (int l = 0; l < n; ++l) smax = std::max(smax, sl[l] <= kMaxLaneSquarings ? sl[l] : 0.0);
   // the polynomial and its derivative: Bm <- exp(Bs), Em <- L(Bs, Es)

@@ -568,16 +568,13 @@ __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* 
   So3LogStage S;
   uint64_t bad = 0;
   for (int l = 0; l < n; ++l) {
-    // non-finite by the exponent bits ((u & exp) + 2^52 sets bit 63 for NaN / Inf): no
-    // floating-point add chain (a running x * 0 sum cost a quarter of this function)
+    // non-finite by the exponent bits (nonfinite_bits: a running x * 0 sum cost a quarter of this function)
     uint64_t acc = 0;
 #pragma GCC unroll 9
     for (int k = 0; k < 9; ++k) {
       const double x = R[l * 9 + k];
       S.R[k][l] = x;
-      uint64_t u;
-      std::memcpy(&u, &x, sizeof u);
-      acc |= (u & 0x7ff0000000000000ull) + 0x0010000000000000ull;
+      acc |= nonfinite_bits(x);
     }
     bad |= (acc >> 63) << l;
   }

@@ -13,6 +13,7 @@
 // machine.
 #pragma once
 #include <cstdint>
+#include <cstring>
 
 // x86: AVX2+FMA bodies chosen at run time; elsewhere (or with -DTORCHLIE_X86=0) the baseline only
 #ifndef TORCHLIE_X86
@@ -24,6 +25,15 @@
 #endif
 
 namespace torchlie {
+
+// The exponent bits of x plus 2^52: bit 63 is set exactly when x is NaN or +-Inf. OR the terms of
+// several entries and test bit 63: AND, ADD and OR vectorise (SSE2 has no 64-bit compare) and
+// leave no floating-point dependency chain (a running sum of x * 0 costs one add latency per entry).
+inline uint64_t nonfinite_bits(double x) {
+  uint64_t u;
+  std::memcpy(&u, &x, sizeof u);
+  return (u & 0x7ff0000000000000ull) + 0x0010000000000000ull;
+}
 
 constexpr int kCoeffBlock = 64;  // elements per block: fits L1 with its inputs and outputs
 // Every lane loop runs over a multiple of kLaneStep lanes (the AVX-512 width in doubles; a
