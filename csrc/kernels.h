@@ -499,6 +499,9 @@ template <class G>
 struct Ops {
   using Gen = Generic<G>;
   static constexpr int K = G::K, N = G::N;
+  // elements per parallel chunk for the exp / exp_backward block functions: the 3 x 3 Taylor
+  // exponential of SL3 / Aff2 is worth splitting into smaller chunks than the rotation groups' exp
+  static constexpr int64_t kExpBlockGrain = has_blocked_exp<G>::value || K <= 3 ? kGrainLight : kGrainHeavy * 4;
 
   static at::Tensor exp(const at::Tensor& v_) {
     check_tangent<G>("exp", v_);
@@ -519,9 +522,7 @@ struct Ops {
         AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
           const scalar_t* vp = vv.const_data_ptr<scalar_t>();
           scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
-          // (the 3 x 3 Taylor exponential of SL3 / Aff2 is worth splitting into smaller chunks)
-          for_each_block(B, has_blocked_exp<G>::value || K <= 3 ? kGrainLight : kGrainHeavy * 4,
-                         [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
+          for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
         });
         if (via_float) out[0].copy_(Xo);
         return out[0];
@@ -563,8 +564,7 @@ struct Ops {
           const scalar_t *vp = vv.const_data_ptr<scalar_t>(), *Xp = Xv.const_data_ptr<scalar_t>(),
                          *gp = gg.const_data_ptr<scalar_t>();
           scalar_t* op = go.mutable_data_ptr<scalar_t>();
-          // (the 3 x 3 Taylor exponential of SL3 / Aff2 is worth splitting into smaller chunks)
-          for_each_block(B, has_blocked_exp<G>::value || K <= 3 ? kGrainLight : kGrainHeavy * 4, [&](int64_t s, int n) {
+          for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) {
             G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
           });
         });
