@@ -6,9 +6,9 @@
 
 #include <string>
 
-namespace {
+#include "op_names.h"
 
-const char* kGroupKeys[] = {"so2", "se2", "sim2", "aff2", "sl3", "so3", "se3", "sim3"};
+namespace {
 
 // op suffix and signature (after the name)
 const char* kSignatures[][2] = {
@@ -38,8 +38,13 @@ const char* kSignatures[][2] = {
 }  // namespace
 
 TORCH_LIBRARY(torchlie, m) {
-  for (const char* key : kGroupKeys)
+  for (const char* key : torchlie::kGroupKeys)
     for (const auto& sig : kSignatures) m.def((std::string(key) + "_" + sig[0] + sig[1]).c_str());
+  // The differentiable backward of any op of any group (group key, op name as in the schemas
+  // above, the backward op's tensor arguments, the jacobian kind or 0): what the Autograd
+  // kernels (csrc/autograd.cpp) call when a backward runs with grad mode on. Its one kernel is
+  // CompositeImplicitAutograd, in Python (torchlie/_ops.py): the formulas of reference.py.
+  m.def("reference_backward(str group, str op, Tensor[] args, int kind) -> Tensor[]");
 }
 
 // torchlie._C is imported to run the static registrations above; its attributes say which bodies

@@ -112,6 +112,27 @@ def test_opcheck(name, op):
         args32 = torch.utils._pytree.tree_map(cast, args)
         kwargs32 = torch.utils._pytree.tree_map(cast, kwargs)
         torch.library.opcheck(func, args32, kwargs32, test_utils=OPCHECK_UTILS)
+        if _differentiable_forward(key):
+            # the forward ops have Autograd kernels of their own (csrc/autograd.cpp), so a call
+            # with inputs that require grad records the C++ node named after the op and group
+            assert torch._C._dispatch_has_kernel_for_dispatch_key(func.name(), "Autograd"), key
+            grad_args = [a.clone().requires_grad_() if isinstance(a, torch.Tensor) and a.is_floating_point()
+                         else a for a in args]
+            torch.library.opcheck(func, grad_args, kwargs, test_utils=("test_autograd_registration",))
+            node = func(*grad_args, **kwargs).grad_fn.name()
+            op_name = key.split("::")[1].split("_", 1)[1]
+            expected = "".join(w.title() for w in op_name.split("_"))
+            assert node == f"torch::autograd::CppNode<torchlie::autograd::{expected}<torchlie::autograd::{name}> >", node
+
+
+def _differentiable_forward(key):
+    return not key.endswith("_backward") and not key.endswith("_act_normal_equations")
+
+
+# torchlie::reference_backward has no CPU kernel to opcheck: its one kernel is
+# CompositeImplicitAutograd (Python), which the Autograd kernels call only in a backward run
+# with grad mode on; test_reference_backward_routing reaches it, gradgradcheck tests its values.
+_COMPOSITE_ONLY = {"torchlie::reference_backward"}
 
 
 def test_every_registered_op_is_exercised_and_opchecked():
@@ -124,7 +145,7 @@ def test_every_registered_op_is_exercised_and_opchecked():
             if op.endswith("_h") and n == d:
                 continue
             seen |= {key.split(".")[0] for key in record(name, op)}
-    missing = [o for o in ops if o not in seen]
+    missing = [o for o in ops if o not in seen and o not in _COMPOSITE_ONLY]
     assert not missing, f"registered ops never reached through the public API: {missing}"
     # every group has forward and backward C++ ops
     for name in GROUP_NAMES:
@@ -132,6 +153,41 @@ def test_every_registered_op_is_exercised_and_opchecked():
         for base in ("exp", "log"):
             assert f"torchlie::{key}_{base}" in ops, f"missing torchlie::{key}_{base}"
             assert f"torchlie::{key}_{base}_backward" in ops, f"missing {key}_{base}_backward"
+
+
+def _profiled_torchlie_ops(fn):
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        fn()
+    return {e.name for e in prof.events() if e.name.startswith("torchlie::")}
+
+
+@pytest.mark.parametrize("create_graph", [False, True])
+def test_reference_backward_routing(create_graph):
+    """First-order backward on CPU: the C++ backward ops, never the reference; a backward with
+    create_graph=True: torchlie::reference_backward (differentiable), whose gradient has a graph
+    and equals the C++ backward's."""
+    G = group("SE3")
+    v = random_tangents("SE3", 3, scale=0.7, seed=5).requires_grad_()
+    p = random_points("SE3", 3)
+    results = {}
+
+    def run():
+        q = G.act(G.exp(v), p)
+        (gv,) = torch.autograd.grad(q.sum(), v, create_graph=create_graph)
+        results["gv"] = gv
+
+    names = _profiled_torchlie_ops(run)
+    assert {"torchlie::se3_exp", "torchlie::se3_act"} <= names, sorted(names)
+    if create_graph:
+        assert "torchlie::reference_backward" in names, sorted(names)
+        assert "torchlie::se3_exp_backward" not in names and "torchlie::se3_act_backward" not in names
+        assert results["gv"].requires_grad
+        (g_cpp,) = torch.autograd.grad(G.act(G.exp(v), p).sum(), v)
+        torch.testing.assert_close(results["gv"].detach(), g_cpp, rtol=1e-13, atol=1e-13)
+    else:
+        assert {"torchlie::se3_exp_backward", "torchlie::se3_act_backward"} <= names, sorted(names)
+        assert "torchlie::reference_backward" not in names
+        assert not results["gv"].requires_grad
 
 
 def test_ops_namespace_callable():

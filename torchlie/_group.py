@@ -10,7 +10,7 @@ from . import _ops
 from . import _checking
 from . import reference as ref
 from ._groups import GroupInfo
-from ._ops import JACOBIAN_KINDS, native
+from ._ops import _NATIVE_DEVICES as _NATIVE, JACOBIAN_KINDS, native
 
 
 def _needs_grad(*ts):
@@ -33,7 +33,7 @@ class LieGroup:
         self.matrix_size = info.matrix_size
         self.point_dim = info.point_dim
         self._ops = _ops.OpTable(info)
-        self._fn = _ops.build_functions(info, self._ops)
+        self._fn = _ops.build_functions(info)
         self._gens = {}
         # bound forms of the hot paths, looked up once
         self._exp_apply = self._fn["exp"].apply
@@ -60,45 +60,34 @@ class LieGroup:
         return ref.vee(self.info, M)
 
     # ------------------------------------------------------------------ exp / log
+    # On CPU (and meta / fake tensors) every op is the registered C++ op, with or without
+    # autograd: its Autograd kernel is C++ (csrc/autograd.cpp). Other devices run the
+    # pure-PyTorch reference, through an autograd.Function when gradients are needed.
     def exp(self, v: torch.Tensor) -> torch.Tensor:
         """Matrix exponential of hat(v): (..., k) -> (..., n, n)."""
-        if v.requires_grad and torch.is_grad_enabled():
-            if not native(v):
-                _ops.check_tangent(self.info, "exp", v)
-            return self._exp_apply(v)
-        if v.device.type == "cpu":
+        if v.device.type in _NATIVE:
             return self._op_exp(v)
-        return self._nograd("exp", v)
+        _ops.check_tangent(self.info, "exp", v)
+        return self._exp_apply(v) if _needs_grad(v) else ref.exp(self.info, v)
 
     def log(self, X: torch.Tensor) -> torch.Tensor:
         """Principal logarithm: (..., n, n) -> (..., k); NaN where none exists (SL3, Aff2)."""
         if _checking.enabled:
             _checking.check_elements(self.info, "log", X)
-        if X.requires_grad and torch.is_grad_enabled():
-            if not native(X):
-                _ops.check_matrix(self.info, "log", X)
-            return self._log_apply(X)
-        if X.device.type == "cpu":
+        if X.device.type in _NATIVE:
             return self._op_log(X)
-        return self._nograd("log", X)
-
-    def _nograd(self, name, x):
-        # meta tensors go through the registered op (fake kernel); other devices: reference
-        if native(x):
-            return getattr(self._ops, name)(x)
-        {"exp": _ops.check_tangent, "log": _ops.check_matrix}[name](self.info, name, x)
-        return getattr(ref, name)(self.info, x)
+        _ops.check_matrix(self.info, "log", X)
+        return self._log_apply(X) if _needs_grad(X) else ref.log(self.info, X)
 
     # ------------------------------------------------------------------ group structure
     def _unary(self, name, X, check):
         if _checking.enabled and check is _ops.check_matrix:
             _checking.check_elements(self.info, name, X)
-        if not native(X):
-            check(self.info, name, X)
-        if _needs_grad(X):
-            return self._fn[name].apply(X)
         if native(X):
             return getattr(self._ops, name)(X)
+        check(self.info, name, X)
+        if _needs_grad(X):
+            return self._fn[name].apply(X)
         return getattr(ref, name)(self.info, X)
 
     def _binary(self, name, X, b, element_args=1):
@@ -108,12 +97,11 @@ class LieGroup:
             _checking.check_elements(self.info, name, X)
             if element_args == 2:
                 _checking.check_elements(self.info, name, b)
-        if not native(X):
-            self._check_binary(name, X, b)
-        if _needs_grad(X, b):
-            return self._fn[name].apply(X, b)
         if native(X):
             return getattr(self._ops, name)(X, b)
+        self._check_binary(name, X, b)
+        if _needs_grad(X, b):
+            return self._fn[name].apply(X, b)
         return getattr(ref, name)(self.info, X, b)
 
     def _check_binary(self, name, X, b):
@@ -186,12 +174,11 @@ class LieGroup:
 
     # ------------------------------------------------------------------ Jacobians of exp
     def _jac(self, kind, v):
-        if not native(v):
-            _ops.check_tangent(self.info, kind, v)
-        if _needs_grad(v):
-            return self._fn[kind].apply(v)
         if native(v):
             return self._ops.jacobian(v, JACOBIAN_KINDS.index(kind))
+        _ops.check_tangent(self.info, kind, v)
+        if _needs_grad(v):
+            return self._fn[kind].apply(v)
         return getattr(ref, kind)(self.info, v)
 
     def jl(self, v):

@@ -1,11 +1,15 @@
-"""Loads the C++ ops, registers their fake kernels, and wraps each op of each group in a
-torch.autograd.Function whose backward is the registered C++ backward op.
+"""Loads the C++ ops, registers their fake kernels and the kernel of
+``torchlie::reference_backward``, and wraps each op of each group in a torch.autograd.Function
+for the devices without C++ kernels.
 
 Gradient routing (the design's choice, used for every op):
-* first-order backward on CPU: the C++ ``<key>_<op>_backward`` op;
-* backward run with ``create_graph=True`` (so a higher-order graph is needed), or on a device
+* CPU (and meta / fake tensors): the ops' Autograd kernels are C++ (csrc/autograd.cpp); a
+  first-order backward calls the C++ ``<key>_<op>_backward`` op;
+* a backward run with ``create_graph=True`` (so a higher-order graph is needed), or on a device
   without C++ kernels: the same backward formula written with differentiable torch ops in
-  :mod:`torchlie.reference`, so double backward is exact, never silently zero.
+  :mod:`torchlie.reference`, so double backward is exact, never silently zero. On CPU the C++
+  backward reaches it through ``torchlie::reference_backward`` (registered below); elsewhere the
+  autograd.Functions of :func:`build_functions` call it directly.
 """
 from __future__ import annotations
 
@@ -198,59 +202,49 @@ def native(t: torch.Tensor) -> bool:
     return t.device.type in _NATIVE_DEVICES
 
 
-def _use_reference_backward(t):
-    # create_graph=True (grad mode is on inside backward), or a device without C++ kernels
-    return torch.is_grad_enabled() or not native(t)
-
-
-def build_functions(g: GroupInfo, ops: OpTable):
-    """The autograd.Functions of one group, as a dict name -> Function."""
+def build_functions(g: GroupInfo):
+    """The autograd.Functions of one group for the devices without C++ kernels (the CPU path
+    needs none: its Autograd kernels are C++), as a dict name -> Function. Forward and backward
+    are the reference's; the backward formulas are differentiable torch ops, so double backward
+    works."""
 
     class Exp(torch.autograd.Function):
         @staticmethod
         def forward(ctx, v):
-            X = ops.exp(v) if native(v) else ref.exp(g, v)
+            X = ref.exp(g, v)
             ctx.save_for_backward(v, X)
             return X
 
         @staticmethod
         def backward(ctx, gX):
             v, X = ctx.saved_tensors
-            if _use_reference_backward(v):
-                return ref.exp_backward(g, v, X, gX)
-            return ops.exp_backward(v, X, gX)
+            return ref.exp_backward(g, v, X, gX)
 
     class Log(torch.autograd.Function):
         @staticmethod
         def forward(ctx, X):
-            v = ops.log(X) if native(X) else ref.log(g, X)
+            v = ref.log(g, X)
             ctx.save_for_backward(X, v)
             return v
 
         @staticmethod
         def backward(ctx, gv):
             X, v = ctx.saved_tensors
-            if _use_reference_backward(X):
-                return ref.log_backward(g, X, v, gv)
-            return ops.log_backward(X, v, gv)
+            return ref.log_backward(g, X, v, gv)
 
     class Inv(torch.autograd.Function):
         @staticmethod
         def forward(ctx, X):
-            Y = ops.inv(X) if native(X) else ref.inv(g, X)
+            Y = ref.inv(g, X)
             ctx.save_for_backward(Y)
             return Y
 
         @staticmethod
         def backward(ctx, gY):
             (Y,) = ctx.saved_tensors
-            if _use_reference_backward(Y):
-                return ref.inv_backward(g, Y, gY)
-            return ops.inv_backward(Y, gY)
+            return ref.inv_backward(g, Y, gY)
 
     def binary(name):
-        fwd = getattr(ops, name)
-        bwd = getattr(ops, name + "_backward")
         ref_fwd = getattr(ref, name)
         ref_bwd = getattr(ref, name + "_backward")
 
@@ -258,14 +252,12 @@ def build_functions(g: GroupInfo, ops: OpTable):
             @staticmethod
             def forward(ctx, X, b):
                 ctx.save_for_backward(X, b)
-                return fwd(X, b) if native(X) else ref_fwd(g, X, b)
+                return ref_fwd(g, X, b)
 
             @staticmethod
             def backward(ctx, grad):
                 X, b = ctx.saved_tensors
-                if _use_reference_backward(X):
-                    return ref_bwd(g, X, b, grad)
-                return bwd(X, b, grad)
+                return ref_bwd(g, X, b, grad)
 
         Binary.__name__ = Binary.__qualname__ = "".join(w.title() for w in name.split("_"))
         return Binary
@@ -274,32 +266,29 @@ def build_functions(g: GroupInfo, ops: OpTable):
         @staticmethod
         def forward(ctx, X):
             ctx.save_for_backward(X)
-            return ops.adjoint(X) if native(X) else ref.adjoint(g, X)
+            return ref.adjoint(g, X)
 
         @staticmethod
         def backward(ctx, gA):
             (X,) = ctx.saved_tensors
-            if _use_reference_backward(X):
-                return ref.adjoint_backward(g, X, gA)
-            return ops.adjoint_backward(X, gA)
+            return ref.adjoint_backward(g, X, gA)
 
     def jacobian(kind):
-        ref_fwd = getattr(ref, JACOBIAN_KINDS[kind])
+        name = JACOBIAN_KINDS[kind]
+        ref_fwd = getattr(ref, name)
 
         class Jacobian(torch.autograd.Function):
             @staticmethod
             def forward(ctx, v):
                 ctx.save_for_backward(v)
-                return ops.jacobian(v, kind) if native(v) else ref_fwd(g, v)
+                return ref_fwd(g, v)
 
             @staticmethod
             def backward(ctx, gJ):
                 (v,) = ctx.saved_tensors
-                if _use_reference_backward(v):
-                    return ref.jacobian_backward(g, v, gJ, JACOBIAN_KINDS[kind])
-                return ops.jacobian_backward(v, gJ, kind)
+                return ref.jacobian_backward(g, v, gJ, name)
 
-        Jacobian.__name__ = Jacobian.__qualname__ = JACOBIAN_KINDS[kind].title().replace("_", "")
+        Jacobian.__name__ = Jacobian.__qualname__ = name.title().replace("_", "")
         return Jacobian
 
     fns = {"exp": Exp, "log": Log, "inv": Inv, "adjoint": Adjoint}
@@ -314,3 +303,18 @@ def build_functions(g: GroupInfo, ops: OpTable):
 
 for _g in GROUPS.values():
     _register_fakes(_g)
+
+_GROUPS_BY_KEY = {g.key: g for g in GROUPS.values()}
+
+
+@torch.library.impl("torchlie::reference_backward", "CompositeImplicitAutograd")
+def _reference_backward(group, op, args, kind):
+    """The differentiable backward of ``torchlie::<group>_<op>`` (the C++ Autograd kernels call
+    this when a backward runs with grad mode on): the formulas of torchlie.reference, recorded by
+    autograd. ``args`` are the backward op's tensor arguments, ``kind`` the jacobian kind."""
+    g = _GROUPS_BY_KEY[group]
+    if op == "jacobian":
+        out = ref.jacobian_backward(g, *args, JACOBIAN_KINDS[kind])
+    else:
+        out = getattr(ref, op + "_backward")(g, *args)
+    return list(out) if isinstance(out, tuple) else [out]
