@@ -2,9 +2,10 @@
 //
 // Each op validates its inputs (ValueError for shapes, TypeError for dtypes), broadcasts the
 // leading (batch) dimensions of its operands without materialising copies, and runs one
-// at::parallel_for over the flattened batch. Every element is widened to double into a stack
-// buffer, transformed by the group's per-element function and rounded back on store: no
-// per-element allocation, data pointers only inside the loop.
+// at::parallel_for over the flattened batch. Every element is computed in double: float64
+// operands in place, float32 ones widened into stack buffers a run of elements at a time and
+// rounded back on store, float16 / bfloat16 through float32 tensors; no per-element
+// allocation, data pointers only inside the loop.
 #pragma once
 #include <cstring>
 
@@ -162,57 +163,84 @@ inline bool has_nonfinite(const real* x, int64_t n) {
   return (acc >> 63) != 0;
 }
 
+// A non-finite input element gives an all-NaN output element (never a finite answer such as
+// q / inf = 0), and leaves the rest of the batch alone.
+template <int NIN, int NOUT, class F>
+__attribute__((always_inline)) inline void run_element(const real* const (&in)[NIN], real* const (&out)[NOUT],
+                                                       const std::array<Indexer, NIN>& idx,
+                                                       const std::array<int64_t, NOUT>& out_elem, F& f) {
+  bool nonfinite = false;
+  for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(in[i], idx[i].elem);
+  f(in, out);
+  if (nonfinite) {
+    for (int j = 0; j < NOUT; ++j)
+      for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
+  }
+}
+
+// Elements per run of the widening loop (float32): the inputs of kWidenRun
+// elements are widened to double in one pass and the outputs rounded back in one pass, so the
+// conversions run as long vectorisable loops and an element's double outputs are not reloaded
+// right after being stored (the per-element version was 2-3x slower than float64).
+constexpr int kWidenRun = 8;
+
 // The per-element loop over [b0, b1), compiled twice (below): for AVX2+FMA, so that the
 // per-element functions inlined into it (matrix products, adjoints, the act and jacobian
 // formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64; picked at
-// run time like the block functions (vec_math.h).
+// run time like the block functions (vec_math.h). float64 operands are used in place, float32
+// ones widened to double kWidenRun elements at a time.
 template <class T, int NIN, int NOUT, class F>
 __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, NIN>& idx,
                                                      const std::array<const void*, NIN>& ip,
                                                      const std::array<void*, NOUT>& op,
                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1,
                                                      F& f) {
-  constexpr bool direct = std::is_same_v<T, real>;
-  real inb[direct ? 1 : NIN][kMaxElem];
-  real outb[direct ? 1 : NOUT][kMaxElem];
-  const real* in[NIN];
-  real* out[NOUT];
-  for (int64_t b = b0; b < b1; ++b) {
-    // A non-finite input element gives an all-NaN output element (never a finite answer such
-    // as q / inf = 0), and leaves the rest of the batch alone.
-    bool nonfinite = false;
-    for (int i = 0; i < NIN; ++i) {
-      const T* src = static_cast<const T*>(ip[i]) + idx[i].offset(b);
-      if constexpr (direct) {
-        in[i] = src;
-      } else {
-        for (int64_t e = 0; e < idx[i].elem; ++e) inb[i][e] = static_cast<real>(static_cast<float>(src[e]));
-        in[i] = inb[i];
+  if constexpr (std::is_same_v<T, real>) {
+    const real* in[NIN];
+    real* out[NOUT];
+    for (int64_t b = b0; b < b1; ++b) {
+      for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(b);
+      for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + b * out_elem[j];
+      run_element<NIN, NOUT>(in, out, idx, out_elem, f);
+    }
+  } else {
+    alignas(64) real inb[NIN][kWidenRun * kMaxElem];
+    alignas(64) real outb[NOUT][kWidenRun * kMaxElem];
+    for (int64_t b = b0; b < b1; b += kWidenRun) {
+      const int64_t n = std::min<int64_t>(kWidenRun, b1 - b);
+      for (int i = 0; i < NIN; ++i) {
+        const T* src = static_cast<const T*>(ip[i]);
+        const int64_t e = idx[i].elem;
+        if (idx[i].dense) {
+          src += b * e;
+          for (int64_t k = 0; k < n * e; ++k) inb[i][k] = static_cast<real>(static_cast<float>(src[k]));
+        } else {
+          for (int64_t l = 0; l < n; ++l) {
+            const T* s = src + idx[i].offset(b + l);
+            for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = static_cast<real>(static_cast<float>(s[k]));
+          }
+        }
       }
-      nonfinite |= has_nonfinite(in[i], idx[i].elem);
-    }
-    for (int j = 0; j < NOUT; ++j) {
-      if constexpr (direct)
-        out[j] = static_cast<T*>(op[j]) + b * out_elem[j];
-      else
-        out[j] = outb[j];
-    }
-    f(in, out);
-    if (nonfinite) {
-      for (int j = 0; j < NOUT; ++j)
-        for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
-    }
-    if constexpr (!direct) {
+      for (int64_t l = 0; l < n; ++l) {
+        const real* in[NIN];
+        real* out[NOUT];
+        for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
+        for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
+        run_element<NIN, NOUT>(in, out, idx, out_elem, f);
+      }
       for (int j = 0; j < NOUT; ++j) {
         T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
-        for (int64_t e = 0; e < out_elem[j]; ++e) dst[e] = static_cast<T>(static_cast<float>(outb[j][e]));
+        for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<T>(static_cast<float>(outb[j][k]));
       }
     }
   }
 }
+// flatten: GCC inlines everything called in the chunk (the per-element formulas and their
+// helpers) whatever its translation-unit growth limits say; without it, how much of f64's loop
+// was inlined depended on how large the other dtypes' instances in the same file were.
 #if TORCHLIE_X86
 template <class T, int NIN, int NOUT, class F>
-__attribute__((target("avx2,fma"), noinline)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
+__attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
                                                                   const std::array<const void*, NIN>& ip,
                                                                   const std::array<void*, NOUT>& op,
                                                                   const std::array<int64_t, NOUT>& out_elem,
@@ -220,12 +248,20 @@ __attribute__((target("avx2,fma"), noinline)) void run_chunk_avx2(const std::arr
   run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 }
 #endif
+template <class T, int NIN, int NOUT, class F>
+__attribute__((noinline, flatten)) void run_chunk_base(const std::array<Indexer, NIN>& idx,
+                                                      const std::array<const void*, NIN>& ip,
+                                                      const std::array<void*, NOUT>& op,
+                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                                                      int64_t b1, F& f) {
+  run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
 
 // Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
 // elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
 // dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
-// pointers go straight into the tensors (no copies); other dtypes are widened into stack
-// buffers and rounded back on store.
+// pointers go straight into the tensors (no copies); float32 is widened into stack buffers
+// and rounded back on store.
 template <class T, int NIN, int NOUT, class F>
 void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
                const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t B,
@@ -237,7 +273,7 @@ void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*
 #if TORCHLIE_X86
     if (avx2) return run_chunk_avx2<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 #endif
-    run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+    run_chunk_base<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
   });
 }
 
@@ -246,6 +282,19 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
                  at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
   const int64_t B = numel_of(batch);
   if (B == 0) return;
+  const auto dtype = ins[0].scalar_type();
+  if (dtype != at::kDouble && dtype != at::kFloat) {
+    // float16 / bfloat16: through float32 tensors (exact widening; the float32 loop rounds the
+    // double results to float and copy_ rounds those to the dtype, the rounding the loop did
+    // per element before), so the per-element loop is compiled for two dtypes, not four
+    std::array<at::Tensor, NIN> fin;
+    std::array<at::Tensor, NOUT> fout;
+    for (int i = 0; i < NIN; ++i) fin[i] = ins[i].to(at::kFloat);
+    for (int j = 0; j < NOUT; ++j) fout[j] = at::empty(outs[j].sizes(), outs[j].options().dtype(at::kFloat));
+    run_batched<NIN, NOUT>(name, fin, in_trailing, batch, fout, grain, f);
+    for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
+    return;
+  }
   std::array<Indexer, NIN> idx;
   for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
   std::array<int64_t, NOUT> out_elem;
@@ -254,12 +303,10 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
   std::array<void*, NOUT> op;
   for (int i = 0; i < NIN; ++i) ip[i] = ins[i].const_data_ptr();
   for (int j = 0; j < NOUT; ++j) op[j] = outs[j].mutable_data_ptr();
-  switch (ins[0].scalar_type()) {
-    case at::kDouble: run_typed<double, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
-    case at::kFloat: run_typed<float, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
-    case at::kHalf: run_typed<at::Half, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
-    default: run_typed<at::BFloat16, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f); break;
-  }
+  if (dtype == at::kDouble)
+    run_typed<double, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
+  else
+    run_typed<float, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
 }
 
 // grain sizes: elements per task, so that a task is tens of microseconds

@@ -321,6 +321,33 @@ def expm_mp(name, v, dps=40):
                             dtype=torch.float64)
 
 
+def inverse_adjoint_mp(name, X, dps=40):
+    """Adj(X)^-1 = Adj(X^-1) of each (n, n) element of X (..., n, n), in mpmath: the adjoint by
+    its definition (eq 17, conjugation X^-1 G_j X and the least-squares vee) of the exact inverse,
+    rounded once to float64."""
+    import mpmath
+
+    G = gens(name)
+    k, n, _ = DIMS[name]
+    out = torch.empty(X.shape[:-2] + (k, k), dtype=torch.float64)
+    with mpmath.workdps(dps):
+        Gm = [mpmath.matrix(g.tolist()) for g in G]
+        gram = mpmath.matrix([[mpmath.fsum(Gm[i][a, b] * Gm[j][a, b] for a in range(n) for b in range(n))
+                               for j in range(k)] for i in range(k)])
+        flat = X.reshape(-1, n, n)
+        for e in range(flat.shape[0]):
+            M = mpmath.matrix(flat[e].tolist())
+            Mi = M ** -1
+            for j in range(k):
+                C = Mi * Gm[j] * M  # X^-1 G_j (X^-1)^-1
+                rhs = mpmath.matrix([mpmath.fsum(Gm[i][a, b] * C[a, b] for a in range(n) for b in range(n))
+                                     for i in range(k)])
+                col = mpmath.lu_solve(gram, rhs)
+                for i in range(k):
+                    out.view(-1, k, k)[e, i, j] = float(col[i])
+    return out
+
+
 # --------------------------------------------------------------------------------------
 # implementation access
 # --------------------------------------------------------------------------------------

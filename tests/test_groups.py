@@ -14,7 +14,7 @@ import torch
 
 from conftest import (CURATED, DIMS, GROUP_NAMES, NOTE_GENERATORS, ROT, ROTATION_GROUPS,
                       SCALE, TRANS, act_ref, adjoint_ref, curated_batch, curated_params,
-                      exp_ref, expm_mp, group, hat_ref, max_abs, max_rel, random_elements,
+                      exp_ref, expm_mp, group, hat_ref, inverse_adjoint_mp, max_abs, max_rel, random_elements,
                       random_points, random_tangents, rel_err, rotation_angle, vee_ref)
 
 F64 = torch.float64
@@ -325,7 +325,12 @@ def test_adjoint_homomorphism(name):
     Y = random_elements(name, 6, scale=0.8, seed=2)
     AXY = G.adjoint(X @ Y)
     torch.testing.assert_close(AXY, G.adjoint(X) @ G.adjoint(Y), rtol=1e-11, atol=1e-12)
-    torch.testing.assert_close(G.adjoint(torch.linalg.inv(X)), torch.linalg.inv(G.adjoint(X)),
+    # Adj(X^-1) = Adj(X)^-1, the right side exact (mpmath). It was torch.linalg.inv of G.adjoint(X):
+    # SL3 adjoints have condition numbers near 1e5, so that float64 inverse turned last-bit
+    # differences of G.adjoint(X) into 1e-11 relative ones (at the commit before this check
+    # changed, 3 of 40 seeds failed for SL3, the worst by 244x the tolerance, and 1 for Aff2;
+    # against the exact side the worst of 20 seeds is 0.016x the tolerance, SL3).
+    torch.testing.assert_close(G.adjoint(torch.linalg.inv(X)), inverse_adjoint_mp(name, X),
                                rtol=1e-11, atol=1e-12)
     # eq 22: exp(Adj_X a) = X exp(a) X^-1
     a = random_tangents(name, 6, scale=0.3, seed=3)
