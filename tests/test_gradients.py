@@ -308,3 +308,42 @@ def test_cpp_backward_equals_differentiable_backward(name, op, point):
             assert x is None and y is None or (x if y is None else y).abs().max() == 0
             continue
         torch.testing.assert_close(x, y.detach(), rtol=1e-11, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------
+# The C++ autograd nodes (csrc/autograd.cpp) inside PyTorch's autograd machinery
+# --------------------------------------------------------------------------------------
+def _chain(G, v):
+    return G.log(G.compose(G.exp(v), G.exp(0.5 * v)))
+
+
+def test_autograd_integration_checkpoint_hooks_inplace_inference():
+    G = group("SE3")
+    v = random_tangents("SE3", 5, scale=0.7, seed=11).requires_grad_()
+    (g,) = torch.autograd.grad(_chain(G, v).sum(), v)
+    # activation checkpointing recomputes the forward in backward: same gradient, bit for bit
+    from torch.utils.checkpoint import checkpoint
+    (g_ck,) = torch.autograd.grad(checkpoint(lambda x: _chain(G, x), v, use_reentrant=False).sum(), v)
+    assert torch.equal(g_ck, g)
+    # saved-tensor hooks (offloading, compression) see the nodes' saved tensors
+    packed = []
+
+    def pack(t):
+        packed.append(t.shape)
+        return t.clone()
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        (g_h,) = torch.autograd.grad(_chain(G, v).sum(), v)
+    assert torch.equal(g_h, g) and len(packed) >= 6  # exp: v, X (x2); compose: X, Y; log: X, v
+    # an in-place change of a saved output is caught, not silently used
+    X = G.exp(v)
+    X.add_(1.0)
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        X.sum().backward()
+    # inference mode: no graph, an inference tensor
+    with torch.inference_mode():
+        Xi = G.exp(v)
+    assert not Xi.requires_grad and Xi.is_inference()
+    # no grad mode: no node even though v requires grad
+    with torch.no_grad():
+        assert G.exp(v).grad_fn is None
