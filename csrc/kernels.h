@@ -204,6 +204,7 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
       run_element<NIN, NOUT>(in, out, idx, out_elem, f);
     }
   } else {
+    static_assert(std::is_same_v<T, float>, "float16 / bfloat16 reach run_chunk as float32 (run_batched)");
     alignas(64) real inb[NIN][kWidenRun * kMaxElem];
     alignas(64) real outb[NOUT][kWidenRun * kMaxElem];
     for (int64_t b = b0; b < b1; b += kWidenRun) {
@@ -213,11 +214,11 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
         const int64_t e = idx[i].elem;
         if (idx[i].dense) {
           src += b * e;
-          for (int64_t k = 0; k < n * e; ++k) inb[i][k] = static_cast<real>(static_cast<float>(src[k]));
+          for (int64_t k = 0; k < n * e; ++k) inb[i][k] = src[k];
         } else {
           for (int64_t l = 0; l < n; ++l) {
             const T* s = src + idx[i].offset(b + l);
-            for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = static_cast<real>(static_cast<float>(s[k]));
+            for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = s[k];
           }
         }
       }
@@ -230,7 +231,7 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
       }
       for (int j = 0; j < NOUT; ++j) {
         T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
-        for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<T>(static_cast<float>(outb[j][k]));
+        for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<float>(outb[j][k]);
       }
     }
   }

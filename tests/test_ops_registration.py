@@ -183,6 +183,8 @@ def test_reference_backward_routing(create_graph):
         assert "torchlie::se3_exp_backward" not in names and "torchlie::se3_act_backward" not in names
         assert results["gv"].requires_grad
         (g_cpp,) = torch.autograd.grad(G.act(G.exp(v), p).sum(), v)
+        # the same formulas in another order: measured max |ref - cpp| / (1 + |cpp|) 4.3e-16
+        # over 20 seeds, so 1e-13 fails on any real difference
         torch.testing.assert_close(results["gv"].detach(), g_cpp, rtol=1e-13, atol=1e-13)
     else:
         assert {"torchlie::se3_exp_backward", "torchlie::se3_act_backward"} <= names, sorted(names)

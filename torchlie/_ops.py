@@ -185,17 +185,16 @@ def _register_fakes(g: GroupInfo):
 
 
 class OpTable:
-    """The registered OpOverloads of one group, looked up once (no per-call attribute walk)."""
+    """The registered forward OpOverloads of one group, looked up once (no per-call attribute
+    walk). The backward ops are called by the C++ Autograd kernels, not from Python."""
 
     NAMES = ("exp", "log", "inv", "compose", "act", "act_jacobian", "adjoint", "adjoint_apply",
-             "adjoint_transpose_apply", "jacobian")
+             "adjoint_transpose_apply", "jacobian", "act_normal_equations")
 
     def __init__(self, g: GroupInfo):
         ns = torch.ops.torchlie
         for name in self.NAMES:
             setattr(self, name, getattr(ns, f"{g.key}_{name}").default)
-            setattr(self, name + "_backward", getattr(ns, f"{g.key}_{name}_backward").default)
-        self.act_normal_equations = getattr(ns, f"{g.key}_act_normal_equations").default
 
 
 def native(t: torch.Tensor) -> bool:
