@@ -560,9 +560,15 @@ def peak_alloc_bytes(fn) -> int:
         walk(root)
     if not allocs:
         return 0
+    # running sum of the allocation events' sizes (frees are negative), not their
+    # total_allocated field: that is each allocator's own total (c10's CPU allocator and
+    # torchlie's output cache count separately)
     allocs.sort(key=lambda a: a[0])
-    base = allocs[0][2] - allocs[0][1]
-    return int(max(a[2] for a in allocs) - base)
+    live = peak = 0
+    for _, size, _ in allocs:
+        live += size
+        peak = max(peak, live)
+    return int(peak)
 
 
 @contextlib.contextmanager
@@ -969,37 +975,46 @@ def section_memory(cfg: Cfg, notes: Notes, B):
     return "\n".join(lines), ideal
 
 
-def time_interleaved(fns: Dict[str, object], rounds: int) -> Dict[str, float]:
+def time_interleaved(fns: Dict[str, object], rounds: int, faults: Optional[Dict[str, float]] = None) -> Dict[str, float]:
     """Median seconds per call of each callable, measured round-robin (one call of each per
     round, the order rotated every round), so that a slow phase of a noisy machine hits every
-    library alike instead of whichever happened to be timing then."""
+    library alike instead of whichever happened to be timing then. If `faults` is given, it
+    receives each callable's median minor page faults per call (getrusage)."""
+    import resource
     names = list(fns)
     for f in fns.values():  # warm-up
         f()
         f()
     samples = {c: [] for c in names}
+    flts = {c: [] for c in names}
     gc_was = gc.isenabled()
     gc.disable()
     try:
         for r in range(rounds):
             for c in names[r % len(names):] + names[:r % len(names)]:
+                f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
                 t0 = time.perf_counter()
                 fns[c]()
                 samples[c].append(time.perf_counter() - t0)
+                flts[c].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
     finally:
         if gc_was:
             gc.enable()
+    if faults is not None:
+        faults.update({c: statistics.median(v) for c, v in flts.items()})
     return {c: statistics.median(v) for c, v in samples.items()}
 
 
 def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
     """The issue's headline rows -- SE3 exp and log, fwd and fwd+bwd, float64 and float32 at B --
     for torchlie and the peers that are neither Python loops nor matrix_exp, timed interleaved
-    (time_interleaved), first with glibc's default allocation policy, then after
-    mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in this process: allocations of up to
-    1 GiB then come from the reused heap instead of fresh, zero-filled mmap pages (glibc's
-    dynamic threshold otherwise depends on what the process freed before, so the same call can
-    or cannot page-fault depending on history). Run last: the setting stays for the process."""
+    (time_interleaved) three times: with glibc's default allocation policy; the same with
+    torchlie's output cache disabled (every torchlie output then gets fresh pages, as the peers'
+    outputs and temporaries do); and after mallopt(M_MMAP_THRESHOLD = M_TRIM_THRESHOLD = 1 GiB) in
+    this process, which moves allocations of up to 1 GiB from fresh, zero-filled mmap pages to
+    the heap (glibc's dynamic threshold otherwise depends on what the process freed before, so
+    the same call can or cannot page-fault depending on history). Run last: the setting stays
+    for the process. Each row also reports the median minor page faults per call."""
     import ctypes
     import ctypes.util
     cases = []
@@ -1016,11 +1031,20 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
         for spec, dtype, impls, inp in cases:
             for mode in ("fwd", "fwd+bwd"):
                 fns = {c: make_callable(i, inp, mode) for c, i in impls.items()}
-                out[(spec.key, str(dtype).replace("torch.", ""), mode)] = time_interleaved(fns, rounds)
+                faults: Dict[str, float] = {}
+                key = (spec.key, str(dtype).replace("torch.", ""), mode)
+                out[key] = (time_interleaved(fns, rounds, faults), faults)
                 del fns
                 gc.collect()
         return out
     before = measure()
+    # the same with torchlie's output cache disabled: what its outputs cost when every call gets
+    # fresh pages from glibc, as every peer's outputs and temporaries do
+    cache_limit = torchlie.set_output_cache_limit(0)
+    try:
+        uncached = measure()
+    finally:
+        torchlie.set_output_cache_limit(cache_limit)
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c"))
         ok = libc.mallopt(-3, 1 << 30) == 1 and libc.mallopt(-1, 1 << 30) == 1  # M_MMAP_, M_TRIM_THRESHOLD
@@ -1031,15 +1055,21 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
     def speedup(row):
         peers = [row[c] for c in row if c != "torchlie"]
         return f"**{min(peers) / row['torchlie']:.1f}×**" if peers else ""
-    lines = ["| op | dtype | mode | allocation policy | " + " | ".join(cols) + " | speedup vs fastest peer |",
-             "|---|---|---|---|" + "---:|" * (len(cols) + 1)]
+
+    def flt(n):
+        return f"{n / 1000:.1f}k" if n >= 1000 else f"{n:.0f}"
+    lines = ["| op | dtype | mode | allocation policy | " + " | ".join(cols)
+             + " | speedup vs fastest peer | page faults per call (" + ", ".join(cols) + ") |",
+             "|---|---|---|---|" + "---:|" * (len(cols) + 2)]
+    policies = (("default", before), ("default, torchlie output cache off", uncached), ("mallopt 1 GiB", after))
     for key in before:
-        for name, res in (("default", before), ("mallopt 1 GiB", after)):
+        for name, res in policies:
             if key not in res:
                 continue
-            row = res[key]
+            row, faults = res[key]
             lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {name} | "
-                         + " | ".join(fmt_t(row[c]) if c in row else "—" for c in cols) + f" | {speedup(row)} |")
+                         + " | ".join(fmt_t(row[c]) if c in row else "—" for c in cols) + f" | {speedup(row)} | "
+                         + ", ".join(flt(faults[c]) for c in cols if c in faults) + " |")
     if not ok:
         lines.append("")
         lines.append("(not glibc: mallopt unavailable; only the default policy was measured)")
@@ -1282,15 +1312,20 @@ def main(argv=None):
                f"## Headline rows, interleaved (SE3 exp and log, B={extras['allocator'][1]})", "",
                "The rows of the issue's targets again, each library's calls interleaved round-robin with the "
                "others' (15 rounds, median; the grid above times each library in one block, so a slow phase "
-               "of this noisy VM can land on one of them). Each row is timed first with glibc's default "
-               "allocation policy, then after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and "
+               "of this noisy VM can land on one of them). Each row is timed three times: with glibc's default "
+               "allocation policy; the same with torchlie's output cache disabled "
+               "(`torchlie.set_output_cache_limit(0)`: every torchlie output then gets fresh pages, as the "
+               "peers' outputs and temporaries do); and after `mallopt(M_MMAP_THRESHOLD, 1 GiB)` and "
                "`mallopt(M_TRIM_THRESHOLD, 1 GiB)` in this process (run last; the same as the environment "
                "variables `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_`). By default glibc serves large "
-               "allocations with fresh mmap pages, zero-filled on first touch (≈ 4 GB/s on this VM), above a "
-               "threshold that starts at 128 KiB and rises, up to 32 MiB, to the size of mmapped blocks the "
-               "process has freed, so whether an output page-faults depends on the process's history (the "
-               "float64 (B, 4, 4) output at B = 262144 is exactly 32 MiB); the difference between the two "
-               "policies is page-fault cost, which every library pays for its own outputs and temporaries.", "",
+               "allocations with fresh mmap pages, zero-filled on first touch (≈ 0.8 µs per 4 KiB page on this "
+               "VM), above a threshold that starts at 128 KiB and rises, up to 32 MiB, to the size of mmapped "
+               "blocks the process has freed, so whether an output page-faults depends on the process's "
+               "history (the float64 (B, 4, 4) output at B = 262144 is exactly 32 MiB, always mmapped); even "
+               "after `mallopt`, `posix_memalign`'s over-request keeps a freed heap block from fitting the next "
+               "request of the same size, so the heap creeps and faults too. torchlie's output cache "
+               "(csrc/output_cache.h) hands a freed output's block to the next request of its size. The last "
+               "column is the median of minor page faults (getrusage) per call.", "",
                extras["allocator"][0], ""]
     if notes.items:
         md += ["## Notes", "", notes.render(), ""]

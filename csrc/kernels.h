@@ -5,7 +5,8 @@
 // at::parallel_for over the flattened batch. Every element is computed in double: float64
 // operands in place, float32 ones widened into stack buffers a run of elements at a time and
 // rounded back on store, float16 / bfloat16 through float32 tensors; no per-element
-// allocation, data pointers only inside the loop.
+// allocation, data pointers only inside the loop. Outputs come from new_output (output_cache.h:
+// large blocks are reused instead of page-faulted afresh on every call).
 #pragma once
 #include <cstring>
 
@@ -21,6 +22,7 @@
 #include <vector>
 
 #include "group_generic.h"
+#include "output_cache.h"
 #include "vec_math.h"
 
 namespace torchlie {
@@ -291,7 +293,7 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
     std::array<at::Tensor, NIN> fin;
     std::array<at::Tensor, NOUT> fout;
     for (int i = 0; i < NIN; ++i) fin[i] = ins[i].to(at::kFloat);
-    for (int j = 0; j < NOUT; ++j) fout[j] = at::empty(outs[j].sizes(), outs[j].options().dtype(at::kFloat));
+    for (int j = 0; j < NOUT; ++j) fout[j] = new_output(outs[j].sizes(), outs[j].options().dtype(at::kFloat));
     run_batched<NIN, NOUT>(name, fin, in_trailing, batch, fout, grain, f);
     for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
     return;
@@ -555,7 +557,7 @@ struct Ops {
     check_tangent<G>("exp", v_);
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), v.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), v.options())};
     if constexpr (has_exp_block<G>::value) {  // SO2, SE2, SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
@@ -566,7 +568,7 @@ struct Ops {
       const bool via_float = !float_or_double(v) && !has_blocked_exp<G>::value;
       if (float_or_double(v) || via_float) {
         const at::Tensor vv = via_float ? v.to(at::kFloat) : v;
-        at::Tensor Xo = via_float ? at::empty(concat(batch, {N, N}), vv.options()) : out[0];
+        at::Tensor Xo = via_float ? new_output(concat(batch, {N, N}), vv.options()) : out[0];
         AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
           const scalar_t* vp = vv.const_data_ptr<scalar_t>();
           scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
@@ -597,7 +599,7 @@ struct Ops {
     const auto batch = batch_of(v, 1);
     TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
                       ".exp_backward: batch shapes differ");
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), v.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), v.options())};
     if constexpr (has_exp_backward_block<G>::value) {  // SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
@@ -607,7 +609,7 @@ struct Ops {
       if (v.scalar_type() == X.scalar_type() && (float_or_double(v) || via_float)) {
         const at::Tensor vv = via_float ? v.to(at::kFloat) : v, Xv = via_float ? X.to(at::kFloat) : X,
                          gg = via_float ? g.to(at::kFloat) : g;
-        at::Tensor go = via_float ? at::empty(concat(batch, {K}), vv.options()) : out[0];
+        at::Tensor go = via_float ? new_output(concat(batch, {K}), vv.options()) : out[0];
         AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp_backward", [&] {
           const scalar_t *vp = vv.const_data_ptr<scalar_t>(), *Xp = Xv.const_data_ptr<scalar_t>(),
                          *gp = gg.const_data_ptr<scalar_t>();
@@ -643,7 +645,7 @@ struct Ops {
     check_matrix<G>("log", X_);
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
     if constexpr (has_log_block<G>::value) {  // SO2, SO3, SE3 float / double
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
@@ -675,7 +677,7 @@ struct Ops {
     check_tangent<G>("log_backward", g_, "gradient");
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
     // the block loops need dense, same-dtype operands (no broadcasting of v / g)
     const bool dense = batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type();
     if constexpr (has_log_backward_block<G>::value) {  // SO3, SE3
@@ -719,7 +721,7 @@ struct Ops {
     check_matrix<G>("inv", X_);
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
-    std::array<at::Tensor, 1> out{at::empty(X.sizes(), X.options())};
+    std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
     run_batched<1, 1>("inv", {X}, {2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::inv(in[0], o[0]); });
     return out[0];
@@ -730,7 +732,7 @@ struct Ops {
     check_matrix<G>("inv_backward", g_, "gradient");
     const auto Y = Y_.contiguous(), g = g_.to(Y.scalar_type()).contiguous();
     const auto batch = batch_of(Y, 2);
-    std::array<at::Tensor, 1> out{at::empty(Y.sizes(), Y.options())};
+    std::array<at::Tensor, 1> out{new_output(Y.sizes(), Y.options())};
     run_batched<2, 1>("inv_backward", {Y, g}, {2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { Gen::inv_backward(in[0], in[1], o[0]); });
     return out[0];
@@ -742,7 +744,7 @@ struct Ops {
     check_same_dtype(G::name, "compose", X_, Y_);
     const auto X = X_.contiguous(), Y = Y_.contiguous();
     const auto batch = broadcast_batch(G::name, "compose", batch_of(X, 2), batch_of(Y, 2), X_, Y_);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {N, N}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
     run_batched<2, 1>("compose", {X, Y}, {2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { matmul<N, N, N>(in[0], in[1], o[0]); });
     return out[0];
@@ -755,7 +757,7 @@ struct Ops {
     check_matrix<G>("compose_backward", g_, "gradient");
     const auto X = X_.contiguous(), Y = Y_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 2);
-    std::array<at::Tensor, 2> out{at::empty(g.sizes(), X.options()), at::empty(g.sizes(), X.options())};
+    std::array<at::Tensor, 2> out{new_output(g.sizes(), X.options()), new_output(g.sizes(), X.options())};
     run_batched<3, 2>("compose_backward", {X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
@@ -770,7 +772,7 @@ struct Ops {
     check_same_dtype(G::name, "act", X_, p_);
     const auto X = X_.contiguous(), p = p_.contiguous();
     const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {pd}), X.options())};
     run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         // pd as a constant of each branch: the point's lift then lives in registers
@@ -790,8 +792,8 @@ struct Ops {
     const int pd = check_points<G>("act_backward", p_);
     const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 1);
-    std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
-                                  at::empty(concat(batch, {pd}), X.options())};
+    std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
+                                  new_output(concat(batch, {pd}), X.options())};
     run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
@@ -808,7 +810,7 @@ struct Ops {
     check_same_dtype(G::name, "act_jacobian", X_, p_);
     const auto X = X_.contiguous(), p = p_.contiguous();
     const auto batch = broadcast_batch(G::name, "act_jacobian", batch_of(X, 2), batch_of(p, 1), X_, p_);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {pd, K}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {pd, K}), X.options())};
     run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
@@ -825,8 +827,8 @@ struct Ops {
     const int pd = check_points<G>("act_jacobian_backward", p_);
     const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 2);
-    std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
-                                  at::empty(concat(batch, {pd}), X.options())};
+    std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
+                                  new_output(concat(batch, {pd}), X.options())};
     run_batched<3, 2>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
@@ -841,7 +843,7 @@ struct Ops {
     check_matrix<G>("adjoint", X_);
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K, K}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), X.options())};
     run_batched<1, 1>("adjoint", {X}, {2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::adjoint(in[0], o[0]); });
     return out[0];
@@ -852,7 +854,7 @@ struct Ops {
     check_square<G>("adjoint_backward", g_, K, "gradient");
     const auto X = X_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
-    std::array<at::Tensor, 1> out{at::empty(X.sizes(), X.options())};
+    std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
     run_batched<2, 1>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         Gen::adjoint_backward(in[0], in[1], o[0]);
@@ -867,7 +869,7 @@ struct Ops {
     check_same_dtype(G::name, op, X_, a_);
     const auto X = X_.contiguous(), a = a_.contiguous();
     const auto batch = broadcast_batch(G::name, op, batch_of(X, 2), batch_of(a, 1), X_, a_);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K}), X.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
     run_batched<2, 1>(op, {X, a}, {2, 1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (Transpose)
@@ -885,8 +887,8 @@ struct Ops {
     check_tangent<G>(op, g_, "gradient");
     const auto X = X_.contiguous(), a = a_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 1);
-    std::array<at::Tensor, 2> out{at::empty(concat(batch, {N, N}), X.options()),
-                                  at::empty(concat(batch, {K}), X.options())};
+    std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
+                                  new_output(concat(batch, {K}), X.options())};
     run_batched<3, 2>(op, {X, a, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (Transpose)
@@ -918,7 +920,7 @@ struct Ops {
     check_tangent<G>(names[kind], v_);
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
-    std::array<at::Tensor, 1> out{at::empty(concat(batch, {K, K}), v.options())};
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), v.options())};
     const int k = static_cast<int>(kind);
     run_batched<1, 1>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
                       [k](const real* const* in, real* const* o) {
@@ -938,7 +940,7 @@ struct Ops {
     TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian_backward: kind must be 0..3");
     const auto v = v_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
     const auto batch = batch_of(v, 1);
-    std::array<at::Tensor, 1> out{at::empty(v.sizes(), v.options())};
+    std::array<at::Tensor, 1> out{new_output(v.sizes(), v.options())};
     const int k = static_cast<int>(kind);
     run_batched<2, 1>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
                       [k](const real* const* in, real* const* o) {
@@ -1081,9 +1083,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
                     shape_str(w_.sizes()));
   const auto X = X_.contiguous(), p = p_.contiguous(), t = t_.contiguous(), w = w_.contiguous();
   const int64_t B = numel_of(batch), P = p.size(-2);
-  auto A = at::empty(concat(batch, {K, K}), X.options());
-  auto g = at::empty(concat(batch, {K}), X.options());
-  auto c = at::empty(batch, X.options());
+  auto A = new_output(concat(batch, {K, K}), X.options());
+  auto g = new_output(concat(batch, {K}), X.options());
+  auto c = new_output(batch, X.options());
   if (B == 0) return {A, g, c};
   AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "act_normal_equations", [&] {
     const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *pp = p.const_data_ptr<scalar_t>(),

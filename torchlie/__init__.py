@@ -7,12 +7,14 @@ Eight groups of Eade's "Lie Groups for Computer Vision", each a namespace object
     v = torchlie.SE3.log(X)
 
 CPU tensors run fused C++/ATen kernels (torch.ops.torchlie.*) with analytic backward passes;
-other devices run the pure-PyTorch reference (torchlie.reference) of the same math.
+other devices run the pure-PyTorch reference (torchlie.reference) of the same math. Large CPU
+outputs reuse freed blocks (torchlie.output_cache_info / set_output_cache_limit).
 """
 from ._groups import GROUPS, GroupInfo
 from ._group import LieGroup
 from ._checking import checking, set_checking
 from . import reference
+from ._memory import empty_output_cache, output_cache_info, set_output_cache_limit
 
 SO2 = LieGroup(GROUPS["SO2"])
 SE2 = LieGroup(GROUPS["SE2"])
@@ -26,5 +28,6 @@ Sim3 = LieGroup(GROUPS["Sim3"])
 ALL_GROUPS = (SO2, SE2, Sim2, Aff2, SL3, SO3, SE3, Sim3)
 
 __all__ = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3", "ALL_GROUPS", "LieGroup", "GroupInfo",
-           "checking", "set_checking", "reference"]
+           "checking", "set_checking", "reference", "output_cache_info", "set_output_cache_limit",
+           "empty_output_cache"]
 __version__ = "0.1.0"
