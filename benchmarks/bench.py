@@ -916,23 +916,31 @@ def section_threads(cfg: Cfg, notes: Notes, B):
     for mode in ("fwd", "fwd+bwd"):
         for col in list(impls) + ["floor"]:
             times = []
-            for n in counts:
-                if times and times[0] is not None and times[0] > cfg.max_call_s:
-                    times.append(None)      # too slow: measure one thread count only
-                    continue
-                torch.set_num_threads(n)
-                try:
-                    if col == "floor":
-                        src = torch.empty((R + W) * B * (2 if mode == "fwd+bwd" else 1) // 2).normal_()
-                        f = lambda: src.clone()  # noqa: E731
-                    else:
-                        f = make_callable(impls[col], inp, mode)
-                    times.append(time_fn(f, cfg))
-                except Exception as e:
-                    times.append(None)
-                    notes.ref(f"{col} (threads): {_short(e)}")
-                finally:
-                    torch.set_num_threads(default)
+            try:
+                if col == "floor":
+                    src = torch.empty((R + W) * B * (2 if mode == "fwd+bwd" else 1) // 2).normal_()
+                    f = lambda: src.clone()  # noqa: E731
+                else:
+                    f = make_callable(impls[col], inp, mode)
+                torch.set_num_threads(counts[0])
+                first = time_fn(f, cfg)
+                if first > cfg.max_call_s:  # too slow: measure one thread count only
+                    times = [first] + [None] * (len(counts) - 1)
+                else:
+                    # the thread counts alternate call by call (time_interleaved), so a slow phase
+                    # of this noisy VM hits every count alike instead of whichever was timing then
+                    def with_threads(n):
+                        def g():
+                            torch.set_num_threads(n)
+                            return f()
+                        return g
+                    med = time_interleaved({n: with_threads(n) for n in counts}, 5 if cfg.quick else 15)
+                    times = [med[n] for n in counts]
+            except Exception as e:
+                times = [None] * len(counts)
+                notes.ref(f"{col} (threads): {_short(e)}")
+            finally:
+                torch.set_num_threads(default)
             ratio = (f"{times[0] / times[-1]:.2f}×" if times[0] and times[-1] else "")
             rows.append(f"| {col} | {mode} | " + " | ".join(fmt_t(t) if t else "skip" for t in times) + f" | {ratio} |")
     head = (f"| library | mode | " + " | ".join(f"{n} thread{'s' if n > 1 else ''}" for n in counts)
@@ -1024,17 +1032,22 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
             impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
             impls = {c: i for c, i in impls.items() if not isinstance(i, str) and not i.loop and c != "torch"}
             cases.append((spec, dtype, impls, make_inputs(spec, B, dtype)))
-    cols = list(dict.fromkeys(c for _, _, impls, _ in cases for c in impls))
+    cols = list(dict.fromkeys(c for _, _, impls, _ in cases for c in impls)) + ["floor"]
 
     def measure():
         out = {}
         for spec, dtype, impls, inp in cases:
             for mode in ("fwd", "fwd+bwd"):
                 fns = {c: make_callable(i, inp, mode) for c, i in impls.items()}
+                # the copy floor of the grid (a clone of (read + written elements) / 2), in the
+                # same round-robin: what moving the op's bytes costs with the caches the others leave
+                R, W = spec.traffic()
+                src = torch.empty(max(1, (R + W) * (2 if mode == "fwd+bwd" else 1) * B // 2), dtype=dtype).normal_()
+                fns["floor"] = src.clone
                 faults: Dict[str, float] = {}
                 key = (spec.key, str(dtype).replace("torch.", ""), mode)
                 out[key] = (time_interleaved(fns, rounds, faults), faults)
-                del fns
+                del fns, src
                 gc.collect()
         return out
     before = measure()
@@ -1053,7 +1066,7 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
     after = measure() if ok else {}
 
     def speedup(row):
-        peers = [row[c] for c in row if c != "torchlie"]
+        peers = [row[c] for c in row if c not in ("torchlie", "floor")]
         return f"**{min(peers) / row['torchlie']:.1f}×**" if peers else ""
 
     def flt(n):
@@ -1299,7 +1312,8 @@ def main(argv=None):
                extras["overhead"], "",
                f"## Thread scaling (SE3 exp, B={tB}, float32)", "",
                f"`torch.set_num_threads(n)` for n in {counts} (default {torch.get_num_threads()}, "
-               f"{os.cpu_count()} logical CPUs).", "", tt, "",
+               f"{os.cpu_count()} logical CPUs), the thread counts alternating call by call (15 rounds, "
+               "median).", "", tt, "",
                f"## Memory (SE3 exp fwd+bwd, B={mB}, float32)", "",
                "Peak bytes allocated by the CPU allocator during one forward+backward, from "
                "`torch.profiler.profile(profile_memory=True)` allocation events (inputs and weights allocated "
@@ -1325,7 +1339,8 @@ def main(argv=None):
                "after `mallopt`, `posix_memalign`'s over-request keeps a freed heap block from fitting the next "
                "request of the same size, so the heap creeps and faults too. torchlie's output cache "
                "(csrc/output_cache.h) hands a freed output's block to the next request of its size. The last "
-               "column is the median of minor page faults (getrusage) per call.", "",
+               "column is the median of minor page faults (getrusage) per call; **floor** is the grid's copy floor "
+               "(a clone of (read + written elements) / 2) timed in the same round-robin.", "",
                extras["allocator"][0], ""]
     if notes.items:
         md += ["## Notes", "", notes.render(), ""]
