@@ -923,8 +923,10 @@ def section_threads(cfg: Cfg, notes: Notes, B):
                 else:
                     f = make_callable(impls[col], inp, mode)
                 torch.set_num_threads(counts[0])
-                first = time_fn(f, cfg)
-                if first > cfg.max_call_s:  # too slow: measure one thread count only
+                t0 = time.perf_counter()
+                f()  # one call decides "too slow"; time_interleaved warms up and measures itself
+                first = time.perf_counter() - t0
+                if first > cfg.max_call_s:  # too slow: one call at one thread count only
                     times = [first] + [None] * (len(counts) - 1)
                 else:
                     # the thread counts alternate call by call (time_interleaved), so a slow phase

@@ -20,7 +20,8 @@ namespace {
 // the bookkeeping would cost more than it saves: c10's CPU allocator as before.
 constexpr std::size_t kMinCachedBytes = 128 * 1024;
 constexpr std::size_t kPage = 4096;
-// a cached block serves a request up to this much smaller than itself (rounded-up batches of a
+// a cached block serves a request it exceeds by at most 1/kSlackDivisor of the request, i.e. one
+// of at least 8/9 of its size (rounded-up batches of a
 // varying size reuse their block; a much larger block is left for a request of its size)
 constexpr std::size_t kSlackDivisor = 8;
 

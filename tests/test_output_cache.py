@@ -76,7 +76,7 @@ def test_live_outputs_never_share_memory():
     outs.append(torchlie.SE3.exp(_v(10)))  # may take the freed block, never a live one
     ptrs = {o.data_ptr() for o in outs}
     assert len(ptrs) == len(outs)
-    for o, c in zip(outs[:1] + outs[1:3], copies[:1] + copies[2:]):
+    for o, c in zip(outs[:3], copies[:1] + copies[2:]):  # the survivors, unchanged
         assert torch.equal(o, c)
 
 
@@ -115,8 +115,7 @@ def test_limit_zero_disables_and_small_limit_evicts_oldest():
     torchlie.set_output_cache_limit(2 * size)  # evicts a, the least recently freed
     info = torchlie.output_cache_info()
     assert info["cached_blocks"] == 2 and info["cached_bytes"] == 2 * size
-    got = {torchlie.SE3.exp(_v(9)).data_ptr() for _ in range(1)}
-    assert got <= {pb, pc}
+    assert torchlie.SE3.exp(_v(9)).data_ptr() in {pb, pc}
     torchlie.empty_output_cache()
     assert torchlie.output_cache_info()["cached_bytes"] == 0
 
@@ -190,8 +189,9 @@ def test_concurrent_allocation_and_free_from_threads():
     assert info["live_bytes"] == 0 and info["cached_blocks"] >= 1
 
 
-@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
 def test_forked_child_can_allocate():
+    # (no skip for platforms without os.fork: the extension registers a pthread_atfork handler,
+    # so every platform it builds on is POSIX and has fork)
     X = torchlie.SE3.exp(_v(1))
     del X  # the child inherits a cached block
     pid = os.fork()
