@@ -15,36 +15,77 @@ namespace torchlie {
 using real = double;
 
 // ---------------------------------------------------------------- dense helpers
+// out = A B for A (R x K), B (K x C); out must not overlap A or B (no caller does). Every entry
+// is sum_k A_ik B_kj accumulated from 0 in ascending k in both loop orders below (an entry can
+// still differ in the last bit between them, where the compiler fuses a different product into
+// a multiply-add: 9 of 176 op/group/dtype outputs, by a few ulp of the largest product). Up to 4 columns the row accumulates in one vector register (A_ik broadcast, B's
+// rows loaded whole): the i-j-k loop let the compiler vectorise across the k-sum with a permute
+// per product, and a 4 x 4 compose ran 1.5x slower. Wider rows keep the i-j-k loop: accumulating
+// 6-8 columns the compiler kept the row in memory (an 8 x 8 product 5x slower, SL3's jr 4x).
 template <int R, int K, int C>
-inline void matmul(const real* A, const real* B, real* out) {
-  for (int i = 0; i < R; ++i)
-    for (int j = 0; j < C; ++j) {
-      real s = 0;
-      for (int k = 0; k < K; ++k) s += A[i * K + k] * B[k * C + j];
-      out[i * C + j] = s;
+inline void matmul(const real* __restrict A, const real* __restrict B, real* __restrict out) {
+  if constexpr (C <= 4) {
+    for (int i = 0; i < R; ++i) {
+      real acc[C];
+      for (int j = 0; j < C; ++j) acc[j] = 0;
+      for (int k = 0; k < K; ++k) {
+        const real a = A[i * K + k];
+        for (int j = 0; j < C; ++j) acc[j] += a * B[k * C + j];
+      }
+      for (int j = 0; j < C; ++j) out[i * C + j] = acc[j];
     }
+  } else {
+    for (int i = 0; i < R; ++i)
+      for (int j = 0; j < C; ++j) {
+        real s = 0;
+        for (int k = 0; k < K; ++k) s += A[i * K + k] * B[k * C + j];
+        out[i * C + j] = s;
+      }
+  }
 }
 
-// out = A^T B for A (K x R), B (K x C)
+// out = A^T B for A (K x R), B (K x C), likewise
 template <int R, int K, int C>
-inline void matmul_tn(const real* A, const real* B, real* out) {
-  for (int i = 0; i < R; ++i)
-    for (int j = 0; j < C; ++j) {
-      real s = 0;
-      for (int k = 0; k < K; ++k) s += A[k * R + i] * B[k * C + j];
-      out[i * C + j] = s;
+inline void matmul_tn(const real* __restrict A, const real* __restrict B, real* __restrict out) {
+  if constexpr (C <= 4) {
+    for (int i = 0; i < R; ++i) {
+      real acc[C];
+      for (int j = 0; j < C; ++j) acc[j] = 0;
+      for (int k = 0; k < K; ++k) {
+        const real a = A[k * R + i];
+        for (int j = 0; j < C; ++j) acc[j] += a * B[k * C + j];
+      }
+      for (int j = 0; j < C; ++j) out[i * C + j] = acc[j];
     }
+  } else {
+    for (int i = 0; i < R; ++i)
+      for (int j = 0; j < C; ++j) {
+        real s = 0;
+        for (int k = 0; k < K; ++k) s += A[k * R + i] * B[k * C + j];
+        out[i * C + j] = s;
+      }
+  }
 }
 
-// out = A B^T for A (R x K), B (C x K)
+// out = A B^T for A (R x K), B (C x K), likewise: up to 3 columns through a copy of B^T (the same
+// products in the same order; a 2 x 2 product 3.7x faster, 3 x 3 1.2x). At 4 columns the
+// copy's scalar stores stall the row loads that follow (store forwarding): 2.9x slower, so 4 x 4
+// keeps the i-j-k loop.
 template <int R, int K, int C>
-inline void matmul_nt(const real* A, const real* B, real* out) {
-  for (int i = 0; i < R; ++i)
-    for (int j = 0; j < C; ++j) {
-      real s = 0;
-      for (int k = 0; k < K; ++k) s += A[i * K + k] * B[j * K + k];
-      out[i * C + j] = s;
-    }
+inline void matmul_nt(const real* __restrict A, const real* __restrict B, real* __restrict out) {
+  if constexpr (C <= 3) {
+    real Bt[K * C];
+    for (int j = 0; j < C; ++j)
+      for (int k = 0; k < K; ++k) Bt[k * C + j] = B[j * K + k];
+    matmul<R, K, C>(A, Bt, out);
+  } else {
+    for (int i = 0; i < R; ++i)
+      for (int j = 0; j < C; ++j) {
+        real s = 0;
+        for (int k = 0; k < K; ++k) s += A[i * K + k] * B[j * K + k];
+        out[i * C + j] = s;
+      }
+  }
 }
 
 template <int R, int C>

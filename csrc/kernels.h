@@ -166,19 +166,26 @@ inline bool has_nonfinite(const real* x, int64_t n) {
 }
 
 // A non-finite input element gives an all-NaN output element (never a finite answer such as
-// q / inf = 0), and leaves the rest of the batch alone.
-template <int NIN, int NOUT, class F>
-__attribute__((always_inline)) inline void run_element(const real* const (&in)[NIN], real* const (&out)[NOUT],
-                                                       const std::array<Indexer, NIN>& idx,
-                                                       const std::array<int64_t, NOUT>& out_elem, F& f) {
+// q / inf = 0), and leaves the rest of the batch alone. The loops below run f over a run of
+// elements first and test the run's inputs afterwards, as one contiguous pass per dense operand
+// (a per-element test of runtime length cost more than a 4 x 4 compose: its loop set-up, the
+// vector tail and the horizontal OR were paid for every element); only a run that holds a
+// non-finite entry is tested element by element.
+template <int NIN>
+inline bool element_nonfinite(const real* const (&in)[NIN], const std::array<Indexer, NIN>& idx) {
   bool nonfinite = false;
   for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(in[i], idx[i].elem);
-  f(in, out);
-  if (nonfinite) {
-    for (int j = 0; j < NOUT; ++j)
-      for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
-  }
+  return nonfinite;
 }
+template <int NOUT>
+inline void fill_nan(real* const (&out)[NOUT], const std::array<int64_t, NOUT>& out_elem) {
+  for (int j = 0; j < NOUT; ++j)
+    for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
+}
+
+// Elements per run of the float64 loop: its inputs (at most 3 x 64 doubles an element) stay in L1
+// between f and the non-finite test.
+constexpr int kCheckRun = 32;
 
 // Elements per run of the widening loop (float32): the inputs of kWidenRun
 // elements are widened to double in one pass and the outputs rounded back in one pass, so the
@@ -200,10 +207,28 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
   if constexpr (std::is_same_v<T, real>) {
     const real* in[NIN];
     real* out[NOUT];
-    for (int64_t b = b0; b < b1; ++b) {
-      for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(b);
-      for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + b * out_elem[j];
-      run_element<NIN, NOUT>(in, out, idx, out_elem, f);
+    for (int64_t s = b0; s < b1; s += kCheckRun) {
+      const int64_t s1 = std::min<int64_t>(b1, s + kCheckRun);
+      bool nonfinite = false;
+      for (int64_t b = s; b < s1; ++b) {
+        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(b);
+        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + b * out_elem[j];
+        f(in, out);
+      }
+      for (int i = 0; i < NIN; ++i) {
+        if (idx[i].dense) {
+          nonfinite |= has_nonfinite(static_cast<const real*>(ip[i]) + s * idx[i].elem, (s1 - s) * idx[i].elem);
+        } else {
+          for (int64_t b = s; b < s1; ++b)
+            nonfinite |= has_nonfinite(static_cast<const real*>(ip[i]) + idx[i].offset(b), idx[i].elem);
+        }
+      }
+      if (!nonfinite) continue;
+      for (int64_t b = s; b < s1; ++b) {
+        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(b);
+        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + b * out_elem[j];
+        if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
+      }
     }
   } else {
     static_assert(std::is_same_v<T, float>, "float16 / bfloat16 reach run_chunk as float32 (run_batched)");
@@ -224,12 +249,23 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
           }
         }
       }
+      bool nonfinite = false;
       for (int64_t l = 0; l < n; ++l) {
         const real* in[NIN];
         real* out[NOUT];
         for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
         for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
-        run_element<NIN, NOUT>(in, out, idx, out_elem, f);
+        f(in, out);
+      }
+      for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(inb[i], n * idx[i].elem);
+      if (nonfinite) {
+        for (int64_t l = 0; l < n; ++l) {
+          const real* in[NIN];
+          real* out[NOUT];
+          for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
+          for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
+          if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
+        }
       }
       for (int j = 0; j < NOUT; ++j) {
         T* dst = static_cast<T*>(op[j]) + b * out_elem[j];

@@ -268,3 +268,64 @@ def test_near_boundary_principal_log_is_finite_and_right():
         w = G.log(X)
         assert torch.isfinite(w).all(), f"{name}.log({v.tolist()}) = {w.tolist()}"
         assert (w - v).abs().max() < 1e-7, (name, w.tolist())
+
+
+# ------------------------------------------------------------------------------------------
+# Non-finite elements across the generic loop's runs (it tests the inputs of 32 elements at a
+# time for float64, 8 for float32, and an element only when its run holds a non-finite entry)
+# ------------------------------------------------------------------------------------------
+LONG_B = 100
+RUN_EDGES = [0, 7, 8, 31, 32, 33, 63, 64, 99]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("op", ["compose", "act", "inv", "adjoint_apply", "act_jacobian"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_nonfinite_isolated_across_runs(name, op, dtype):
+    G = group(name)
+    g = torch.Generator().manual_seed(11 + GROUP_NAMES.index(name))
+    r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
+    env = {"X": G.exp(0.4 * r(LONG_B, G.dof)).to(dtype), "Y": G.exp(0.4 * r(LONG_B, G.dof)).to(dtype),
+           "p": (0.3 * r(LONG_B, G.point_dim)).to(dtype), "v": (0.4 * r(LONG_B, G.dof)).to(dtype)}
+    args = OPS[op]
+    clean = _call(G, op, env, args)
+    for bad_at in RUN_EDGES:
+        for ai, a in enumerate(args):
+            t = env[a].clone()
+            t[(bad_at,) + (0,) * (t.dim() - 1)] = float("nan")
+            out = _call(G, op, env, args, (ai, t))
+            others = [i for i in range(LONG_B) if i != bad_at]
+            assert torch.equal(out[others], clean[others]), f"{name}.{op}: NaN at {bad_at} in {a} moved other elements"
+            if _depends_entry(G, op, env, args, ai, bad_at):
+                assert not torch.isfinite(out[bad_at]).all(), f"{name}.{op}: NaN at {bad_at} in {a} gave a finite output"
+
+
+def _depends_entry(G, op, env, args, ai, at):
+    """Does output element `at` change when the first entry of that element of argument ai moves?"""
+    clean = _call(G, op, env, args)[at]
+    t = env[args[ai]].clone()
+    t[(at,) + (0,) * (t.dim() - 1)] += 0.37
+    return not torch.equal(_call(G, op, env, args, (ai, t))[at], clean)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_nonfinite_in_broadcast_operand(name, dtype):
+    """A broadcast operand (one element against LONG_B points) is tested per element: a NaN
+    point poisons only its output, a NaN in the shared element poisons all of them."""
+    G = group(name)
+    g = torch.Generator().manual_seed(5 + GROUP_NAMES.index(name))
+    X = G.exp(0.4 * torch.randn(1, G.dof, generator=g, dtype=torch.float64)).to(dtype)
+    p = (0.3 * torch.randn(LONG_B, G.point_dim, generator=g, dtype=torch.float64)).to(dtype)
+    clean = G.act(X, p)
+    assert torch.equal(clean, G.act(X.expand(LONG_B, -1, -1).contiguous(), p))
+    for bad_at in RUN_EDGES:
+        q = p.clone()
+        q[bad_at, 0] = float("nan")
+        out = G.act(X, q)
+        others = [i for i in range(LONG_B) if i != bad_at]
+        assert torch.equal(out[others], clean[others])
+        assert torch.isnan(out[bad_at]).all()
+    Xb = X.clone()
+    Xb[0, 0, 0] = float("inf")
+    assert torch.isnan(G.act(Xb, p)).all()
