@@ -15,13 +15,14 @@ namespace torchlie {
 using real = double;
 
 // ---------------------------------------------------------------- dense helpers
-// out = A B for A (R x K), B (K x C); out must not overlap A or B (no caller does). Every entry
-// is sum_k A_ik B_kj accumulated from 0 in ascending k in both loop orders below (an entry can
-// still differ in the last bit between them, where the compiler fuses a different product into
-// a multiply-add: 9 of 176 op/group/dtype outputs, by a few ulp of the largest product). Up to 4 columns the row accumulates in one vector register (A_ik broadcast, B's
-// rows loaded whole): the i-j-k loop let the compiler vectorise across the k-sum with a permute
-// per product, and a 4 x 4 compose ran 1.5x slower. Wider rows keep the i-j-k loop: accumulating
-// 6-8 columns the compiler kept the row in memory (an 8 x 8 product 5x slower, SL3's jr 4x).
+// out = A B for A (R x K), B (K x C); out must not overlap A or B (no caller does). Every entry is
+// sum_k A_ik B_kj accumulated from 0 in ascending k in both loop orders below (an entry can still
+// differ in the last bit between them, where the compiler fuses a different product into a
+// multiply-add: 9 of 176 op/group/dtype outputs, by a few ulp of the largest product). Up to 4
+// columns the row accumulates in one vector register (A_ik broadcast, B's rows loaded whole): the
+// i-j-k loop let the compiler vectorise across the k-sum with a permute per product, and a 4 x 4
+// compose ran 1.5x slower. Wider rows keep the i-j-k loop: accumulating 6-8 columns the compiler
+// kept the row in memory (an 8 x 8 product 5x slower, SL3's jr 4x).
 template <int R, int K, int C>
 inline void matmul(const real* __restrict A, const real* __restrict B, real* __restrict out) {
   if constexpr (C <= 4) {
