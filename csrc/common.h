@@ -23,14 +23,15 @@ using real = double;
 // i-j-k loop let the compiler vectorise across the k-sum with a permute per product, and a 4 x 4
 // compose ran 1.5x slower. Wider rows keep the i-j-k loop: accumulating 6-8 columns the compiler
 // kept the row in memory (an 8 x 8 product 5x slower, SL3's jr 4x).
-template <int R, int K, int C>
-inline void matmul(const real* __restrict A, const real* __restrict B, real* __restrict out) {
+// (A_ik at A[i K + k] for matmul, at A[k R + i] for matmul_tn)
+template <int R, int K, int C, bool kTransposeA>
+inline void matmul_op(const real* __restrict A, const real* __restrict B, real* __restrict out) {
   if constexpr (C <= 4) {
     for (int i = 0; i < R; ++i) {
       real acc[C];
       for (int j = 0; j < C; ++j) acc[j] = 0;
       for (int k = 0; k < K; ++k) {
-        const real a = A[i * K + k];
+        const real a = kTransposeA ? A[k * R + i] : A[i * K + k];
         for (int j = 0; j < C; ++j) acc[j] += a * B[k * C + j];
       }
       for (int j = 0; j < C; ++j) out[i * C + j] = acc[j];
@@ -39,33 +40,21 @@ inline void matmul(const real* __restrict A, const real* __restrict B, real* __r
     for (int i = 0; i < R; ++i)
       for (int j = 0; j < C; ++j) {
         real s = 0;
-        for (int k = 0; k < K; ++k) s += A[i * K + k] * B[k * C + j];
+        for (int k = 0; k < K; ++k) s += (kTransposeA ? A[k * R + i] : A[i * K + k]) * B[k * C + j];
         out[i * C + j] = s;
       }
   }
 }
 
+template <int R, int K, int C>
+inline void matmul(const real* A, const real* B, real* out) {
+  matmul_op<R, K, C, false>(A, B, out);
+}
+
 // out = A^T B for A (K x R), B (K x C), likewise
 template <int R, int K, int C>
-inline void matmul_tn(const real* __restrict A, const real* __restrict B, real* __restrict out) {
-  if constexpr (C <= 4) {
-    for (int i = 0; i < R; ++i) {
-      real acc[C];
-      for (int j = 0; j < C; ++j) acc[j] = 0;
-      for (int k = 0; k < K; ++k) {
-        const real a = A[k * R + i];
-        for (int j = 0; j < C; ++j) acc[j] += a * B[k * C + j];
-      }
-      for (int j = 0; j < C; ++j) out[i * C + j] = acc[j];
-    }
-  } else {
-    for (int i = 0; i < R; ++i)
-      for (int j = 0; j < C; ++j) {
-        real s = 0;
-        for (int k = 0; k < K; ++k) s += A[k * R + i] * B[k * C + j];
-        out[i * C + j] = s;
-      }
-  }
+inline void matmul_tn(const real* A, const real* B, real* out) {
+  matmul_op<R, K, C, true>(A, B, out);
 }
 
 // out = A B^T for A (R x K), B (C x K), likewise: up to 3 columns through a copy of B^T (the same
