@@ -166,6 +166,14 @@ class Spec:
                 "act": (n * n + d, d), "act_jacobian": (n * n + d, d * k)}[self.op]
 
 
+def floor_source(spec: "Spec", mode: str, B: int, dtype) -> torch.Tensor:
+    """The copy floor's source: cloning it reads and writes as many elements as the op moves
+    (its reads + writes, twice for fwd+bwd), i.e. half of those, rounded up."""
+    R, W = spec.traffic()
+    moved = (R + W) * (2 if mode == "fwd+bwd" else 1) * B
+    return torch.empty(max(1, (moved + 1) // 2), dtype=dtype).normal_()
+
+
 ALL_GROUP_NAMES = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3"]
 
 
@@ -697,7 +705,6 @@ def run_grid(cfg: Cfg, notes: Notes, log=print):
         dname = str(dtype).replace("torch.", "")
         for spec in cfg.specs:
             impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
-            R, W = spec.traffic()
             for B in cfg.sizes:
                 inp = make_inputs(spec, B, dtype)
                 for mode in modes:
@@ -748,9 +755,7 @@ def run_grid(cfg: Cfg, notes: Notes, log=print):
                             row[col] = Cell(text="n/a" + notes.ref(f"{col} ({spec.key}, {mode}): {_short(e)}"))
                         if B >= (1 << 20):
                             gc.collect()    # (~0.1 s with these modules loaded: huge batches only)
-                    # floor: clone of as many elements as the op moves / 2 (a clone reads and writes)
-                    moved = (R + W) * (2 if mode == "fwd+bwd" else 1) * B
-                    src = torch.empty(max(1, (moved + 1) // 2), dtype=dtype).normal_()
+                    src = floor_source(spec, mode, B, dtype)
                     row["floor"] = Cell(t=time_fn(lambda: src.clone(), cfg))
                     del src
                     results[(spec.key, mode, dname, B)] = row
@@ -911,14 +916,13 @@ def section_threads(cfg: Cfg, notes: Notes, B):
     impls = {"torchlie": torchlie_impl(spec), **peer_impls(spec)}
     impls = {c: i for c, i in impls.items() if not isinstance(i, str) and not i.loop
              and (not cfg.quick or c in ("torchlie", "Theseus"))}
-    R, W = spec.traffic()
     rows = []
     for mode in ("fwd", "fwd+bwd"):
         for col in list(impls) + ["floor"]:
             times = []
             try:
                 if col == "floor":
-                    src = torch.empty((R + W) * B * (2 if mode == "fwd+bwd" else 1) // 2).normal_()
+                    src = floor_source(spec, mode, B, torch.float32)
                     f = lambda: src.clone()  # noqa: E731
                 else:
                     f = make_callable(impls[col], inp, mode)
@@ -1043,8 +1047,7 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
                 fns = {c: make_callable(i, inp, mode) for c, i in impls.items()}
                 # the copy floor of the grid (a clone of (read + written elements) / 2), in the
                 # same round-robin: what moving the op's bytes costs with the caches the others leave
-                R, W = spec.traffic()
-                src = torch.empty(max(1, (R + W) * (2 if mode == "fwd+bwd" else 1) * B // 2), dtype=dtype).normal_()
+                src = floor_source(spec, mode, B, dtype)
                 fns["floor"] = src.clone
                 faults: Dict[str, float] = {}
                 key = (spec.key, str(dtype).replace("torch.", ""), mode)

@@ -187,6 +187,27 @@ inline void fill_nan(real* const (&out)[NOUT], const std::array<int64_t, NOUT>& 
 // between f and the non-finite test.
 constexpr int kCheckRun = 32;
 
+// f over the n elements of a run (point_at(l, in, out) sets element l's operand pointers), then
+// the run's non-finite test run_nonfinite() and, only where it fires, the per-element test and
+// NaN fill.
+template <int NIN, int NOUT, class PointAt, class RunNonfinite, class F>
+__attribute__((always_inline)) inline void run_elements(int64_t n, const std::array<Indexer, NIN>& idx,
+                                                        const std::array<int64_t, NOUT>& out_elem,
+                                                        const PointAt& point_at, const RunNonfinite& run_nonfinite,
+                                                        F& f) {
+  const real* in[NIN];
+  real* out[NOUT];
+  for (int64_t l = 0; l < n; ++l) {
+    point_at(l, in, out);
+    f(in, out);
+  }
+  if (!run_nonfinite()) return;
+  for (int64_t l = 0; l < n; ++l) {
+    point_at(l, in, out);
+    if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
+  }
+}
+
 // Elements per run of the widening loop (float32): the inputs of kWidenRun
 // elements are widened to double in one pass and the outputs rounded back in one pass, so the
 // conversions run as long vectorisable loops and an element's double outputs are not reloaded
@@ -205,30 +226,25 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1,
                                                      F& f) {
   if constexpr (std::is_same_v<T, real>) {
-    const real* in[NIN];
-    real* out[NOUT];
     for (int64_t s = b0; s < b1; s += kCheckRun) {
-      const int64_t s1 = std::min<int64_t>(b1, s + kCheckRun);
-      bool nonfinite = false;
-      for (int64_t b = s; b < s1; ++b) {
-        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(b);
-        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + b * out_elem[j];
-        f(in, out);
-      }
-      for (int i = 0; i < NIN; ++i) {
-        if (idx[i].dense) {
-          nonfinite |= has_nonfinite(static_cast<const real*>(ip[i]) + s * idx[i].elem, (s1 - s) * idx[i].elem);
-        } else {
-          for (int64_t b = s; b < s1; ++b)
-            nonfinite |= has_nonfinite(static_cast<const real*>(ip[i]) + idx[i].offset(b), idx[i].elem);
+      const int64_t n = std::min<int64_t>(b1 - s, kCheckRun);
+      const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
+        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(s + l);
+        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
+      };
+      const auto run_nonfinite = [&] {
+        bool nonfinite = false;
+        for (int i = 0; i < NIN; ++i) {
+          const real* x = static_cast<const real*>(ip[i]);
+          if (idx[i].dense) {
+            nonfinite |= has_nonfinite(x + s * idx[i].elem, n * idx[i].elem);
+          } else {
+            for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(x + idx[i].offset(s + l), idx[i].elem);
+          }
         }
-      }
-      if (!nonfinite) continue;
-      for (int64_t b = s; b < s1; ++b) {
-        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(b);
-        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + b * out_elem[j];
-        if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
-      }
+        return nonfinite;
+      };
+      run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
     }
   } else {
     static_assert(std::is_same_v<T, float>, "float16 / bfloat16 reach run_chunk as float32 (run_batched)");
@@ -249,24 +265,16 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
           }
         }
       }
-      bool nonfinite = false;
-      for (int64_t l = 0; l < n; ++l) {
-        const real* in[NIN];
-        real* out[NOUT];
+      const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
         for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
         for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
-        f(in, out);
-      }
-      for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(inb[i], n * idx[i].elem);
-      if (nonfinite) {
-        for (int64_t l = 0; l < n; ++l) {
-          const real* in[NIN];
-          real* out[NOUT];
-          for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
-          for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
-          if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
-        }
-      }
+      };
+      const auto run_nonfinite = [&] {
+        bool nonfinite = false;
+        for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(inb[i], n * idx[i].elem);
+        return nonfinite;
+      };
+      run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
       for (int j = 0; j < NOUT; ++j) {
         T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
         for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<float>(outb[j][k]);

@@ -37,18 +37,19 @@ def _fn(G, op):
     return getattr(G, op.replace("_homogeneous", ""))
 
 
-def _inputs(name, seed=0):
+def _inputs(name, seed=0, batch=B, dtype=torch.float64):
     G = group(name)
     k, n, d = G.dof, G.matrix_size, G.point_dim
     g = torch.Generator().manual_seed(seed + 7 * GROUP_NAMES.index(name))
     r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
-    return {
-        "v": 0.4 * r(B, k),
-        "X": G.exp(0.4 * r(B, k)),
-        "Y": G.exp(0.4 * r(B, k)),
-        "p": 0.3 * r(B, d),
-        "ph": r(B, n),
+    env = {
+        "v": 0.4 * r(batch, k),
+        "X": G.exp(0.4 * r(batch, k)),
+        "Y": G.exp(0.4 * r(batch, k)),
+        "p": 0.3 * r(batch, d),
+        "ph": r(batch, n),
     }
+    return {key: t.to(dtype) for key, t in env.items()}
 
 
 def _call(G, op, env, args, replace=None):
@@ -59,15 +60,15 @@ def _call(G, op, env, args, replace=None):
     return _fn(G, op)(*a)
 
 
-def _depends(G, op, env, args, ai, pos):
-    """Whether the op's output for BAD_INDEX changes when that entry moves (by two finite
+def _depends(G, op, env, args, ai, pos, at=BAD_INDEX):
+    """Whether the op's output for element `at` changes when that entry moves (by two finite
     perturbations): an op that does not read an entry (SO2.adjoint is identically 1) need
     not propagate a NaN placed there."""
-    clean = _call(G, op, env, args)[BAD_INDEX]
+    clean = _call(G, op, env, args)[at]
     for delta in (0.1, -0.37):
         t = env[args[ai]].clone()
-        t[(BAD_INDEX,) + pos] += delta
-        if not torch.equal(_call(G, op, env, args, (ai, t))[BAD_INDEX], clean):
+        t[(at,) + pos] += delta
+        if not torch.equal(_call(G, op, env, args, (ai, t))[at], clean):
             return True
     return False
 
@@ -283,10 +284,7 @@ RUN_EDGES = [0, 7, 8, 31, 32, 33, 63, 64, 99]
 @pytest.mark.parametrize("name", GROUP_NAMES)
 def test_nonfinite_isolated_across_runs(name, op, dtype):
     G = group(name)
-    g = torch.Generator().manual_seed(11 + GROUP_NAMES.index(name))
-    r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
-    env = {"X": G.exp(0.4 * r(LONG_B, G.dof)).to(dtype), "Y": G.exp(0.4 * r(LONG_B, G.dof)).to(dtype),
-           "p": (0.3 * r(LONG_B, G.point_dim)).to(dtype), "v": (0.4 * r(LONG_B, G.dof)).to(dtype)}
+    env = _inputs(name, seed=11, batch=LONG_B, dtype=dtype)
     args = OPS[op]
     clean = _call(G, op, env, args)
     for bad_at in RUN_EDGES:
@@ -296,16 +294,8 @@ def test_nonfinite_isolated_across_runs(name, op, dtype):
             out = _call(G, op, env, args, (ai, t))
             others = [i for i in range(LONG_B) if i != bad_at]
             assert torch.equal(out[others], clean[others]), f"{name}.{op}: NaN at {bad_at} in {a} moved other elements"
-            if _depends_entry(G, op, env, args, ai, bad_at):
+            if _depends(G, op, env, args, ai, (0,) * (t.dim() - 1), at=bad_at):
                 assert not torch.isfinite(out[bad_at]).all(), f"{name}.{op}: NaN at {bad_at} in {a} gave a finite output"
-
-
-def _depends_entry(G, op, env, args, ai, at):
-    """Does output element `at` change when the first entry of that element of argument ai moves?"""
-    clean = _call(G, op, env, args)[at]
-    t = env[args[ai]].clone()
-    t[(at,) + (0,) * (t.dim() - 1)] += 0.37
-    return not torch.equal(_call(G, op, env, args, (ai, t))[at], clean)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
