@@ -28,7 +28,7 @@ setup(
     ext_modules=[
         CppExtension(
             "torchlie._C",
-            sorted(glob.glob("csrc/*.cpp")),
+            sorted(glob.glob("csrc/**/*.cpp", recursive=True)),
             include_dirs=[os.path.abspath("csrc")],
             extra_compile_args={"cxx": cxx},
             extra_link_args=link,

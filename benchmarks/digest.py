@@ -45,8 +45,9 @@ def _outputs(G, dtype):
     out = {}
     v = _tangents(G, dtype)
     B = v.shape[0]
-    X = G.exp(_tangents(G, torch.float64, seed=5).nan_to_num()).to(dtype)
-    Y = G.exp(_tangents(G, torch.float64, seed=7).nan_to_num()).to(dtype)
+    # inputs independent of the build under test: torch's matrix_exp of hat(v)
+    X = torch.linalg.matrix_exp(G.hat(_tangents(G, torch.float64, seed=5).nan_to_num())).to(dtype)
+    Y = torch.linalg.matrix_exp(G.hat(_tangents(G, torch.float64, seed=7).nan_to_num())).to(dtype)
     p = _points(G, dtype, B)
     ph = _points(G, dtype, B, homogeneous=True, seed=3)
     a = _tangents(G, dtype, seed=11).nan_to_num()
@@ -91,7 +92,7 @@ def _outputs(G, dtype):
         P = 9
         Xn = X[:8]
         pn = _points(G, dtype, 8 * P, seed=17).reshape(8, P, -1)
-        tn = G.act(Xn[:, None], pn) + 0.01
+        tn = pn + 0.01
         wn = torch.linspace(0.5, 1.5, 8 * P, dtype=dtype).reshape(8, P)
         with torch.no_grad():
             for i, t in enumerate(G.act_normal_equations(Xn, pn, tn, wn)):

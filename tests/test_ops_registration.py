@@ -257,3 +257,49 @@ def test_ops_visible_in_profiler():
     assert "torchlie::se3_log" in names
     assert any(n.startswith("torchlie::se3_exp_backward") or n == "torchlie::se3_exp_backward"
                for n in names), sorted(n for n in names if "torchlie" in n)
+
+
+# ---------------------------------------------------------------------------------------------
+# the op table: csrc/library/ops.def and torchlie/_optable.py describe the same ops
+def _ops_def():
+    import os
+    import re
+
+    path = os.path.join(os.path.dirname(__file__), "..", "csrc", "library", "ops.def")
+    text = open(path).read()
+    ops = {}
+    for m in re.finditer(r'^TORCHLIE_OP\((\w+),\s*\w+,\s*(\w+),\s*"([^"]*)"', text, re.M):
+        ops[m.group(1)] = (m.group(2), m.group(3))
+    for m in re.finditer(r'^TORCHLIE_FORWARD_OP\((\w+),\s*"([^"]*)"', text, re.M):
+        ops[m.group(1)] = (None, m.group(2))
+    return ops
+
+
+_KIND_OF_FUNCTION = {"SavesOutputFn": "saves_output", "InvFn": "inv", "UnaryFn": "unary",
+                     "BinaryFn": "binary", "JacobianFn": "jacobian", None: None}
+
+
+def test_op_table_matches_ops_def():
+    from torchlie._optable import OPS
+
+    ops_def = _ops_def()
+    assert set(ops_def) == set(OPS)
+    for name, (fn_kind, schema) in ops_def.items():
+        op = OPS[name]
+        assert _KIND_OF_FUNCTION[fn_kind] == op.backward, name
+        # one schema argument per table argument
+        n_args = schema.split("->")[0].count("Tensor") + schema.split("->")[0].count("int ")
+        assert n_args == len(op.args), name
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_every_table_op_is_registered(name):
+    from torchlie._optable import OPS
+
+    key = group(name).info.key
+    ops = set(registered_ops())
+    for op_name, op in OPS.items():
+        assert f"torchlie::{key}_{op_name}" in ops
+        assert (f"torchlie::{key}_{op_name}_backward" in ops) == (op.backward is not None)
+        schema = getattr(torch.ops.torchlie, f"{key}_{op_name}").default._schema
+        assert len(schema.arguments) == len(op.args)

@@ -311,7 +311,7 @@ def test_jacobians(name):
     assert relmax(ref.jl(g, v) @ ref.jl_inv(g, v), I) <= tol  # measured 8.9e-16
     assert relmax(ref.jr(g, v) @ ref.jr_inv(g, v), I) <= tol
     # closed forms (SO2, SE2, SO3, SE3) agree with phi(ad_v) computed by block matrix_exp (4.4e-16)
-    assert relmax(ref.jl(g, v), ref._phi(ref.ad(g, v))) <= tol
+    assert relmax(ref.jl(g, v), ref._generic._phi(ref.ad(g, v))) <= tol
     # Adj_exp(v) = jl(v) jr(v)^-1 (measured 2.1e-15)
     assert relmax(ref.adjoint(g, X) @ ref.jr(g, v), ref.jl(g, v)) <= tol
 
@@ -513,10 +513,10 @@ def test_coefficients_vs_mpmath(name, dtype):
     eps = EPS[dtype]
     x = torch.tensor(_T2, dtype=dtype)
     for m in range(1, 6):  # f1..f5: error relative to f_m(0) = 1/m! (f1 has zeros at k pi)
-        y = ref._f(m, x)
+        y = ref._series.trig(m, x)
         err = max(abs(float(y[i]) - float(_mp_f(m, float(x[i])))) * math.factorial(m) for i in range(len(x)))
         assert err <= 32 * eps, m  # measured <= 16 EPS (f5 at the theta^2 = 4 limit)
-    c = ref._cot(x[:-1])
+    c = ref._series.vinv_coeff(x[:-1])
     for i in range(len(x) - 1):
         t2 = mp.mpf(float(x[i]))
         exact = mp.mpf(1) / 12 if t2 == 0 else (1 - mp.sqrt(t2) / 2 * mp.cot(mp.sqrt(t2) / 2)) / t2
@@ -524,7 +524,7 @@ def test_coefficients_vs_mpmath(name, dtype):
     lam = torch.tensor([-30, -5, -2.01, -2, -1.999999, -1, -1e-3, -1e-9, 0, 1e-9, 1e-3, 1,
                         1.9999999, 2, 2.0000001, 3, 10, 50], dtype=dtype)
     for m in range(1, 4):
-        y = ref._g(m, lam)
+        y = ref._series.expm_rem(m, lam)
         for i in range(len(lam)):
             l_ = mp.mpf(float(lam[i]))
             exact = mp.nsum(lambda j: (-l_) ** j / mp.factorial(j + m), [0, mp.inf])
@@ -533,7 +533,7 @@ def test_coefficients_vs_mpmath(name, dtype):
            (1.0, 0.0), (0.0, -1.0001), (4, 2), (4, -2), (9.8, -2), (9.8, 3), (0.01, 5), (3.9, 0.2)]
     t2 = torch.tensor([p[0] for p in pts], dtype=dtype)
     la = torch.tensor([p[1] for p in pts], dtype=dtype)
-    _, X2, Y, Z = ref._sim_coeffs(t2, la)
+    _, X2, Y, Z = ref._series.sim_coeffs(t2, la)
     for i in range(len(pts)):
         exact = _mp_sim(float(t2[i]), float(la[i]))
         for got, ex in zip((X2[i], Y[i], Z[i]), exact):

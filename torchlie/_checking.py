@@ -38,14 +38,11 @@ def default_atol(dtype):
     return 1e-4 if dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-8
 
 
-_ROT = {"SO2": 2, "SE2": 2, "Sim2": 2, "SO3": 3, "SE3": 3, "Sim3": 3}
-
-
 def validity(g: GroupInfo, X: torch.Tensor, atol=None):
     """(ok, reasons): ok a bool tensor over the batch; reasons a list of (name, bad-mask)."""
     Xd = X.detach().to(torch.float64) if X.dtype != torch.float64 else X.detach()
     atol = default_atol(X.dtype) if atol is None else atol
-    n, r = g.matrix_size, _ROT.get(g.name, 0)
+    n, r = g.matrix_size, g.rotation_block
     reasons = [("a non-finite entry", ~torch.isfinite(Xd).all(dim=(-2, -1)))]
     Xd = torch.nan_to_num(Xd)
     if r:
@@ -54,14 +51,14 @@ def validity(g: GroupInfo, X: torch.Tensor, atol=None):
         orth = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-2, -1))
         reasons.append(("a non-orthogonal rotation block", orth > atol))
         reasons.append(("a rotation block with det != +1", (torch.linalg.det(R) - 1).abs() > atol))
-    if g.name == "SL3":
+    if g.determinant == "unit":
         reasons.append(("det != 1", (torch.linalg.det(Xd) - 1).abs() > atol * Xd.abs().amax(dim=(-2, -1)).clamp_min(1) ** 3))
-    if g.name == "Aff2":
+    if g.determinant == "positive_linear":
         reasons.append(("a linear block with det <= 0", torch.linalg.det(Xd[..., :2, :2]) <= 0))
-    if n > r and g.name not in ("SL3", "SO3", "SO2"):
+    if g.last_row != "none":
         last = Xd[..., n - 1, :]
         bad = last[..., : n - 1].abs().amax(dim=-1) > atol
-        if g.name in ("Sim2", "Sim3"):
+        if g.last_row == "scale":
             bad = bad | (last[..., n - 1] <= 0)
             what = "a wrong structural last row (expected [0 ... 0 1/s], s > 0)"
         else:

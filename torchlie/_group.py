@@ -10,7 +10,8 @@ from . import _ops
 from . import _checking
 from . import reference as ref
 from ._groups import GroupInfo
-from ._ops import _NATIVE_DEVICES as _NATIVE, JACOBIAN_KINDS, native
+from ._ops import _NATIVE_DEVICES as _NATIVE, native
+from ._optable import DIFFERENTIABLE, JACOBIAN_KINDS, OPS
 
 
 def _needs_grad(*ts):
@@ -34,12 +35,10 @@ class LieGroup:
         self.point_dim = info.point_dim
         self._ops = _ops.OpTable(info)
         self._fn = _ops.build_functions(info)
-        self._gens = {}
-        # bound forms of the hot paths, looked up once
-        self._exp_apply = self._fn["exp"].apply
-        self._log_apply = self._fn["log"].apply
-        self._op_exp = self._ops.exp
-        self._op_log = self._ops.log
+        # one router per differentiable op (and per Jacobian kind), built once
+        self._route = {name: _router(self, name) for name in DIFFERENTIABLE if name != "jacobian"}
+        for kind in JACOBIAN_KINDS:
+            self._route[kind] = _router(self, "jacobian", kind)
 
     def __repr__(self):
         return f"torchlie.{self.name}(dof={self.dof}, matrix_size={self.matrix_size}, point_dim={self.point_dim})"
@@ -61,92 +60,44 @@ class LieGroup:
 
     # ------------------------------------------------------------------ exp / log
     # On CPU (and meta / fake tensors) every op is the registered C++ op, with or without
-    # autograd: its Autograd kernel is C++ (csrc/autograd.cpp). Other devices run the
-    # pure-PyTorch reference, through an autograd.Function when gradients are needed.
+    # autograd: its Autograd kernel is C++ (csrc/library/autograd.cpp). Other devices run the
+    # pure-PyTorch reference, through an autograd.Function when gradients are needed (_router).
     def exp(self, v: torch.Tensor) -> torch.Tensor:
         """Matrix exponential of hat(v): (..., k) -> (..., n, n)."""
-        if v.device.type in _NATIVE:
-            return self._op_exp(v)
-        _ops.check_tangent(self.info, "exp", v)
-        return self._exp_apply(v) if _needs_grad(v) else ref.exp(self.info, v)
+        return self._route["exp"](v)
 
     def log(self, X: torch.Tensor) -> torch.Tensor:
         """Principal logarithm: (..., n, n) -> (..., k); NaN where none exists (SL3, Aff2)."""
-        if _checking.enabled:
-            _checking.check_elements(self.info, "log", X)
-        if X.device.type in _NATIVE:
-            return self._op_log(X)
-        _ops.check_matrix(self.info, "log", X)
-        return self._log_apply(X) if _needs_grad(X) else ref.log(self.info, X)
+        return self._route["log"](X)
 
     # ------------------------------------------------------------------ group structure
-    def _unary(self, name, X, check):
-        if _checking.enabled and check is _ops.check_matrix:
-            _checking.check_elements(self.info, name, X)
-        if native(X):
-            return getattr(self._ops, name)(X)
-        check(self.info, name, X)
-        if _needs_grad(X):
-            return self._fn[name].apply(X)
-        return getattr(ref, name)(self.info, X)
-
-    def _binary(self, name, X, b, element_args=1):
-        if X.device != b.device:
-            _ops.check_pair(self.info, name, X, b)
-        if _checking.enabled:
-            _checking.check_elements(self.info, name, X)
-            if element_args == 2:
-                _checking.check_elements(self.info, name, b)
-        if native(X):
-            return getattr(self._ops, name)(X, b)
-        self._check_binary(name, X, b)
-        if _needs_grad(X, b):
-            return self._fn[name].apply(X, b)
-        return getattr(ref, name)(self.info, X, b)
-
-    def _check_binary(self, name, X, b):
-        g = self.info
-        _ops.check_matrix(g, name, X)
-        if name == "compose":
-            _ops.check_matrix(g, name, b)
-            _ops.check_pair(g, name, X, b)
-            _ops.broadcast_batch(g, name, X, 2, b, 2)
-        elif name in ("act", "act_jacobian"):
-            _ops.check_points(g, name, b)
-            _ops.check_pair(g, name, X, b)
-            _ops.broadcast_batch(g, name, X, 2, b, 1)
-        else:
-            _ops.check_tangent(g, name, b)
-            _ops.check_pair(g, name, X, b)
-            _ops.broadcast_batch(g, name, X, 2, b, 1)
-
     def inv(self, X: torch.Tensor) -> torch.Tensor:
         """Structure-aware inverse (eq 37, 48, 57, 72, 93, 114, 132; SL3 by the adjugate)."""
-        return self._unary("inv", X, _ops.check_matrix)
+        return self._route["inv"](X)
 
     def compose(self, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
         """X @ Y with broadcasting of the leading dimensions."""
-        return self._binary("compose", X, Y, element_args=2)
+        return self._route["compose"](X, Y)
 
     def act(self, X: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """Group action on points: (..., d) Euclidean (dehomogenised) or (..., n) homogeneous."""
-        return self._binary("act", X, p)
+        return self._route["act"](X, p)
 
     def act_jacobian(self, X: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """d act(exp(delta) X, p) / d delta at delta = 0: (..., d, k) or (..., n, k) (eq 35)."""
-        return self._binary("act_jacobian", X, p)
+        return self._route["act_jacobian"](X, p)
 
     def adjoint(self, X: torch.Tensor) -> torch.Tensor:
         """Adj_X (..., k, k), with Adj_X a = vee(X hat(a) X^-1) (eq 17)."""
-        return self._unary("adjoint", X, _ops.check_matrix)
+        return self._route["adjoint"](X)
 
     def adjoint_apply(self, X: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Adj_X a without forming the batch of k x k matrices."""
-        return self._binary("adjoint_apply", X, a)
+        return self._route["adjoint_apply"](X, a)
 
     def adjoint_transpose_apply(self, X: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         """Adj_X^T g (moves a gradient/wrench between frames)."""
-        return self._binary("adjoint_transpose_apply", X, g)
+        return self._route["adjoint_transpose_apply"](X, g)
 
     def act_normal_equations(self, X: torch.Tensor, p: torch.Tensor, target: torch.Tensor,
                              weight: Optional[torch.Tensor] = None):
@@ -173,29 +124,21 @@ class LieGroup:
                 (weight[..., None] * r * r).sum((-1, -2)))
 
     # ------------------------------------------------------------------ Jacobians of exp
-    def _jac(self, kind, v):
-        if native(v):
-            return self._ops.jacobian(v, JACOBIAN_KINDS.index(kind))
-        _ops.check_tangent(self.info, kind, v)
-        if _needs_grad(v):
-            return self._fn[kind].apply(v)
-        return getattr(ref, kind)(self.info, v)
-
     def jl(self, v):
         """Left Jacobian: exp(v + d) ~ exp(jl(v) d) exp(v)."""
-        return self._jac("jl", v)
+        return self._route["jl"](v)
 
     def jr(self, v):
         """Right Jacobian: exp(v + d) ~ exp(v) exp(jr(v) d); jr(v) = jl(-v)."""
-        return self._jac("jr", v)
+        return self._route["jr"](v)
 
     def jl_inv(self, v):
         """Inverse of the left Jacobian."""
-        return self._jac("jl_inv", v)
+        return self._route["jl_inv"](v)
 
     def jr_inv(self, v):
         """Inverse of the right Jacobian."""
-        return self._jac("jr_inv", v)
+        return self._route["jr_inv"](v)
 
     # ------------------------------------------------------------------ derived operations
     def retract(self, X: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
@@ -235,21 +178,59 @@ class LieGroup:
         return _project(self, M)
 
 
+def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
+    """The one router of every op: check mode's validation of group-element arguments, then the
+    registered op on CPU / meta tensors (C++ kernels and C++ autograd), else the argument checks
+    and the reference path (an autograd.Function when gradients are needed). kind: the Jacobian
+    kind (jl, jr, jl_inv, jr_inv) of the jacobian op."""
+    g, op = G.info, OPS[name]
+    fwd = getattr(G._ops, name)
+    fn = G._fn[kind or name]
+    ref_fwd = getattr(ref, kind or name)
+    check_elements = _checking.check_elements
+    elements = op.elements
+    if kind is not None:
+        index = JACOBIAN_KINDS.index(kind)
+
+        def route(v):
+            if v.device.type in _NATIVE:
+                return fwd(v, index)
+            _ops.validate(g, op, (v, index), kind)
+            return fn.apply(v) if _needs_grad(v) else ref_fwd(g, v)
+    elif len(op.args) == 1:
+        def route(x):
+            if elements and _checking.enabled:
+                check_elements(g, name, x)
+            if x.device.type in _NATIVE:
+                return fwd(x)
+            _ops.validate(g, op, (x,))
+            return fn.apply(x) if _needs_grad(x) else ref_fwd(g, x)
+    else:
+        def route(X, b):
+            if X.device != b.device:
+                _ops.check_pair(g, name, X, b)
+            if _checking.enabled:
+                for i in elements:
+                    check_elements(g, name, (X, b)[i])
+            if X.device.type in _NATIVE:
+                return fwd(X, b)
+            _ops.validate(g, op, (X, b))
+            return fn.apply(X, b) if _needs_grad(X, b) else ref_fwd(g, X, b)
+    route.__name__ = route.__qualname__ = f"{g.name}.{kind or name}"
+    return route
+
+
 def _batch_tuple(batch):
     if len(batch) == 1 and isinstance(batch[0], (tuple, list, torch.Size)):
         batch = tuple(batch[0])
     return tuple(int(b) for b in batch)
 
 
-def _rotation_block(g: GroupInfo):
-    return {"SO2": 2, "SE2": 2, "Sim2": 2, "SO3": 3, "SE3": 3, "Sim3": 3}.get(g.name, 0)
-
-
 def _random(G: LieGroup, batch, generator, dtype, device):
     g = G.info
-    n, r = g.matrix_size, _rotation_block(g)
+    n, r = g.matrix_size, g.rotation_block
     kw = dict(generator=generator, dtype=dtype, device=device)
-    if g.name in ("Aff2", "SL3"):
+    if g.random_by_exp:
         return G.exp(0.25 * torch.randn(batch + (g.dof,), **kw))
     X = torch.zeros(batch + (n, n), dtype=dtype, device=device)
     if r == 2:
@@ -266,15 +247,15 @@ def _random(G: LieGroup, batch, generator, dtype, device):
     if n > r:
         X[..., :r, r] = torch.randn(batch + (r,), **kw)
         X[..., r, r] = 1
-        if g.name in ("Sim2", "Sim3"):
+        if g.last_row == "scale":
             X[..., r, r] = torch.exp(-0.5 * torch.randn(batch, **kw))
     return X
 
 
 def _project(G: LieGroup, M):
     g = G.info
-    n, r = g.matrix_size, _rotation_block(g)
-    if g.name == "SL3":
+    n, r = g.matrix_size, g.rotation_block
+    if g.determinant == "unit":
         det = torch.linalg.det(M)
         scale = det.sign() * det.abs().pow(1.0 / 3)
         return M / scale[..., None, None]
@@ -290,9 +271,9 @@ def _project(G: LieGroup, M):
         D = torch.ones(M.shape[:-2] + (r,), dtype=M.dtype, device=M.device)
         D[..., -1] = d
         X[..., :r, :r] = U @ (D[..., :, None] * Vh)
-    if n > 2 and g.name != "SO3":
+    if g.last_row != "none":
         X[..., n - 1, : n - 1] = 0
-        if g.name in ("Sim2", "Sim3"):
+        if g.last_row == "scale":
             X[..., n - 1, n - 1] = M[..., n - 1, n - 1].abs().clamp_min(torch.finfo(M.dtype).tiny)
         else:
             X[..., n - 1, n - 1] = 1

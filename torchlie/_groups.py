@@ -1,9 +1,9 @@
 """Static description of the eight groups of the reference note (Eade, "Lie Groups
 for Computer Vision"): dimensions and generators, exactly as the note defines them.
 
-This is the single Python source of truth for generators; csrc/groups/*.h carry the
-same tables for the C++ kernels, and the test-suite checks both against each other
-through exp(v) == matrix_exp(hat(v)).
+This is the single Python source of truth for generators and the groups' structural facts;
+csrc/groups/<group>/<group>.h carry the same generator tables for the C++ kernels, and the
+test-suite checks both against each other through exp(v) == matrix_exp(hat(v)).
 """
 from __future__ import annotations
 
@@ -42,6 +42,12 @@ class GroupInfo:
     point_dim: int       # d, Euclidean points acted on
     generators: Tuple    # k nested lists of n x n, the note's G_1 ... G_k
     compact: bool        # True for SO2/SO3 (rotation only)
+    rotation_block: int  # r: the top-left r x r block is a rotation (0: none, Aff2 / SL3)
+    last_row: str        # "none" (SO2, SO3, SL3), "one": [0 ... 0 1] (SE2, SE3, Aff2),
+                         # "scale": [0 ... 0 1/s], s > 0 (Sim2, Sim3)
+    determinant: str     # the constraint beyond the blocks: "unit" (SL3: det = 1),
+                         # "positive_linear" (Aff2: det of the linear block > 0), "" otherwise
+    random_by_exp: bool  # random() draws exp of a random tangent (Aff2, SL3: no Haar measure)
 
 
 def _so2():
@@ -87,12 +93,12 @@ def _sim3():
 
 
 GROUPS = {
-    "SO2": GroupInfo("SO2", "so2", 1, 2, 2, _so2(), True),
-    "SE2": GroupInfo("SE2", "se2", 3, 3, 2, _se2(), False),
-    "Sim2": GroupInfo("Sim2", "sim2", 4, 3, 2, _sim2(), False),
-    "Aff2": GroupInfo("Aff2", "aff2", 6, 3, 2, _aff2(), False),
-    "SL3": GroupInfo("SL3", "sl3", 8, 3, 2, _sl3(), False),
-    "SO3": GroupInfo("SO3", "so3", 3, 3, 3, _so3(), True),
-    "SE3": GroupInfo("SE3", "se3", 6, 4, 3, _se3(), False),
-    "Sim3": GroupInfo("Sim3", "sim3", 7, 4, 3, _sim3(), False),
+    "SO2": GroupInfo("SO2", "so2", 1, 2, 2, _so2(), True, 2, "none", "", False),
+    "SE2": GroupInfo("SE2", "se2", 3, 3, 2, _se2(), False, 2, "one", "", False),
+    "Sim2": GroupInfo("Sim2", "sim2", 4, 3, 2, _sim2(), False, 2, "scale", "", False),
+    "Aff2": GroupInfo("Aff2", "aff2", 6, 3, 2, _aff2(), False, 0, "one", "positive_linear", True),
+    "SL3": GroupInfo("SL3", "sl3", 8, 3, 2, _sl3(), False, 0, "none", "unit", True),
+    "SO3": GroupInfo("SO3", "so3", 3, 3, 3, _so3(), True, 3, "none", "", False),
+    "SE3": GroupInfo("SE3", "se3", 6, 4, 3, _se3(), False, 3, "one", "", False),
+    "Sim3": GroupInfo("Sim3", "sim3", 7, 4, 3, _sim3(), False, 3, "scale", "", False),
 }

@@ -1,9 +1,9 @@
-"""Loads the C++ ops, registers their fake kernels and the kernel of
-``torchlie::reference_backward``, and wraps each op of each group in a torch.autograd.Function
-for the devices without C++ kernels.
+"""Loads the C++ ops and, from the op table (torchlie/_optable.py), registers their fake kernels
+and the kernel of ``torchlie::reference_backward`` and wraps each op of each group in a
+torch.autograd.Function for the devices without C++ kernels.
 
 Gradient routing (the design's choice, used for every op):
-* CPU (and meta / fake tensors): the ops' Autograd kernels are C++ (csrc/autograd.cpp); a
+* CPU (and meta / fake tensors): the ops' Autograd kernels are C++ (csrc/library/autograd.cpp); a
   first-order backward calls the C++ ``<key>_<op>_backward`` op;
 * a backward run with ``create_graph=True`` (so a higher-order graph is needed), or on a device
   without C++ kernels: the same backward formula written with differentiable torch ops in
@@ -18,9 +18,9 @@ import torch
 from . import _C  # noqa: F401  (runs the TORCH_LIBRARY registrations)
 from . import reference as ref
 from ._groups import GROUPS, GroupInfo
+from ._optable import JACOBIAN_KINDS, OPS, Op
 
 _NATIVE_DEVICES = ("cpu", "meta")
-JACOBIAN_KINDS = ("jl", "jr", "jl_inv", "jr_inv")
 
 
 def _shape(t):
@@ -53,12 +53,6 @@ def check_matrix(g: GroupInfo, op, X, what="group element"):
         raise ValueError(f"{g.name}.{op}: expected a {what} of shape (..., {n}, {n}), got {_shape(X)}")
 
 
-def check_square(g: GroupInfo, op, A, n, what):
-    check_dtype(g, op, A, what)
-    if A.dim() < 2 or A.shape[-1] != n or A.shape[-2] != n:
-        raise ValueError(f"{g.name}.{op}: expected a {what} of shape (..., {n}, {n}), got {_shape(A)}")
-
-
 def check_points(g: GroupInfo, op, p):
     check_dtype(g, op, p, "point")
     d, n = g.point_dim, g.matrix_size
@@ -84,116 +78,80 @@ def broadcast_batch(g: GroupInfo, op, a, ta, b, tb):
         raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: {_shape(a)} and {_shape(b)}") from None
 
 
+def validate(g: GroupInfo, op: Op, args, name=None):
+    """The checks of op's arguments by their kinds (the same as the C++ kernels'): shapes, dtypes,
+    one device and dtype for two tensor operands, broadcastable batch shapes. Returns the
+    broadcast batch shape of the tensor operands and the point dimension (or None)."""
+    name = name or op.name
+    pd = None
+    trailing = []
+    for a, kind in zip(args, op.args):
+        if kind == "element":
+            check_matrix(g, name, a)
+            trailing.append(2)
+        elif kind == "tangent":
+            check_tangent(g, name, a)
+            trailing.append(1)
+        elif kind == "point":
+            pd = check_points(g, name, a)
+            trailing.append(1)
+    if len(trailing) == 2:
+        X, b = args[0], args[1]
+        check_pair(g, name, X, b)
+        batch = broadcast_batch(g, name, X, trailing[0], b, trailing[1])
+    else:
+        batch = tuple(args[0].shape[: args[0].dim() - trailing[0]])
+    return batch, pd
+
+
+def output_shape(g: GroupInfo, op: Op, batch, pd):
+    k, n = g.dof, g.matrix_size
+    return batch + {"element": (n, n), "tangent": (k,), "point": (pd,), "point_jacobian": (pd, k),
+                    "tangent_matrix": (k, k)}[op.out]
+
+
 # ------------------------------------------------------------------ fake kernels
 def _register_fakes(g: GroupInfo):
-    k, n = g.dof, g.matrix_size
     lib = f"torchlie::{g.key}_"
 
-    def fake(op):
-        return torch.library.register_fake(lib + op)
+    def forward_fake(op):
+        def fake(*args):
+            if op.name == "act_normal_equations":
+                X = args[0]
+                check_matrix(g, op.name, X)
+                batch = X.shape[:-2]
+                k = g.dof
+                return X.new_empty(batch + (k, k)), X.new_empty(batch + (k,)), X.new_empty(batch)
+            name = op.name
+            if op.backward == "jacobian":
+                kind = args[1]
+                name = JACOBIAN_KINDS[kind] if 0 <= kind < len(JACOBIAN_KINDS) else "jacobian"
+            batch, pd = validate(g, op, args, name)
+            return args[0].new_empty(output_shape(g, op, batch, pd))
+        return fake
 
-    @fake("exp")
-    def _(v):
-        check_tangent(g, "exp", v)
-        return v.new_empty(v.shape[:-1] + (n, n))
+    def backward_fake(op):
+        # the gradient of each differentiable input has that input's shape
+        def fake(*args):
+            if op.backward == "binary":
+                X, b = args[0], args[1]
+                return X.new_empty(X.shape), b.new_empty(b.shape)
+            return args[0].new_empty(args[0].shape)
+        return fake
 
-    @fake("exp_backward")
-    def _(v, X, grad):
-        return v.new_empty(v.shape)
-
-    @fake("log")
-    def _(X):
-        check_matrix(g, "log", X)
-        return X.new_empty(X.shape[:-2] + (k,))
-
-    @fake("log_backward")
-    def _(X, v, grad):
-        return X.new_empty(X.shape)
-
-    @fake("inv")
-    def _(X):
-        check_matrix(g, "inv", X)
-        return X.new_empty(X.shape)
-
-    @fake("inv_backward")
-    def _(Y, grad):
-        return Y.new_empty(Y.shape)
-
-    @fake("compose")
-    def _(X, Y):
-        check_matrix(g, "compose", X)
-        check_matrix(g, "compose", Y)
-        check_pair(g, "compose", X, Y)
-        return X.new_empty(broadcast_batch(g, "compose", X, 2, Y, 2) + (n, n))
-
-    @fake("compose_backward")
-    def _(X, Y, grad):
-        return X.new_empty(X.shape), Y.new_empty(Y.shape)
-
-    for name in ("act", "act_jacobian"):
-        def make(name):
-            @fake(name)
-            def _(X, p):
-                check_matrix(g, name, X)
-                pd = check_points(g, name, p)
-                check_pair(g, name, X, p)
-                batch = broadcast_batch(g, name, X, 2, p, 1)
-                return X.new_empty(batch + ((pd,) if name == "act" else (pd, k)))
-
-            @fake(name + "_backward")
-            def _(X, p, grad):
-                return X.new_empty(X.shape), p.new_empty(p.shape)
-        make(name)
-
-    @fake("adjoint")
-    def _(X):
-        check_matrix(g, "adjoint", X)
-        return X.new_empty(X.shape[:-2] + (k, k))
-
-    @fake("adjoint_backward")
-    def _(X, grad):
-        return X.new_empty(X.shape)
-
-    for name in ("adjoint_apply", "adjoint_transpose_apply"):
-        def make(name):
-            @fake(name)
-            def _(X, a):
-                check_matrix(g, name, X)
-                check_tangent(g, name, a)
-                check_pair(g, name, X, a)
-                return X.new_empty(broadcast_batch(g, name, X, 2, a, 1) + (k,))
-
-            @fake(name + "_backward")
-            def _(X, a, grad):
-                return X.new_empty(X.shape), a.new_empty(a.shape)
-        make(name)
-
-    @fake("jacobian")
-    def _(v, kind):
-        check_tangent(g, JACOBIAN_KINDS[kind] if 0 <= kind < 4 else "jacobian", v)
-        return v.new_empty(v.shape[:-1] + (k, k))
-
-    @fake("jacobian_backward")
-    def _(v, grad, kind):
-        return v.new_empty(v.shape)
-
-    @fake("act_normal_equations")
-    def _(X, p, target, weight):
-        check_matrix(g, "act_normal_equations", X)
-        batch = X.shape[:-2]
-        return X.new_empty(batch + (k, k)), X.new_empty(batch + (k,)), X.new_empty(batch)
+    for op in OPS.values():
+        torch.library.register_fake(lib + op.name)(forward_fake(op))
+        if op.backward is not None:
+            torch.library.register_fake(lib + op.name + "_backward")(backward_fake(op))
 
 
 class OpTable:
     """The registered forward OpOverloads of one group, looked up once (no per-call attribute
     walk). The backward ops are called by the C++ Autograd kernels, not from Python."""
 
-    NAMES = ("exp", "log", "inv", "compose", "act", "act_jacobian", "adjoint", "adjoint_apply",
-             "adjoint_transpose_apply", "jacobian", "act_normal_equations")
-
     def __init__(self, g: GroupInfo):
         ns = torch.ops.torchlie
-        for name in self.NAMES:
+        for name in OPS:
             setattr(self, name, getattr(ns, f"{g.key}_{name}").default)
 
 
@@ -201,102 +159,51 @@ def native(t: torch.Tensor) -> bool:
     return t.device.type in _NATIVE_DEVICES
 
 
+def _camel(name):
+    return "".join(w.title() for w in name.split("_"))
+
+
+def _function(g: GroupInfo, op: Op, fwd, bwd, title):
+    """The autograd.Function of one op on the reference path: forward fwd(g, *args), backward
+    bwd(g, *saved, grad) with what the op's backward kind saves (the same as the C++ Function,
+    csrc/library/autograd.cpp); the backward formulas are differentiable torch ops, so double
+    backward works."""
+    kind = op.backward
+
+    class Fn(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, *args):
+            y = fwd(g, *args)
+            if kind == "saves_output":
+                ctx.save_for_backward(args[0], y)
+            elif kind == "inv":
+                ctx.save_for_backward(y)
+            else:
+                ctx.save_for_backward(*args)
+            return y
+
+        @staticmethod
+        def backward(ctx, grad):
+            return bwd(g, *ctx.saved_tensors, grad)
+
+    Fn.__name__ = Fn.__qualname__ = f"{g.name}{title}"
+    return Fn
+
+
 def build_functions(g: GroupInfo):
     """The autograd.Functions of one group for the devices without C++ kernels (the CPU path
-    needs none: its Autograd kernels are C++), as a dict name -> Function. Forward and backward
-    are the reference's; the backward formulas are differentiable torch ops, so double backward
-    works."""
-
-    class Exp(torch.autograd.Function):
-        @staticmethod
-        def forward(ctx, v):
-            X = ref.exp(g, v)
-            ctx.save_for_backward(v, X)
-            return X
-
-        @staticmethod
-        def backward(ctx, gX):
-            v, X = ctx.saved_tensors
-            return ref.exp_backward(g, v, X, gX)
-
-    class Log(torch.autograd.Function):
-        @staticmethod
-        def forward(ctx, X):
-            v = ref.log(g, X)
-            ctx.save_for_backward(X, v)
-            return v
-
-        @staticmethod
-        def backward(ctx, gv):
-            X, v = ctx.saved_tensors
-            return ref.log_backward(g, X, v, gv)
-
-    class Inv(torch.autograd.Function):
-        @staticmethod
-        def forward(ctx, X):
-            Y = ref.inv(g, X)
-            ctx.save_for_backward(Y)
-            return Y
-
-        @staticmethod
-        def backward(ctx, gY):
-            (Y,) = ctx.saved_tensors
-            return ref.inv_backward(g, Y, gY)
-
-    def binary(name):
-        ref_fwd = getattr(ref, name)
-        ref_bwd = getattr(ref, name + "_backward")
-
-        class Binary(torch.autograd.Function):
-            @staticmethod
-            def forward(ctx, X, b):
-                ctx.save_for_backward(X, b)
-                return ref_fwd(g, X, b)
-
-            @staticmethod
-            def backward(ctx, grad):
-                X, b = ctx.saved_tensors
-                return ref_bwd(g, X, b, grad)
-
-        Binary.__name__ = Binary.__qualname__ = "".join(w.title() for w in name.split("_"))
-        return Binary
-
-    class Adjoint(torch.autograd.Function):
-        @staticmethod
-        def forward(ctx, X):
-            ctx.save_for_backward(X)
-            return ref.adjoint(g, X)
-
-        @staticmethod
-        def backward(ctx, gA):
-            (X,) = ctx.saved_tensors
-            return ref.adjoint_backward(g, X, gA)
-
-    def jacobian(kind):
-        name = JACOBIAN_KINDS[kind]
-        ref_fwd = getattr(ref, name)
-
-        class Jacobian(torch.autograd.Function):
-            @staticmethod
-            def forward(ctx, v):
-                ctx.save_for_backward(v)
-                return ref_fwd(g, v)
-
-            @staticmethod
-            def backward(ctx, gJ):
-                (v,) = ctx.saved_tensors
-                return ref.jacobian_backward(g, v, gJ, name)
-
-        Jacobian.__name__ = Jacobian.__qualname__ = name.title().replace("_", "")
-        return Jacobian
-
-    fns = {"exp": Exp, "log": Log, "inv": Inv, "adjoint": Adjoint}
-    for name in ("compose", "act", "act_jacobian", "adjoint_apply", "adjoint_transpose_apply"):
-        fns[name] = binary(name)
-    for i, kind in enumerate(JACOBIAN_KINDS):
-        fns[kind] = jacobian(i)
-    for name, f in fns.items():
-        f.__name__ = f.__qualname__ = f"{g.name}{f.__name__}"
+    needs none: its Autograd kernels are C++), as a dict name -> Function; the jacobian op has
+    one per kind (jl, jr, jl_inv, jr_inv)."""
+    fns = {}
+    for op in OPS.values():
+        if op.backward == "jacobian":
+            for kind in JACOBIAN_KINDS:
+                fns[kind] = _function(g, op, getattr(ref, kind),
+                                      lambda g, v, gJ, kind=kind: ref.jacobian_backward(g, v, gJ, kind),
+                                      _camel(kind))
+        elif op.backward is not None:
+            fns[op.name] = _function(g, op, getattr(ref, op.name), getattr(ref, op.name + "_backward"),
+                                     _camel(op.name))
     return fns
 
 

@@ -1,0 +1,264 @@
+// The batched per-element loop, written once: every op without a block function (batch/blocks.h)
+// runs its per-element formula f(in, out) through run_batched.
+//
+// run_batched broadcasts the leading (batch) dimensions of the operands without materialising
+// copies and runs one at::parallel_for over the flattened batch. Every element is computed in
+// double: float64 operands in place, float32 ones widened into stack buffers a run of elements at
+// a time and rounded back on store, float16 / bfloat16 through float32 tensors; no per-element
+// allocation, data pointers only inside the loop. A non-finite input element gives an all-NaN
+// output element and leaves the rest of the batch alone.
+#pragma once
+#include <ATen/core/Tensor.h>
+#include <ATen/Parallel.h>
+
+#include <array>
+#include <limits>
+#include <type_traits>
+
+#include "batch/checks.h"
+#include "core/small_matrix.h"
+#include "memory/output_cache.h"
+#include "simd/dispatch.h"
+#include "simd/nonfinite.h"
+
+namespace torchlie {
+
+// How one operand is indexed from the flattened broadcast batch index.
+struct Indexer {
+  int64_t elem = 0;
+  bool dense = true;
+  int nd = 0;
+  int64_t sizes[kMaxBatchDims] = {};
+  int64_t strides[kMaxBatchDims] = {};
+
+  Indexer() = default;
+  // t must be contiguous; its batch dims are aligned to `batch` from the right (numpy rules).
+  Indexer(const at::Tensor& t, int trailing, at::IntArrayRef batch) {
+    elem = 1;
+    for (int64_t i = t.dim() - trailing; i < t.dim(); ++i) elem *= t.size(i);
+    const auto bs = batch_of(t, trailing);
+    dense = bs.equals(batch);
+    if (dense) return;
+    TORCH_CHECK_VALUE(batch.size() <= kMaxBatchDims, "torchlie: at most ", kMaxBatchDims, " batch dimensions");
+    nd = static_cast<int>(batch.size());
+    int64_t stride = elem;
+    for (int d = nd - 1; d >= 0; --d) {
+      const int od = d - (nd - static_cast<int>(bs.size()));
+      sizes[d] = batch[d];
+      if (od < 0) {
+        strides[d] = 0;
+        continue;
+      }
+      strides[d] = bs[od] == 1 ? 0 : stride;
+      stride *= bs[od];
+    }
+  }
+  inline int64_t offset(int64_t b) const {
+    if (dense) return b * elem;
+    int64_t o = 0;
+    for (int d = nd - 1; d >= 0; --d) {
+      const int64_t i = b % sizes[d];
+      b /= sizes[d];
+      o += i * strides[d];
+    }
+    return o;
+  }
+};
+
+
+// A non-finite input element gives an all-NaN output element (never a finite answer such as
+// q / inf = 0), and leaves the rest of the batch alone. The loops below run f over a run of
+// elements first and test the run's inputs afterwards, as one contiguous pass per dense operand
+// (a per-element test of runtime length cost more than a 4 x 4 compose: its loop set-up, the
+// vector tail and the horizontal OR were paid for every element); only a run that holds a
+// non-finite entry is tested element by element.
+template <int NIN>
+inline bool element_nonfinite(const real* const (&in)[NIN], const std::array<Indexer, NIN>& idx) {
+  bool nonfinite = false;
+  for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(in[i], idx[i].elem);
+  return nonfinite;
+}
+template <int NOUT>
+inline void fill_nan(real* const (&out)[NOUT], const std::array<int64_t, NOUT>& out_elem) {
+  for (int j = 0; j < NOUT; ++j)
+    for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
+}
+
+// Elements per run of the float64 loop: its inputs (at most 3 x 64 doubles an element) stay in L1
+// between f and the non-finite test.
+constexpr int kCheckRun = 32;
+
+// f over the n elements of a run (point_at(l, in, out) sets element l's operand pointers), then
+// the run's non-finite test run_nonfinite() and, only where it fires, the per-element test and
+// NaN fill.
+template <int NIN, int NOUT, class PointAt, class RunNonfinite, class F>
+__attribute__((always_inline)) inline void run_elements(int64_t n, const std::array<Indexer, NIN>& idx,
+                                                        const std::array<int64_t, NOUT>& out_elem,
+                                                        const PointAt& point_at, const RunNonfinite& run_nonfinite,
+                                                        F& f) {
+  const real* in[NIN];
+  real* out[NOUT];
+  for (int64_t l = 0; l < n; ++l) {
+    point_at(l, in, out);
+    f(in, out);
+  }
+  if (!run_nonfinite()) return;
+  for (int64_t l = 0; l < n; ++l) {
+    point_at(l, in, out);
+    if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
+  }
+}
+
+// Elements per run of the widening loop (float32): the inputs of kWidenRun
+// elements are widened to double in one pass and the outputs rounded back in one pass, so the
+// conversions run as long vectorisable loops and an element's double outputs are not reloaded
+// right after being stored (the per-element version was 2-3x slower than float64).
+constexpr int kWidenRun = 8;
+
+// The per-element loop over [b0, b1), compiled twice (below): for AVX2+FMA, so that the
+// per-element functions inlined into it (matrix products, adjoints, the act and jacobian
+// formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64; picked at
+// run time from simd_level() (simd/dispatch.h; AVX-512 CPUs run the AVX2 instance). float64 operands are used in place, float32
+// ones widened to double kWidenRun elements at a time.
+template <class T, int NIN, int NOUT, class F>
+__attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, NIN>& idx,
+                                                     const std::array<const void*, NIN>& ip,
+                                                     const std::array<void*, NOUT>& op,
+                                                     const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1,
+                                                     F& f) {
+  if constexpr (std::is_same_v<T, real>) {
+    for (int64_t s = b0; s < b1; s += kCheckRun) {
+      const int64_t n = std::min<int64_t>(b1 - s, kCheckRun);
+      const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
+        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(s + l);
+        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
+      };
+      const auto run_nonfinite = [&] {
+        bool nonfinite = false;
+        for (int i = 0; i < NIN; ++i) {
+          const real* x = static_cast<const real*>(ip[i]);
+          if (idx[i].dense) {
+            nonfinite |= has_nonfinite(x + s * idx[i].elem, n * idx[i].elem);
+          } else {
+            for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(x + idx[i].offset(s + l), idx[i].elem);
+          }
+        }
+        return nonfinite;
+      };
+      run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
+    }
+  } else {
+    static_assert(std::is_same_v<T, float>, "float16 / bfloat16 reach run_chunk as float32 (run_batched)");
+    alignas(64) real inb[NIN][kWidenRun * kMaxElem];
+    alignas(64) real outb[NOUT][kWidenRun * kMaxElem];
+    for (int64_t b = b0; b < b1; b += kWidenRun) {
+      const int64_t n = std::min<int64_t>(kWidenRun, b1 - b);
+      for (int i = 0; i < NIN; ++i) {
+        const T* src = static_cast<const T*>(ip[i]);
+        const int64_t e = idx[i].elem;
+        if (idx[i].dense) {
+          src += b * e;
+          for (int64_t k = 0; k < n * e; ++k) inb[i][k] = src[k];
+        } else {
+          for (int64_t l = 0; l < n; ++l) {
+            const T* s = src + idx[i].offset(b + l);
+            for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = s[k];
+          }
+        }
+      }
+      const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
+        for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
+        for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
+      };
+      const auto run_nonfinite = [&] {
+        bool nonfinite = false;
+        for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(inb[i], n * idx[i].elem);
+        return nonfinite;
+      };
+      run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
+      for (int j = 0; j < NOUT; ++j) {
+        T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
+        for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<float>(outb[j][k]);
+      }
+    }
+  }
+}
+// flatten: GCC inlines everything called in the chunk (the per-element formulas and their
+// helpers) whatever its translation-unit growth limits say; without it, how much of f64's loop
+// was inlined depended on how large the other dtypes' instances in the same file were.
+#if TORCHLIE_X86
+template <class T, int NIN, int NOUT, class F>
+__attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
+                                                                  const std::array<const void*, NIN>& ip,
+                                                                  const std::array<void*, NOUT>& op,
+                                                                  const std::array<int64_t, NOUT>& out_elem,
+                                                                  int64_t b0, int64_t b1, F& f) {
+  run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
+#endif
+template <class T, int NIN, int NOUT, class F>
+__attribute__((noinline, flatten)) void run_chunk_base(const std::array<Indexer, NIN>& idx,
+                                                      const std::array<const void*, NIN>& ip,
+                                                      const std::array<void*, NOUT>& op,
+                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                                                      int64_t b1, F& f) {
+  run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
+
+// Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
+// elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
+// dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
+// pointers go straight into the tensors (no copies); float32 is widened into stack buffers
+// and rounded back on store.
+template <class T, int NIN, int NOUT, class F>
+void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
+               const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t B,
+               int64_t grain, F& f) {
+#if TORCHLIE_X86
+  const bool avx2 = cpu_has_avx2_fma();
+#endif
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+#if TORCHLIE_X86
+    if (avx2) return run_chunk_avx2<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+#endif
+    run_chunk_base<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+  });
+}
+
+template <int NIN, int NOUT, class F>
+void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
+                 at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
+  const int64_t B = numel_of(batch);
+  if (B == 0) return;
+  const auto dtype = ins[0].scalar_type();
+  if (dtype != at::kDouble && dtype != at::kFloat) {
+    // float16 / bfloat16: through float32 tensors (exact widening; the float32 loop rounds the
+    // double results to float and copy_ rounds those to the dtype, the rounding the loop did
+    // per element before), so the per-element loop is compiled for two dtypes, not four
+    std::array<at::Tensor, NIN> fin;
+    std::array<at::Tensor, NOUT> fout;
+    for (int i = 0; i < NIN; ++i) fin[i] = ins[i].to(at::kFloat);
+    for (int j = 0; j < NOUT; ++j) fout[j] = new_output(outs[j].sizes(), outs[j].options().dtype(at::kFloat));
+    run_batched<NIN, NOUT>(name, fin, in_trailing, batch, fout, grain, f);
+    for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
+    return;
+  }
+  std::array<Indexer, NIN> idx;
+  for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
+  std::array<int64_t, NOUT> out_elem;
+  for (int j = 0; j < NOUT; ++j) out_elem[j] = outs[j].numel() / B;
+  std::array<const void*, NIN> ip;
+  std::array<void*, NOUT> op;
+  for (int i = 0; i < NIN; ++i) ip[i] = ins[i].const_data_ptr();
+  for (int j = 0; j < NOUT; ++j) op[j] = outs[j].mutable_data_ptr();
+  if (dtype == at::kDouble)
+    run_typed<double, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
+  else
+    run_typed<float, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
+}
+
+// grain sizes: elements per task, so that a task is tens of microseconds
+constexpr int64_t kGrainLight = 2048;
+constexpr int64_t kGrainHeavy = 64;
+
+}  // namespace torchlie

@@ -1,0 +1,432 @@
+// The CPU kernels of every op, templated on the group: Ops<G>::exp, Ops<G>::exp_backward, ...
+// Each validates its operands (batch/checks.h), allocates its outputs from the output cache
+// (memory/output_cache.h) and runs the group's block function (batch/blocks.h) where it has one,
+// the generic per-element loop (batch/loop.h) otherwise.
+#pragma once
+#include <ATen/core/Tensor.h>
+#include <ATen/Dispatch.h>
+#include <ATen/ExpandUtils.h>
+
+#include <array>
+#include <tuple>
+
+#include "batch/blocks.h"
+#include "batch/loop.h"
+#include "batch/normal_equations.h"
+#include "core/generic.h"
+
+namespace torchlie {
+
+// ============================================================== the operations
+template <class G>
+struct Ops {
+  using Gen = Generic<G>;
+  static constexpr int K = G::K, N = G::N;
+  // elements per parallel chunk for the exp / exp_backward block functions: the 3 x 3 Taylor
+  // exponential of SL3 / Aff2 is worth splitting into smaller chunks than the rotation groups' exp
+  static constexpr int64_t kExpBlockGrain = HasCoeffBlockedExp<G> || K <= 3 ? kGrainLight : kGrainHeavy * 4;
+
+  static at::Tensor exp(const at::Tensor& v_) {
+    check_tangent<G>("exp", v_);
+    const auto v = v_.contiguous();
+    const auto batch = batch_of(v, 1);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), v.options())};
+    if constexpr (HasExpBlock<G>) {  // SO2, SE2, SO3, SE3, SL3, Aff2
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      // SO2, SE2, SL3 / Aff2 float16 / bfloat16 through float (exact widening; double -> float -> half on the
+      // way out is the rounding every kernel uses for them), so every dtype runs the same
+      // arithmetic -- also where the exponential overflows and inf or NaN depends on the order of
+      // operations. (SO3 / SE3 float16 / bfloat16: exp_blocked below.)
+      const bool via_float = !float_or_double(v) && !HasCoeffBlockedExp<G>;
+      if (float_or_double(v) || via_float) {
+        const at::Tensor vv = via_float ? v.to(at::kFloat) : v;
+        at::Tensor Xo = via_float ? new_output(concat(batch, {N, N}), vv.options()) : out[0];
+        AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
+          const scalar_t* vp = vv.const_data_ptr<scalar_t>();
+          scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
+          for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
+        });
+        if (via_float) out[0].copy_(Xo);
+        return out[0];
+      }
+    }
+    if constexpr (HasCoeffBlockedExp<G>) {
+      const int64_t B = numel_of(batch);
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp", [&] {
+        exp_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                 kGrainLight);
+      });
+      return out[0];
+    }
+    run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor exp_backward(const at::Tensor& v_, const at::Tensor& X_, const at::Tensor& g_) {
+    check_tangent<G>("exp_backward", v_);
+    check_matrix<G>("exp_backward", X_);
+    check_matrix<G>("exp_backward", g_, "gradient");
+    const auto v = v_.contiguous(), X = X_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
+    const auto batch = batch_of(v, 1);
+    TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
+                      ".exp_backward: batch shapes differ");
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), v.options())};
+    if constexpr (HasExpBackwardBlock<G>) {  // SO3, SE3, SL3, Aff2
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if constexpr (HasCoeffBlockedExpBackward<G>) check_same_dtype(G::name, "exp_backward", v, X);
+      // SL3 / Aff2 float16 / bfloat16 through float, as in exp
+      const bool via_float = !float_or_double(v) && !HasCoeffBlockedExp<G>;
+      if (v.scalar_type() == X.scalar_type() && (float_or_double(v) || via_float)) {
+        const at::Tensor vv = via_float ? v.to(at::kFloat) : v, Xv = via_float ? X.to(at::kFloat) : X,
+                         gg = via_float ? g.to(at::kFloat) : g;
+        at::Tensor go = via_float ? new_output(concat(batch, {K}), vv.options()) : out[0];
+        AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp_backward", [&] {
+          const scalar_t *vp = vv.const_data_ptr<scalar_t>(), *Xp = Xv.const_data_ptr<scalar_t>(),
+                         *gp = gg.const_data_ptr<scalar_t>();
+          scalar_t* op = go.mutable_data_ptr<scalar_t>();
+          for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) {
+            G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
+          });
+        });
+        if (via_float) out[0].copy_(go);
+        return out[0];
+      }
+    }
+    if constexpr (HasCoeffBlockedExpBackward<G>) {  // SE3 float16 / bfloat16
+      const int64_t B = numel_of(batch);
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp_backward", [&] {
+        exp_backward_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), X.const_data_ptr<scalar_t>(),
+                                          g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                          kGrainLight);
+      });
+      return out[0];
+    }
+    run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) {
+                        if constexpr (HasExpBackward<G>)
+                          G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                        else
+                          Gen::exp_backward(in[0], in[1], in[2], o[0]);
+                      });
+    return out[0];
+  }
+
+  static at::Tensor log(const at::Tensor& X_) {
+    check_matrix<G>("log", X_);
+    const auto X = X_.contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
+    if constexpr (HasLogBlock<G>) {  // SO2, SO3, SE3 float / double
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (float_or_double(X)) {
+        AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log", [&] {
+          const scalar_t* Xp = X.const_data_ptr<scalar_t>();
+          scalar_t* vp = out[0].mutable_data_ptr<scalar_t>();
+          for_each_block(B, kGrainLight, [&](int64_t s, int n) { G::log_block(Xp + s * N * N, vp + s * K, n); });
+        });
+        return out[0];
+      }
+    }
+    if constexpr (HasCoeffBlockedLog<G>) {
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log", [&] {
+        log_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B, kGrainLight);
+      });
+      return out[0];
+    }
+    run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
+                      [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor log_backward(const at::Tensor& X_, const at::Tensor& v_, const at::Tensor& g_) {
+    check_matrix<G>("log_backward", X_);
+    check_tangent<G>("log_backward", v_);
+    check_tangent<G>("log_backward", g_, "gradient");
+    const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
+    // the block loops need dense, same-dtype operands (no broadcasting of v / g)
+    const bool dense = batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type();
+    if constexpr (HasLogBackwardBlock<G>) {  // SO3, SE3
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (dense && float_or_double(X)) {
+        AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log_backward", [&] {
+          const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *vp = v.const_data_ptr<scalar_t>(),
+                         *gp = g.const_data_ptr<scalar_t>();
+          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
+          for_each_block(B, kGrainLight, [&](int64_t s, int n) {
+            G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N, n);
+          });
+        });
+        return out[0];
+      }
+    }
+    if constexpr (HasCoeffBlockedLogBackward<G>) {  // SE3 float16 / bfloat16
+      const int64_t B = numel_of(batch);
+      if (B == 0) return out[0];
+      if (dense) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log_backward", [&] {
+          log_backward_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), v.const_data_ptr<scalar_t>(),
+                                            g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
+                                            kGrainLight);
+        });
+        return out[0];
+      }
+    }
+    run_batched<3, 1>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) {
+                        if constexpr (HasLogBackward<G>)
+                          G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                        else
+                          Gen::log_backward(in[0], in[1], in[2], o[0]);
+                      });
+    return out[0];
+  }
+
+  static at::Tensor inv(const at::Tensor& X_) {
+    check_matrix<G>("inv", X_);
+    const auto X = X_.contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
+    run_batched<1, 1>("inv", {X}, {2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) { G::inv(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor inv_backward(const at::Tensor& Y_, const at::Tensor& g_) {
+    check_matrix<G>("inv_backward", Y_);
+    check_matrix<G>("inv_backward", g_, "gradient");
+    const auto Y = Y_.contiguous(), g = g_.to(Y.scalar_type()).contiguous();
+    const auto batch = batch_of(Y, 2);
+    std::array<at::Tensor, 1> out{new_output(Y.sizes(), Y.options())};
+    run_batched<2, 1>("inv_backward", {Y, g}, {2, 2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) { Gen::inv_backward(in[0], in[1], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor compose(const at::Tensor& X_, const at::Tensor& Y_) {
+    check_matrix<G>("compose", X_);
+    check_matrix<G>("compose", Y_);
+    check_same_dtype(G::name, "compose", X_, Y_);
+    const auto X = X_.contiguous(), Y = Y_.contiguous();
+    const auto batch = broadcast_batch(G::name, "compose", batch_of(X, 2), batch_of(Y, 2), X_, Y_);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
+    run_batched<2, 1>("compose", {X, Y}, {2, 2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) { matmul<N, N, N>(in[0], in[1], o[0]); });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor> compose_backward(const at::Tensor& X_, const at::Tensor& Y_,
+                                                             const at::Tensor& g_) {
+    check_matrix<G>("compose_backward", X_);
+    check_matrix<G>("compose_backward", Y_);
+    check_matrix<G>("compose_backward", g_, "gradient");
+    const auto X = X_.contiguous(), Y = Y_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 2);
+    std::array<at::Tensor, 2> out{new_output(g.sizes(), X.options()), new_output(g.sizes(), X.options())};
+    run_batched<3, 2>("compose_backward", {X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) {
+                        matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
+                        matmul_tn<N, N, N>(in[0], in[2], o[1]);  // X^T gZ
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], Y_.sizes())};
+  }
+
+  static at::Tensor act(const at::Tensor& X_, const at::Tensor& p_) {
+    check_matrix<G>("act", X_);
+    const int pd = check_points<G>("act", p_);
+    check_same_dtype(G::name, "act", X_, p_);
+    const auto X = X_.contiguous(), p = p_.contiguous();
+    const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {pd}), X.options())};
+    run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
+                      [pd](const real* const* in, real* const* o) {
+                        // pd as a constant of each branch: the point's lift then lives in registers
+                        // (a run-time pd left it on the stack, and the AVX2 body's vector loads of
+                        // it stalled on store forwarding)
+                        if (pd == G::D)
+                          Gen::act(in[0], in[1], G::D, o[0]);
+                        else
+                          Gen::act(in[0], in[1], N, o[0]);
+                      });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor> act_backward(const at::Tensor& X_, const at::Tensor& p_,
+                                                         const at::Tensor& g_) {
+    check_matrix<G>("act_backward", X_);
+    const int pd = check_points<G>("act_backward", p_);
+    const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 1);
+    std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
+                                  new_output(concat(batch, {pd}), X.options())};
+    run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
+                      [pd](const real* const* in, real* const* o) {
+                        if (pd == G::D)  // (pd constant in each branch, as in act)
+                          Gen::act_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
+                        else
+                          Gen::act_backward(in[0], in[1], in[2], N, o[0], o[1]);
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
+  }
+
+  static at::Tensor act_jacobian(const at::Tensor& X_, const at::Tensor& p_) {
+    check_matrix<G>("act_jacobian", X_);
+    const int pd = check_points<G>("act_jacobian", p_);
+    check_same_dtype(G::name, "act_jacobian", X_, p_);
+    const auto X = X_.contiguous(), p = p_.contiguous();
+    const auto batch = broadcast_batch(G::name, "act_jacobian", batch_of(X, 2), batch_of(p, 1), X_, p_);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {pd, K}), X.options())};
+    run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
+                      [pd](const real* const* in, real* const* o) {
+                        if (pd == G::D)  // (pd constant in each branch, as in act)
+                          Gen::act_jacobian(in[0], in[1], G::D, o[0]);
+                        else
+                          Gen::act_jacobian(in[0], in[1], N, o[0]);
+                      });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor> act_jacobian_backward(const at::Tensor& X_, const at::Tensor& p_,
+                                                                  const at::Tensor& g_) {
+    check_matrix<G>("act_jacobian_backward", X_);
+    const int pd = check_points<G>("act_jacobian_backward", p_);
+    const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 2);
+    std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
+                                  new_output(concat(batch, {pd}), X.options())};
+    run_batched<3, 2>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
+                      [pd](const real* const* in, real* const* o) {
+                        if (pd == G::D)  // (pd constant in each branch, as in act)
+                          Gen::act_jacobian_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
+                        else
+                          Gen::act_jacobian_backward(in[0], in[1], in[2], N, o[0], o[1]);
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
+  }
+
+  static at::Tensor adjoint(const at::Tensor& X_) {
+    check_matrix<G>("adjoint", X_);
+    const auto X = X_.contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), X.options())};
+    run_batched<1, 1>("adjoint", {X}, {2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) { G::adjoint(in[0], o[0]); });
+    return out[0];
+  }
+
+  static at::Tensor adjoint_backward(const at::Tensor& X_, const at::Tensor& g_) {
+    check_matrix<G>("adjoint_backward", X_);
+    check_square<G>("adjoint_backward", g_, K, "gradient");
+    const auto X = X_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(X, 2);
+    std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
+    run_batched<2, 1>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) {
+                        Gen::adjoint_backward(in[0], in[1], o[0]);
+                      });
+    return out[0];
+  }
+
+  template <bool Transpose>
+  static at::Tensor adjoint_apply_impl(const char* op, const at::Tensor& X_, const at::Tensor& a_) {
+    check_matrix<G>(op, X_);
+    check_tangent<G>(op, a_);
+    check_same_dtype(G::name, op, X_, a_);
+    const auto X = X_.contiguous(), a = a_.contiguous();
+    const auto batch = broadcast_batch(G::name, op, batch_of(X, 2), batch_of(a, 1), X_, a_);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
+    run_batched<2, 1>(op, {X, a}, {2, 1}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) {
+                        if constexpr (Transpose)
+                          Gen::adjoint_transpose_apply(in[0], in[1], o[0]);
+                        else
+                          Gen::adjoint_apply(in[0], in[1], o[0]);
+                      });
+    return out[0];
+  }
+  template <bool Transpose>
+  static std::tuple<at::Tensor, at::Tensor> adjoint_apply_backward_impl(const char* op, const at::Tensor& X_,
+                                                                        const at::Tensor& a_, const at::Tensor& g_) {
+    check_matrix<G>(op, X_);
+    check_tangent<G>(op, a_);
+    check_tangent<G>(op, g_, "gradient");
+    const auto X = X_.contiguous(), a = a_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
+    const auto batch = batch_of(g, 1);
+    std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
+                                  new_output(concat(batch, {K}), X.options())};
+    run_batched<3, 2>(op, {X, a, g}, {2, 1, 1}, batch, out, kGrainLight,
+                      [](const real* const* in, real* const* o) {
+                        if constexpr (Transpose)
+                          Gen::adjoint_transpose_apply_backward(in[0], in[1], in[2], o[0], o[1]);
+                        else
+                          Gen::adjoint_apply_backward(in[0], in[1], in[2], o[0], o[1]);
+                      });
+    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], a_.sizes())};
+  }
+  static at::Tensor adjoint_apply(const at::Tensor& X, const at::Tensor& a) {
+    return adjoint_apply_impl<false>("adjoint_apply", X, a);
+  }
+  static std::tuple<at::Tensor, at::Tensor> adjoint_apply_backward(const at::Tensor& X, const at::Tensor& a,
+                                                                   const at::Tensor& g) {
+    return adjoint_apply_backward_impl<false>("adjoint_apply_backward", X, a, g);
+  }
+  static at::Tensor adjoint_transpose_apply(const at::Tensor& X, const at::Tensor& w) {
+    return adjoint_apply_impl<true>("adjoint_transpose_apply", X, w);
+  }
+  static std::tuple<at::Tensor, at::Tensor> adjoint_transpose_apply_backward(const at::Tensor& X, const at::Tensor& w,
+                                                                             const at::Tensor& g) {
+    return adjoint_apply_backward_impl<true>("adjoint_transpose_apply_backward", X, w, g);
+  }
+
+  // kind: 0 jl, 1 jr, 2 jl_inv, 3 jr_inv
+  static at::Tensor jacobian(const at::Tensor& v_, int64_t kind) {
+    TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian: kind must be 0 (jl), 1 (jr), 2 (jl_inv) or 3 (jr_inv)");
+    static const char* const names[] = {"jl", "jr", "jl_inv", "jr_inv"};
+    check_tangent<G>(names[kind], v_);
+    const auto v = v_.contiguous();
+    const auto batch = batch_of(v, 1);
+    std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), v.options())};
+    const int k = static_cast<int>(kind);
+    run_batched<1, 1>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
+                      [k](const real* const* in, real* const* o) {
+                        switch (k) {
+                          case 0: G::jl(in[0], o[0]); break;
+                          case 1: Gen::jr(in[0], o[0]); break;
+                          case 2: G::jl_inv(in[0], o[0]); break;
+                          default: Gen::jr_inv(in[0], o[0]); break;
+                        }
+                      });
+    return out[0];
+  }
+
+  static at::Tensor jacobian_backward(const at::Tensor& v_, const at::Tensor& g_, int64_t kind) {
+    check_tangent<G>("jacobian_backward", v_);
+    check_square<G>("jacobian_backward", g_, K, "gradient");
+    TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian_backward: kind must be 0..3");
+    const auto v = v_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
+    const auto batch = batch_of(v, 1);
+    std::array<at::Tensor, 1> out{new_output(v.sizes(), v.options())};
+    const int k = static_cast<int>(kind);
+    run_batched<2, 1>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
+                      [k](const real* const* in, real* const* o) {
+                        Gen::jacobian_backward(in[0], in[1], k, o[0]);
+                      });
+    return out[0];
+  }
+
+  static std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Tensor& X, const at::Tensor& p,
+                                                                            const at::Tensor& target,
+                                                                            const at::Tensor& weight) {
+    return torchlie::act_normal_equations<G>(X, p, target, weight);
+  }
+};
+
+}  // namespace torchlie

@@ -1,0 +1,288 @@
+// The lane bodies of SL3 and Aff2 exp and its backward (groups/sl3/sl3_blocks.cpp,
+// groups/aff2/aff2_blocks.cpp): the matrix exponential of hat(v) for n <= kCoeffBlock elements
+// lane-wise, so that the 3 x 3 products vectorise across elements. Same method as
+// core/matrix_functions.h expm<3>: scaling to ||A / 2^s||_1 <= 1, the degree-18
+// Taylor polynomial by Paterson-Stockmeyer in As^4, s squarings. The squarings run for the
+// block's largest s with each lane's result kept once its own s is reached (a select, so
+// every lane's value is exactly what it would be alone); lanes with s > kMaxLaneSquarings
+// (norm > 2^24) or a non-finite entry take the scalar path / become NaN as before.
+#pragma once
+// (simd/lanes.h first: its no-trapping-math pragma covers everything the block files include)
+#include "simd/lanes.h"
+
+#include <cstdint>
+
+#include "core/generic.h"
+
+namespace torchlie {
+
+namespace {
+
+constexpr int kMaxLaneSquarings = 24;
+
+struct M3 {  // a 3 x 3 matrix by value (no pointers into lane-private arrays: the loops vectorise)
+  double m[9];
+};
+__attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
+  M3 C;
+#pragma GCC unroll 3
+  for (int i = 0; i < 3; ++i)
+#pragma GCC unroll 3
+    for (int j = 0; j < 3; ++j) C.m[i * 3 + j] = A.m[i * 3] * B.m[j] + A.m[i * 3 + 1] * B.m[3 + j] + A.m[i * 3 + 2] * B.m[6 + j];
+  return C;
+}
+
+// hat(v) of lane l from the staged tangents vs[k][l] (the generator table is constexpr: its zeros
+// fold away); by value, as M3
+template <class G>
+__attribute__((always_inline)) inline M3 hat_lane(const double (*vs)[kCoeffBlock], int l) {
+  M3 h;
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) {
+    double acc = 0;
+#pragma GCC unroll 8
+    for (int i = 0; i < G::K; ++i)
+      if (G::gens[i][e] != 0) acc += G::gens[i][e] * vs[i][l];
+    h.m[e] = acc;
+  }
+  return h;
+}
+
+// The number of squarings s for a 1-norm: s = ceil(log2(nrm)) for 1 < nrm <= 2^kMaxLaneSquarings,
+// counted branch-free from the powers of two below it (exact), and 2^-s alongside; larger or
+// non-finite norms give s = kMaxLaneSquarings + 1 (the caller's scalar path)
+struct LaneScaling {
+  double s, scale;
+};
+__attribute__((always_inline)) inline LaneScaling lane_scaling(double nrm) {
+  double s = 0, scale = 1, p = 1;
+#pragma GCC unroll 24
+  for (int k = 0; k < kMaxLaneSquarings; ++k, p *= 2) {
+    const bool above = nrm > p;
+    s += above ? 1.0 : 0.0;
+    scale *= above ? 0.5 : 1.0;
+  }
+  return {nrm <= p ? s : kMaxLaneSquarings + 1.0, scale};
+}
+
+// the scalar exponential for one element, out of line (it is rare: norms above 2^24)
+template <class G>
+__attribute__((noinline)) void exp_scalar(const real* v, real* X) {
+  G::exp(v, X);
+}
+
+template <class G, class T>
+__attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, int n) {
+  constexpr int K = G::K;
+  const int np = padded_lanes(n);  // every lane loop over a multiple of kLaneStep lanes (simd/dispatch.h)
+  alignas(64) double vs[K][kCoeffBlock], H[9][kCoeffBlock], E[9][kCoeffBlock];
+  alignas(64) double sl[kCoeffBlock];
+  uint64_t bad = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k], z += vs[k][l] * 0;
+    if (z != z) bad |= uint64_t{1} << l;
+  }
+  for (int l = n; l < np; ++l)
+    for (int k = 0; k < K; ++k) vs[k][l] = 0;
+  // hat(v) (the generator table is constexpr: its zeros fold away), the 1-norm and s
+  double smax = 0;
+#pragma omp simd reduction(max : smax)
+  for (int l = 0; l < np; ++l) {
+    const M3 h = hat_lane<G>(vs, l);
+    const double c0 = std::abs(h.m[0]) + std::abs(h.m[3]) + std::abs(h.m[6]);
+    const double c1 = std::abs(h.m[1]) + std::abs(h.m[4]) + std::abs(h.m[7]);
+    const double c2 = std::abs(h.m[2]) + std::abs(h.m[5]) + std::abs(h.m[8]);
+    const LaneScaling sc = lane_scaling(std::max(c0, std::max(c1, c2)));  // (scalar path above 2^24)
+    sl[l] = sc.s;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) H[e][l] = h.m[e] * sc.scale;
+    smax = std::max(smax, sc.s <= kMaxLaneSquarings ? sc.s : 0.0);
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    M3 As;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) As.m[e] = H[e][l];
+    const M3 A2 = mul(As, As), A3 = mul(A2, As), A4 = mul(A2, A2);
+    M3 Q;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e)
+      Q.m[e] = As.m[e] * kInvFactorial.v[17] + A2.m[e] * kInvFactorial.v[18] + (e % 4 == 0 ? kInvFactorial.v[16] : 0.0);
+#pragma GCC unroll 4
+    for (int j = 3; j >= 0; --j) {
+      const M3 P = mul(A4, Q);
+      const double k0 = kInvFactorial.v[4 * j], k1 = kInvFactorial.v[4 * j + 1], k2 = kInvFactorial.v[4 * j + 2],
+                   k3 = kInvFactorial.v[4 * j + 3];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Q.m[e] = P.m[e] + k1 * As.m[e] + k2 * A2.m[e] + k3 * A3.m[e] + (e % 4 == 0 ? k0 : 0.0);
+    }
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) E[e][l] = Q.m[e];
+  }
+  for (int k = 0; k < smax; ++k) {  // squarings, each lane up to its own s
+#pragma omp simd
+    for (int l = 0; l < np; ++l) {
+      M3 Q;
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Q.m[e] = E[e][l];
+      const M3 T2 = mul(Q, Q);
+      const bool more = k < sl[l];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) E[e][l] = more ? T2.m[e] : Q.m[e];
+    }
+  }
+  for (int l = 0; l < n; ++l) {
+    if (bad >> l & 1) {
+      for (int e = 0; e < 9; ++e) X[l * 9 + e] = std::numeric_limits<T>::quiet_NaN();
+      continue;
+    }
+    if (sl[l] > kMaxLaneSquarings) {  // a huge norm: the scalar expm with its own s
+      real vb[K], Xb[9];
+      for (int k = 0; k < K; ++k) vb[k] = vs[k][l];
+      exp_scalar<G>(vb, Xb);
+      for (int e = 0; e < 9; ++e) X[l * 9 + e] = static_cast<T>(Xb[e]);
+      continue;
+    }
+    for (int e = 0; e < 9; ++e) X[l * 9 + e] = static_cast<T>(E[e][l]);
+    if constexpr (G::kAffine) X[l * 9 + 6] = 0, X[l * 9 + 7] = 0, X[l * 9 + 8] = 1;  // exact row
+  }
+}
+
+// exp backward: gv_i = <G_i, L(A^T, g)> (d exp(A)[dA] = L(A, dA), whose adjoint in the Frobenius
+// product is L(A^T, .)), A = hat(v), with the Frechet derivative L of the same scaled Taylor
+// polynomial and squarings, differentiated product by product (Al-Mohy and Higham 2009):
+// d(PQ) = dP Q + P dQ, d(Q^2) = Q dQ + dQ Q. The scaling is to ||B / 2^s||_1 <= 1/2 here: the
+// derivative of the omitted terms is bounded by sum_{m>=18} r^m / m! (1/18! ~ 1.6e-16 at r = 1,
+// 5e-22 at r = 1/2), so one more squaring buys the last digit. Lanes with a huge norm take the
+// scalar path (Generic::exp_backward, jr by the series of ad_v), a non-finite input gives NaN.
+// the scalar formula for one element, out of line (it is rare)
+template <class G>
+__attribute__((noinline)) void exp_backward_scalar(const real* v, const real* X, const real* g, real* gv) {
+  Generic<G>::exp_backward(v, X, g, gv);
+}
+
+template <class G, class T>
+__attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v, const T* X, const T* g, T* gv, int n) {
+  constexpr int K = G::K;
+  const int np = padded_lanes(n);  // as above
+  alignas(64) double vs[K][kCoeffBlock], Bm[9][kCoeffBlock], Em[9][kCoeffBlock], sl[kCoeffBlock];
+  uint64_t bad = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k], z += vs[k][l] * 0;
+    for (int e = 0; e < 9; ++e) Em[e][l] = g[l * 9 + e], z += Em[e][l] * 0;
+    if (z != z) bad |= uint64_t{1} << l;
+  }
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < K; ++k) vs[k][l] = 0;
+    for (int e = 0; e < 9; ++e) Em[e][l] = 0;
+  }
+  // B = hat(v)^T, its 1-norm (the largest row sum of hat(v)) and s; E = g / 2^s alongside
+  double smax = 0;
+#pragma GCC ivdep
+  for (int l = 0; l < np; ++l) {
+    const M3 h = hat_lane<G>(vs, l);
+    const double r0 = std::abs(h.m[0]) + std::abs(h.m[1]) + std::abs(h.m[2]);
+    const double r1 = std::abs(h.m[3]) + std::abs(h.m[4]) + std::abs(h.m[5]);
+    const double r2 = std::abs(h.m[6]) + std::abs(h.m[7]) + std::abs(h.m[8]);
+    const LaneScaling sc = lane_scaling(2 * std::max(r0, std::max(r1, r2)));  // scale 2 ||B|| to <= 1
+    sl[l] = sc.s;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Bm[e][l] = h.m[e % 3 * 3 + e / 3] * sc.scale;  // transposed
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Em[e][l] *= sc.scale;
+  }
+  for (int l = 0; l < n; ++l) smax = std::max(smax, sl[l] <= kMaxLaneSquarings ? sl[l] : 0.0);
+  // the polynomial and its derivative: Bm <- exp(Bs), Em <- L(Bs, Es)
+#pragma GCC ivdep
+  for (int l = 0; l < np; ++l) {
+    M3 Bs, D1;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Bs.m[e] = Bm[e][l], D1.m[e] = Em[e][l];
+    const M3 B2 = mul(Bs, Bs), B3 = mul(B2, Bs), B4 = mul(B2, B2);
+    M3 D2 = mul(Bs, D1), D3, D4;
+    {
+      const M3 t = mul(D1, Bs);
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) D2.m[e] += t.m[e];
+    }
+    {
+      const M3 t1 = mul(B2, D1), t2 = mul(D2, Bs);
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) D3.m[e] = t1.m[e] + t2.m[e];
+    }
+    {
+      const M3 t1 = mul(B2, D2), t2 = mul(D2, B2);
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) D4.m[e] = t1.m[e] + t2.m[e];
+    }
+    M3 Q, dQ;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) {
+      Q.m[e] = Bs.m[e] * kInvFactorial.v[17] + B2.m[e] * kInvFactorial.v[18] + (e % 4 == 0 ? kInvFactorial.v[16] : 0.0);
+      dQ.m[e] = D1.m[e] * kInvFactorial.v[17] + D2.m[e] * kInvFactorial.v[18];
+    }
+#pragma GCC unroll 4
+    for (int j = 3; j >= 0; --j) {
+      const M3 P = mul(B4, Q), dP1 = mul(D4, Q), dP2 = mul(B4, dQ);
+      const double k0 = kInvFactorial.v[4 * j], k1 = kInvFactorial.v[4 * j + 1], k2 = kInvFactorial.v[4 * j + 2],
+                   k3 = kInvFactorial.v[4 * j + 3];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) {
+        Q.m[e] = P.m[e] + k1 * Bs.m[e] + k2 * B2.m[e] + k3 * B3.m[e] + (e % 4 == 0 ? k0 : 0.0);
+        dQ.m[e] = (dP1.m[e] + dP2.m[e]) + k1 * D1.m[e] + k2 * D2.m[e] + k3 * D3.m[e];
+      }
+    }
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Bm[e][l] = Q.m[e], Em[e][l] = dQ.m[e];
+  }
+  for (int k = 0; k < smax; ++k) {  // squarings, each lane up to its own s
+#pragma GCC ivdep
+    for (int l = 0; l < np; ++l) {
+      M3 Q, dQ;
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Q.m[e] = Bm[e][l], dQ.m[e] = Em[e][l];
+      const M3 Q2 = mul(Q, Q), t1 = mul(Q, dQ), t2 = mul(dQ, Q);
+      const bool more = k < sl[l];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) {
+        Bm[e][l] = more ? Q2.m[e] : Q.m[e];
+        Em[e][l] = more ? t1.m[e] + t2.m[e] : dQ.m[e];
+      }
+    }
+  }
+  for (int l = 0; l < n; ++l) {
+    if (bad >> l & 1) {
+      for (int k = 0; k < K; ++k) gv[l * K + k] = std::numeric_limits<T>::quiet_NaN();
+      continue;
+    }
+    if (sl[l] > kMaxLaneSquarings) {  // a huge norm: the scalar formula
+      real vb[K], Xb[9], gb[9], gvb[K];
+      for (int k = 0; k < K; ++k) vb[k] = vs[k][l];
+      for (int e = 0; e < 9; ++e) Xb[e] = X[l * 9 + e], gb[e] = g[l * 9 + e];
+      exp_backward_scalar<G>(vb, Xb, gb, gvb);
+      for (int k = 0; k < K; ++k) gv[l * K + k] = static_cast<T>(gvb[k]);
+      continue;
+    }
+    // gv_k = <G_k, L> (hat transposed; the zeros of the constexpr table fold away)
+#pragma GCC unroll 8
+    for (int k = 0; k < K; ++k) {
+      double acc = 0;
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e)
+        if (G::gens[k][e] != 0) acc += G::gens[k][e] * Em[e][l];
+      gv[l * K + k] = static_cast<T>(acc);
+    }
+  }
+}
+
+template <class G, class T>
+TORCHLIE_LANE_BODY(Expm3Lanes, (const T* v, T* X, int n), expm3_block_impl<G, T>(v, X, n));
+template <class G, class T>
+TORCHLIE_LANE_BODY(Expm3BackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
+                   expm3_backward_block_impl<G, T>(v, X, g, gv, n));
+
+}  // namespace
+
+}  // namespace torchlie

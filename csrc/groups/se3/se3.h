@@ -1,0 +1,241 @@
+// SE(3), section 9 of the note: tangent (u, omega) (translation first, eq 117-118),
+// elements [R t; 0 1].
+#pragma once
+#include "groups/so3/so3.h"
+
+namespace torchlie {
+
+// Block functions (groups/se3/se3_blocks.cpp): n <= kCoeffBlock contiguous elements, in double,
+// rounded once on the store; an element with a non-finite entry in any input is all-NaN.
+// exp: n x 6 tangents -> n x 4 x 4; log: matrices -> tangents;
+// backward: gv = dL/dv from v, X = exp(v), g = dL/dX; gX = dL/dX from X, v = log(X), gv = dL/dv.
+void se3_exp_block(const double* v, double* X, int n);
+void se3_exp_block(const float* v, float* X, int n);
+void se3_log_block(const double* X, double* v, int n);
+void se3_log_block(const float* X, float* v, int n);
+void se3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
+void se3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
+void se3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
+void se3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
+
+struct SE3 {
+  static constexpr int K = 6, N = 4, D = 3;
+  static constexpr const char* name = "SE3";
+  // eq 118: alg(u, w) = [w_x u; 0 0]. The OCR'd eq 116 prints G4..G6 with the opposite
+  // sign; eq 118 is the definition and is used here (docs/conventions.md).
+  static constexpr real gens[K][N * N] = {
+      {0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0},
+      {0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0},
+      {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0},
+      {0, 0, 0, 0, 0, 0, -1, 0, 0, 1, 0, 0, 0, 0, 0, 0},
+      {0, 0, 1, 0, 0, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0},
+      {0, -1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0}};
+
+  static void exp(const real* v, real* X) {  // eq 123-124
+    const real* w = v + 3;
+    exp_with_coeffs(v, X, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
+  }
+  // the blocked exp kernel (batch/blocks.h) computes the coefficients of many elements at once
+  static constexpr int kRotOffset = 3;  // omega = v[3..5]
+  template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
+  static void exp_block(const T* v, T* X, int n) { se3_exp_block(v, X, n); }
+  template <class T>
+  static void log_block(const T* X, T* v, int n) { se3_log_block(X, v, n); }
+  template <class T>
+  static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+    se3_exp_backward_block(v, X, g, gv, n);
+  }
+  template <class T>
+  static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
+    se3_log_backward_block(X, v, gv, gX, n);
+  }
+  static void exp_with_coeffs(const real* v, real* X, const RotCoeffs& k) {
+    const real* u = v;
+    const real* w = v + 3;
+    real R[9], V[9];
+    poly_skew(1, k.A, k.B, w, R);
+    poly_skew(1, k.B, k.C, w, V);
+    for (int i = 0; i < 3; ++i) {
+      X[i * 4 + 0] = R[i * 3 + 0], X[i * 4 + 1] = R[i * 3 + 1], X[i * 4 + 2] = R[i * 3 + 2];
+      X[i * 4 + 3] = V[i * 3 + 0] * u[0] + V[i * 3 + 1] * u[1] + V[i * 3 + 2] * u[2];
+    }
+    X[12] = 0, X[13] = 0, X[14] = 0, X[15] = 1;
+  }
+  // the blocked log kernel's finish: u = V^-1 t with V^-1 = I - w_x/2 + vinv w_x^2 (eq 125)
+  static void log_from_rotation(const real* X, const real* w, real vinv, real* v) {
+    real Vi[9];
+    poly_skew(1, -0.5, vinv, w, Vi);
+    const real tr[3] = {X[3], X[7], X[11]};
+    matmul<3, 3, 1>(Vi, tr, v);
+    v[3] = w[0], v[4] = w[1], v[5] = w[2];
+  }
+  static void log(const real* X, real* v) {  // omega = log R, u = V^-1 t (eq 125)
+    const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
+    real* w = v + 3;
+    real t, hc;
+    SO3::log_with_half_angle(R, w, t, hc);
+    const real t2 = t * t;
+    const real c = t2 < kTrigSeriesT2 ? vinv_coeff(t2, t) : (1 - hc) / t2;
+    real Vi[9];
+    poly_skew(1, -0.5, c, w, Vi);
+    const real tr[3] = {X[3], X[7], X[11]};
+    matmul<3, 3, 1>(Vi, tr, v);
+  }
+  static void inv(const real* X, real* Y) {  // eq 114
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) Y[i * 4 + j] = X[j * 4 + i];
+      Y[i * 4 + 3] = -(X[0 * 4 + i] * X[3] + X[1 * 4 + i] * X[7] + X[2 * 4 + i] * X[11]);
+    }
+    Y[12] = 0, Y[13] = 0, Y[14] = 0, Y[15] = X[15];
+  }
+  static void adjoint(const real* X, real* A) {  // eq 127: [[R, t_x R], [0, R]]
+    const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
+    const real tv[3] = {X[3], X[7], X[11]};
+    real T[9], TR[9];
+    skew(tv, T);
+    matmul<3, 3, 3>(T, R, TR);
+    for (int i = 0; i < 36; ++i) A[i] = 0;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        A[i * 6 + j] = R[i * 3 + j];
+        A[i * 6 + j + 3] = TR[i * 3 + j];
+        A[(i + 3) * 6 + j + 3] = R[i * 3 + j];
+      }
+  }
+  // Barfoot's Q(u, w), the top-right block of the left Jacobian [[J, Q], [0, J]]:
+  // Q = u_x/2 + C1 (w_x u_x + u_x w_x + w_x u_x w_x)
+  //           + C2 (w_x^2 u_x + u_x w_x^2 - 3 w_x u_x w_x)
+  //           + C3 (w_x u_x w_x^2 + w_x^2 u_x w_x)
+  // C1 = (t - sin t)/t^3, C2 = (t^2 + 2 cos t - 2)/(2 t^4), C3 = (2t - 3 sin t + t cos t)/(2 t^5)
+  // written through the remainder functions as C1 = trig3, C2 = trig4,
+  // C3 = (trig4 - 3 trig5)/2 so that none of them cancels near 0.
+  static void q_block(const real* u, const real* w, real* Q) {
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
+    const real C1 = trig3(t2, t), C2 = trig4(t2, t), C3 = 0.5 * (trig4(t2, t) - 3 * trig5(t2, t));
+    real W[9], U[9], WU[9], UW[9], WUW[9], WW[9], WWU[9], UWW[9], WUWW[9], WWUW[9];
+    skew(w, W);
+    skew(u, U);
+    matmul<3, 3, 3>(W, U, WU);
+    matmul<3, 3, 3>(U, W, UW);
+    matmul<3, 3, 3>(WU, W, WUW);
+    matmul<3, 3, 3>(W, W, WW);
+    matmul<3, 3, 3>(WW, U, WWU);
+    matmul<3, 3, 3>(UW, W, UWW);
+    matmul<3, 3, 3>(WUW, W, WUWW);
+    matmul<3, 3, 3>(W, WUW, WWUW);
+    for (int i = 0; i < 9; ++i)
+      Q[i] = 0.5 * U[i] + C1 * (WU[i] + UW[i] + WUW[i]) + C2 * (WWU[i] + UWW[i] - 3 * WUW[i]) +
+             C3 * (WUWW[i] + WWUW[i]);
+  }
+  // Q(u, w)^T y without forming Q, by cross products (U = u_x, W = w_x, U^T = -U, W^T = -W):
+  // Q^T = -U/2 + C1 (UW + WU - WUW) + C2 (3 WUW - UWW - WWU) + C3 (WWUW + WUWW)
+  static void q_transpose_apply(const real* u, const real* w, const real* y, real* out) {
+    q_transpose_apply(u, w, y, out, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true));
+  }
+  static void q_transpose_apply(const real* u, const real* w, const real* y, real* out, const RotCoeffs& k) {
+    const real C1 = k.C, C2 = k.D, C3 = 0.5 * (k.D - 3 * k.E);
+    real Uy[3], Wy[3], UWy[3], WUy[3], WUWy[3], WWy[3], UWWy[3], WWUy[3], WWUWy[3], WUWWy[3];
+    cross(u, y, Uy);
+    cross(w, y, Wy);
+    cross(u, Wy, UWy);
+    cross(w, Uy, WUy);
+    cross(w, UWy, WUWy);
+    cross(w, Wy, WWy);
+    cross(u, WWy, UWWy);
+    cross(w, WUy, WWUy);
+    cross(w, WUWy, WWUWy);
+    cross(w, UWWy, WUWWy);
+    for (int i = 0; i < 3; ++i)
+      out[i] = -0.5 * Uy[i] + C1 * (UWy[i] + WUy[i] - WUWy[i]) + C2 * (3 * WUWy[i] - UWWy[i] - WWUy[i]) +
+               C3 * (WWUWy[i] + WUWWy[i]);
+  }
+
+  // gv = jr(v)^T gamma (the generic formula, core/generic.h) with jr(v) = jl(-v) =
+  // [[J(-w), Q(-u,-w)], [0, J(-w)]] and J(-w)^T = J(w): only matrix-vector products.
+  static void exp_backward(const real* v, const real* X, const real* gX, real* gv) {
+    const real* w = v + 3;
+    exp_backward_with_coeffs(v, X, gX, gv, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true));
+  }
+  // one set of coefficients (A..E, shared by J and Q; the blocked kernel computes them in bulk)
+  static void exp_backward_with_coeffs(const real* v, const real* X, const real* gX, real* gv, const RotCoeffs& k) {
+    const real* w = v + 3;
+    // gamma = <G_i, X^T gX>: gamma_u = R^T g_t, gamma_w = skew part of R^T g_R
+    real gu[3], gw[3];
+    for (int i = 0; i < 3; ++i) gu[i] = X[0 + i] * gX[3] + X[4 + i] * gX[7] + X[8 + i] * gX[11];
+    real M[9];  // R^T gR
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) M[i * 3 + j] = X[0 + i] * gX[0 + j] + X[4 + i] * gX[4 + j] + X[8 + i] * gX[8 + j];
+    gw[0] = M[7] - M[5], gw[1] = M[2] - M[6], gw[2] = M[3] - M[1];
+    real J[9], mu[3], mw[3], q[3];
+    poly_skew(1, k.B, k.C, w, J);  // SO3::jl(w)
+    for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
+    q_transpose_apply(mu, mw, gu, q, k);  // the coefficients are even in w
+    for (int i = 0; i < 3; ++i) {
+      gv[i] = J[i * 3] * gu[0] + J[i * 3 + 1] * gu[1] + J[i * 3 + 2] * gu[2];
+      gv[i + 3] = q[i] + J[i * 3] * gw[0] + J[i * 3 + 1] * gw[1] + J[i * 3 + 2] * gw[2];
+    }
+  }
+
+  // gX = X^-T vee_star(jr_inv(v)^T gv) (the generic formula) with
+  // jr_inv = [[Ji, -Ji Qr Ji], [0, Ji]], Ji = J(-w)^-1, Qr = Q(-u, -w), Ji^T = J(w)^-1.
+  static void log_backward(const real* X, const real* v, const real* gv, real* gX) {
+    const real* w = v + 3;
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+    log_backward_with_coeffs(X, v, gv, gX, rot_coeffs(t2, true), vinv_coeff(t2, std::sqrt(t2)));
+  }
+  // with the coefficients of w given (the blocked kernel computes them in bulk)
+  static void log_backward_with_coeffs(const real* X, const real* v, const real* gv, real* gX, const RotCoeffs& k,
+                                       real vinv) {
+    const real* w = v + 3;
+    real Jit[9], wu[3], tmp[3], q[3], ww[3], mu[3], mw[3];
+    poly_skew(1, -0.5, vinv, w, Jit);  // SO3::jl_inv(w)
+    matmul<3, 3, 1>(Jit, gv, wu);
+    for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
+    q_transpose_apply(mu, mw, wu, q, k);
+    for (int i = 0; i < 3; ++i) tmp[i] = gv[3 + i] - q[i];
+    matmul<3, 3, 1>(Jit, tmp, ww);
+    // vee_star(w) = [ww_x / 2, wu; 0, 0]; X^-T = [R, 0; -t^T R, 1]
+    const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
+    real S[9], RS[9], Rw[3];
+    const real hw[3] = {0.5 * ww[0], 0.5 * ww[1], 0.5 * ww[2]};
+    skew(hw, S);
+    matmul<3, 3, 3>(R, S, RS);
+    matmul<3, 3, 1>(R, wu, Rw);
+    const real t[3] = {X[3], X[7], X[11]};
+    for (int i = 0; i < 3; ++i) {
+      gX[i * 4 + 0] = RS[i * 3 + 0], gX[i * 4 + 1] = RS[i * 3 + 1], gX[i * 4 + 2] = RS[i * 3 + 2];
+      gX[i * 4 + 3] = Rw[i];
+    }
+    for (int j = 0; j < 3; ++j) gX[12 + j] = -(t[0] * RS[j] + t[1] * RS[3 + j] + t[2] * RS[6 + j]);
+    gX[15] = -(t[0] * Rw[0] + t[1] * Rw[1] + t[2] * Rw[2]);
+  }
+
+  static void jl(const real* v, real* J) {
+    real Jr[9], Q[9];
+    SO3::jl(v + 3, Jr);
+    q_block(v, v + 3, Q);
+    for (int i = 0; i < 36; ++i) J[i] = 0;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        J[i * 6 + j] = Jr[i * 3 + j];
+        J[i * 6 + j + 3] = Q[i * 3 + j];
+        J[(i + 3) * 6 + j + 3] = Jr[i * 3 + j];
+      }
+  }
+  static void jl_inv(const real* v, real* J) {  // [[J^-1, -J^-1 Q J^-1], [0, J^-1]]
+    real Ji[9], Q[9], t[9], B[9];
+    SO3::jl_inv(v + 3, Ji);
+    q_block(v, v + 3, Q);
+    matmul<3, 3, 3>(Ji, Q, t);
+    matmul<3, 3, 3>(t, Ji, B);
+    for (int i = 0; i < 36; ++i) J[i] = 0;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        J[i * 6 + j] = Ji[i * 3 + j];
+        J[i * 6 + j + 3] = -B[i * 3 + j];
+        J[(i + 3) * 6 + j + 3] = Ji[i * 3 + j];
+      }
+  }
+};
+
+}  // namespace torchlie

@@ -1,7 +1,0 @@
-// CPU kernels of Sim2 (one translation unit per group so the build compiles in parallel).
-#include <torch/library.h>
-
-#include "groups/sim2.h"
-#include "kernels.h"
-
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::Sim2>(m, "sim2"); }
