@@ -1,6 +1,6 @@
 """Pure-PyTorch reference implementation of the torchlie math.
 
-Same conventions and backward formulas as docs/DESIGN.md and the C++ kernels; serves non-CPU
+Same conventions and backward formulas as docs/api.md and the C++ kernels; serves non-CPU
 devices and higher-order gradients.  Everything here is plain torch ops: any device, any leading
 batch shape (zero-size included), float32 / float64, differentiable by autograd to second order
 with finite values and gradients everywhere, including exactly v = 0 and rotation angle pi.
@@ -728,7 +728,7 @@ _JAC = {"jl": jl, "jr": jr, "jl_inv": jl_inv, "jr_inv": jr_inv}
 
 
 # ----------------------------------------------------------------------------------------------
-# backward formulas (docs/DESIGN.md), differentiable torch ops
+# backward formulas (docs/api.md, "Backward formulas"), differentiable torch ops
 # ----------------------------------------------------------------------------------------------
 def exp_backward(g, v, X, gX):
     G = _consts(g, v.dtype, v.device)[0]
