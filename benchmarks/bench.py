@@ -1020,7 +1020,7 @@ def time_interleaved(fns: Dict[str, object], rounds: int, faults: Optional[Dict[
 
 
 def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
-    """The issue's headline rows -- SE3 exp and log, fwd and fwd+bwd, float64 and float32 at B --
+    """The headline rows -- SE3 exp and log, fwd and fwd+bwd, float64 and float32 at B --
     for torchlie and the peers that are neither Python loops nor matrix_exp, timed interleaved
     (time_interleaved) three times: with glibc's default allocation policy; the same with
     torchlie's output cache disabled (every torchlie output then gets fresh pages, as the peers'
@@ -1329,7 +1329,7 @@ def main(argv=None):
                "torchlie.SE3, compiled with `torch.compile(f, fullgraph=True, dynamic=False)`; timed "
                "forward + `autograd.grad` w.r.t. v1, v2, p, compared with eager.", "", extras["compile"], "",
                f"## Headline rows, interleaved (SE3 exp and log, B={extras['allocator'][1]})", "",
-               "The rows of the issue's targets again, each library's calls interleaved round-robin with the "
+               "The SE3 exp and log rows of the grid again, each library's calls interleaved round-robin with the "
                "others' (15 rounds, median; the grid above times each library in one block, so a slow phase "
                "of this noisy VM can land on one of them). Each row is timed three times: with glibc's default "
                "allocation policy; the same with torchlie's output cache disabled "
