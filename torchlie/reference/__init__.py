@@ -107,6 +107,8 @@ def jr_inv(g, v):
     return jl_inv(g, -v)
 
 
+# The backward formulas (docs/api.md, "Backward formulas"), as differentiable torch ops: the
+# reference path's autograd.Functions and torchlie::reference_backward (create_graph) use them.
 def exp_backward(g, v, X, gX):
     G = consts(g, v.dtype, v.device)[0]
     gamma = torch.einsum("kab,...ab->...k", G, X.mT @ gX)
