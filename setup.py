@@ -1,4 +1,4 @@
-"""Build torchlie's C++/ATen CPU kernels.
+"""Build torchlie's C++/ATen CPU kernels (torchlie._C); the package metadata is in pyproject.toml.
 
     pip install -e . --no-build-isolation      # uses the torch already installed
 
@@ -7,7 +7,7 @@ TORCHLIE_SANITIZE=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer (s
 import glob
 import os
 
-from setuptools import find_packages, setup
+from setuptools import setup
 from torch.utils.cpp_extension import BuildExtension, CppExtension
 
 sanitize = os.environ.get("TORCHLIE_SANITIZE", "0") == "1"
@@ -19,22 +19,18 @@ if sanitize:
     cxx = ["-O1", "-g", "-fopenmp", "-fsanitize=address,undefined", "-fno-omit-frame-pointer"]
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
+
+sources = sorted(glob.glob("csrc/*.cpp"))
+
 setup(
-    name="torchlie-groups",
-    version="0.1.0",
-    description="Batched, differentiable matrix Lie groups (SO2, SE2, Sim2, Aff2, SL3, SO3, SE3, Sim3) "
-    "for PyTorch with fused C++ CPU kernels",
-    packages=find_packages(include=["torchlie", "torchlie.*"]),
     ext_modules=[
         CppExtension(
             "torchlie._C",
-            sorted(glob.glob("csrc/*.cpp")),
+            sources,
             include_dirs=[os.path.abspath("csrc")],
             extra_compile_args={"cxx": cxx},
             extra_link_args=link,
         )
     ],
     cmdclass={"build_ext": BuildExtension},
-    python_requires=">=3.9",
-    install_requires=["torch"],
 )

@@ -10,6 +10,8 @@ CPU tensors run fused C++/ATen kernels (torch.ops.torchlie.*) with analytic back
 other devices run the pure-PyTorch reference (torchlie.reference) of the same math. Large CPU
 outputs reuse freed blocks (torchlie.output_cache_info / set_output_cache_limit).
 """
+from ._version import __version__
+
 from ._groups import GROUPS, GroupInfo
 from ._group import LieGroup
 from ._checking import checking, set_checking
@@ -30,4 +32,3 @@ ALL_GROUPS = (SO2, SE2, Sim2, Aff2, SL3, SO3, SE3, Sim3)
 __all__ = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3", "ALL_GROUPS", "LieGroup", "GroupInfo",
            "checking", "set_checking", "reference", "output_cache_info", "set_output_cache_limit",
            "empty_output_cache"]
-__version__ = "0.1.0"
