@@ -10,6 +10,8 @@ import os
 from setuptools import setup
 from torch.utils.cpp_extension import BuildExtension, CppExtension
 
+ROOT = os.path.dirname(os.path.abspath(__file__))
+
 sanitize = os.environ.get("TORCHLIE_SANITIZE", "0") == "1"
 # -fopenmp at compile AND link time: without it ATen's at::parallel_for (a header template)
 # silently runs on one thread.
@@ -20,14 +22,15 @@ if sanitize:
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
 
-sources = sorted(glob.glob("csrc/*.cpp"))
+# Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
+sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
 
 setup(
     ext_modules=[
         CppExtension(
             "torchlie._C",
             sources,
-            include_dirs=[os.path.abspath("csrc")],
+            include_dirs=[os.path.join(ROOT, "csrc")],
             extra_compile_args={"cxx": cxx},
             extra_link_args=link,
         )
