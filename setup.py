@@ -3,9 +3,15 @@
     pip install -e . --no-build-isolation      # uses the torch already installed
 
 TORCHLIE_SANITIZE=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer (see README).
+
+Object files are kept in build/temp.<platform>-<python>[-sanitize]/ under this folder, also
+for editable installs (whose build otherwise runs in a fresh temporary folder), so a rebuild
+recompiles only the sources whose inputs changed (torch's ninja build).
 """
 import glob
 import os
+import sys
+import sysconfig
 
 from setuptools import setup
 from torch.utils.cpp_extension import BuildExtension, CppExtension
@@ -22,6 +28,17 @@ if sanitize:
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
 
+class PersistentBuildExtension(BuildExtension):
+    """BuildExtension whose object files live in a fixed folder under the project root."""
+
+    def finalize_options(self):
+        super().finalize_options()
+        tag = f"temp.{sysconfig.get_platform()}-{sys.implementation.cache_tag}"
+        if sanitize:
+            tag += "-sanitize"
+        self.build_temp = os.path.join(ROOT, "build", tag)
+
+
 # Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
 sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
 
@@ -35,5 +52,5 @@ setup(
             extra_link_args=link,
         )
     ],
-    cmdclass={"build_ext": BuildExtension},
+    cmdclass={"build_ext": PersistentBuildExtension},
 )
