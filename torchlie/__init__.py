@@ -11,6 +11,9 @@ other devices run the pure-PyTorch reference (torchlie.reference) of the same ma
 outputs reuse freed blocks (torchlie.output_cache_info / set_output_cache_limit).
 """
 from ._version import __version__
+from . import _install_check
+
+_install_check.check()  # raises ImportError if PyPI's unrelated `torchlie` is installed, or _C is not built
 
 from ._groups import GROUPS, GroupInfo
 from ._group import LieGroup
