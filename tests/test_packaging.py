@@ -1,8 +1,7 @@
 """Packaging: the sdist carries every tracked source, the metadata is single-sourced, and
 ``import torchlie`` refuses a broken install with an actionable message.
 
-The sdist is built with setuptools' PEP 517 hook (what ``python -m build --sdist --no-isolation``
-calls): a few seconds, no compile.
+The sdist is built with ``python setup.py sdist`` into a temporary folder: a few seconds, no compile.
 """
 from __future__ import annotations
 
@@ -53,12 +52,13 @@ def _git_tracked(*paths):
 def sdist(tmp_path_factory):
     """(member names relative to the sdist's top folder, PKG-INFO text, the csrc/ file contents)."""
     tracked = _git_tracked("csrc", "torchlie")
-    out = tmp_path_factory.mktemp("sdist")
-    code = "import sys, setuptools.build_meta as b; print(b.build_sdist(sys.argv[1]))"
-    proc = subprocess.run([sys.executable, "-c", code, str(out)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    tmp = tmp_path_factory.mktemp("sdist")
+    # A fresh egg-info folder: setuptools adds every file listed in an existing
+    # <name>.egg-info/SOURCES.txt to the sdist, which would hide a MANIFEST.in that misses them.
+    cmd = [sys.executable, "setup.py", "-q", "egg_info", "--egg-base", str(tmp), "sdist", "-d", str(tmp / "dist")]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"sdist build failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    (tarball,) = out.glob("*.tar.gz")
+    (tarball,) = (tmp / "dist").glob("*.tar.gz")
     members, pkg_info, csrc = set(), None, {}
     with tarfile.open(tarball) as tar:
         for m in tar.getmembers():
