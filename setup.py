@@ -1,40 +1,58 @@
-"""Build torchlie's C++/ATen CPU kernels.
+"""Build torchlie's C++/ATen CPU kernels (torchlie._C); the package metadata is in pyproject.toml.
 
     pip install -e . --no-build-isolation      # uses the torch already installed
 
 TORCHLIE_SANITIZE=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer (see README).
+
+Object files are kept in build/temp.<platform>-<python>[-sanitize]/ under this folder, also
+for editable installs (whose build otherwise runs in a fresh temporary folder), so a rebuild
+recompiles only the sources whose inputs changed (torch's ninja build).
 """
 import glob
 import os
+import sys
+import sysconfig
 
-from setuptools import find_packages, setup
+from setuptools import setup
 from torch.utils.cpp_extension import BuildExtension, CppExtension
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
 
 sanitize = os.environ.get("TORCHLIE_SANITIZE", "0") == "1"
 # -fopenmp at compile AND link time: without it ATen's at::parallel_for (a header template)
 # silently runs on one thread.
-cxx = ["-O3", "-fopenmp", "-fno-math-errno", "-Wno-unused-parameter"]
+# -g0: Python's own flags add -g; the debug information of the kernels' templates would be most
+# of the extension's size and a large part of its compile time.
+cxx = ["-O3", "-g0", "-fopenmp", "-fno-math-errno", "-Wno-unused-parameter"]
 link = ["-fopenmp"]
 if sanitize:
     cxx = ["-O1", "-g", "-fopenmp", "-fsanitize=address,undefined", "-fno-omit-frame-pointer"]
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
+
+class PersistentBuildExtension(BuildExtension):
+    """BuildExtension whose object files live in a fixed folder under the project root."""
+
+    def finalize_options(self):
+        super().finalize_options()
+        tag = f"temp.{sysconfig.get_platform()}-{sys.implementation.cache_tag}"
+        if sanitize:
+            tag += "-sanitize"
+        self.build_temp = os.path.join(ROOT, "build", tag)
+
+
+# Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
+sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
+
 setup(
-    name="torchlie-groups",
-    version="0.1.0",
-    description="Batched, differentiable matrix Lie groups (SO2, SE2, Sim2, Aff2, SL3, SO3, SE3, Sim3) "
-    "for PyTorch with fused C++ CPU kernels",
-    packages=find_packages(include=["torchlie", "torchlie.*"]),
     ext_modules=[
         CppExtension(
             "torchlie._C",
-            sorted(glob.glob("csrc/**/*.cpp", recursive=True)),
-            include_dirs=[os.path.abspath("csrc")],
+            sources,
+            include_dirs=[os.path.join(ROOT, "csrc")],
             extra_compile_args={"cxx": cxx},
             extra_link_args=link,
         )
     ],
-    cmdclass={"build_ext": BuildExtension},
-    python_requires=">=3.9",
-    install_requires=["torch"],
+    cmdclass={"build_ext": PersistentBuildExtension},
 )
