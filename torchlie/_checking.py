@@ -3,39 +3,78 @@ module-attribute read).
 
     with torchlie.checking():
         torchlie.SE3.log(X)        # ValueError naming the first bad batch index and why
-    torchlie.set_checking(True)    # global switch
+    torchlie.set_checking(True)    # the default of every thread
+
+Like torch's grad mode, a ``checking()`` block applies to the thread that enters it; the default
+that ``set_checking`` sets applies to every thread without a block of its own.
 """
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import torch
 
 from ._groups import GroupInfo
 
+
+class _ThreadState(threading.local):
+    override = None  # the innermost checking() block of this thread: True / False, or None
+
+
+_state = _ThreadState()
+_default = False
+_lock = threading.Lock()
+_blocks = 0  # checking() blocks active in any thread
+# True when some thread may check: the default is on or a block is active. The routers read it
+# first (one attribute read when check mode is off everywhere), then is_enabled().
 enabled = False
 
 
-def set_checking(flag: bool) -> None:
-    """Globally enable/disable validation of group-element inputs."""
+def is_enabled() -> bool:
+    """Whether check mode is on in the calling thread."""
+    o = _state.override
+    return _default if o is None else o
+
+
+def _update():
     global enabled
-    enabled = bool(flag)
+    enabled = _default or _blocks > 0
+
+
+def set_checking(flag: bool) -> None:
+    """Enable/disable validation of group-element inputs for every thread (a thread's own
+    ``checking()`` block takes precedence inside it)."""
+    global _default
+    with _lock:
+        _default = bool(flag)
+        _update()
 
 
 @contextlib.contextmanager
 def checking(flag: bool = True):
-    """Context manager enabling (or disabling) check mode inside its block."""
-    global enabled
-    previous = enabled
-    enabled = bool(flag)
+    """Context manager enabling (or disabling) check mode inside its block, in this thread."""
+    global _blocks
+    previous = _state.override
+    _state.override = bool(flag)
+    with _lock:
+        _blocks += 1
+        _update()
     try:
         yield
     finally:
-        enabled = previous
+        _state.override = previous
+        with _lock:
+            _blocks -= 1
+            _update()
 
 
 def default_atol(dtype):
-    return 1e-4 if dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-8
+    """The tolerance of the validity tests: the dtype's own rounding of a valid element passes
+    (float16 / bfloat16: 8 units of their rounding, float32 1e-4, float64 1e-8)."""
+    if dtype in (torch.float16, torch.bfloat16):
+        return 8 * torch.finfo(dtype).eps
+    return 1e-4 if dtype == torch.float32 else 1e-8
 
 
 def validity(g: GroupInfo, X: torch.Tensor, atol=None):

@@ -5,6 +5,7 @@ import math
 from typing import Optional
 
 import torch
+from torch.autograd import forward_ad
 
 from . import _ops
 from . import _checking
@@ -39,6 +40,11 @@ class LieGroup:
         self._route = {name: _router(self, name) for name in DIFFERENTIABLE if name != "jacobian"}
         for kind in JACOBIAN_KINDS:
             self._route[kind] = _router(self, "jacobian", kind)
+
+    def __reduce__(self):
+        # the group objects are singletons: pickling (torch.save, spawn / forkserver DataLoader
+        # workers, copy.deepcopy) refers to the module-level torchlie.<name>
+        return (_group_by_name, (self.name,))
 
     def __repr__(self):
         return f"torchlie.{self.name}(dof={self.dof}, matrix_size={self.matrix_size}, point_dim={self.point_dim})"
@@ -114,6 +120,8 @@ class LieGroup:
         """
         if weight is None:
             weight = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device)
+        if _checking.enabled and _checking.is_enabled():
+            _checking.check_elements(self.info, "act_normal_equations", X)
         if native(X) and not _needs_grad(X, p, target, weight) and X.dtype in (torch.float32, torch.float64):
             return self._ops.act_normal_equations(X, p, target, weight)
         Xb = X.unsqueeze(-3)
@@ -178,11 +186,36 @@ class LieGroup:
         return _project(self, M)
 
 
+_is_functorch_wrapped = torch._C._functorch.is_functorch_wrapped_tensor
+# torch.compile traces the registered ops (their fake kernels); the functorch checks are for eager
+_compiling = torch.compiler.is_compiling
+_is_batched = torch._C._functorch.is_batchedtensor
+_unwrap = torch._C._functorch.get_unwrapped
+
+
+def _only_vmapped(t):
+    while _is_functorch_wrapped(t):
+        if not _is_batched(t):
+            return False
+        t = _unwrap(t)
+    return True
+
+
+def _transformed(*ts):
+    """Inside a differentiating torch.func transform (grad, vjp, jacrev, jacfwd, jvp, hessian,
+    ...) or a forward-mode AD dual level: the reference path's torch ops serve these (every
+    transform and AD mode of every torch op, to any order); the registered C++ ops do not. Plain
+    vmap (nested too) stays on the registered ops, whose batching rules (torchlie/_ops.py) fold
+    the vmapped dimensions into the op's batch."""
+    return forward_ad._current_level >= 0 or not all(_only_vmapped(t) for t in ts)
+
+
 def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
     """The one router of every op: check mode's validation of group-element arguments, then the
     registered op on CPU / meta tensors (C++ kernels and C++ autograd), else the argument checks
-    and the reference path (an autograd.Function when gradients are needed). kind: the Jacobian
-    kind (jl, jr, jl_inv, jr_inv) of the jacobian op."""
+    and the reference path -- an autograd.Function when gradients are needed, the plain torch
+    ops under a torch.func transform or forward-mode AD. kind: the Jacobian kind (jl, jr, jl_inv,
+    jr_inv) of the jacobian op."""
     g, op = G.info, OPS[name]
     fwd = getattr(G._ops, name)
     fn = G._fn[kind or name]
@@ -193,31 +226,52 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         index = JACOBIAN_KINDS.index(kind)
 
         def route(v):
-            if v.device.type in _NATIVE:
+            # (the common case first: a plain tensor outside any transform)
+            if v.device.type in _NATIVE and (_compiling() or (not _is_functorch_wrapped(v)
+                                                               and forward_ad._current_level < 0)):
+                return fwd(v, index)
+            transformed = _transformed(v)
+            if v.device.type in _NATIVE and not transformed:
                 return fwd(v, index)
             _ops.validate(g, op, (v, index), kind)
-            return fn.apply(v) if _needs_grad(v) else ref_fwd(g, v)
+            return fn.apply(v) if _needs_grad(v) and not transformed else ref_fwd(g, v)
     elif len(op.args) == 1:
         def route(x):
-            if elements and _checking.enabled:
+            if elements and _checking.enabled and _checking.is_enabled():
                 check_elements(g, name, x)
-            if x.device.type in _NATIVE:
+            if x.device.type in _NATIVE and (_compiling() or (not _is_functorch_wrapped(x)
+                                                               and forward_ad._current_level < 0)):
+                return fwd(x)
+            transformed = _transformed(x)
+            if x.device.type in _NATIVE and not transformed:
                 return fwd(x)
             _ops.validate(g, op, (x,))
-            return fn.apply(x) if _needs_grad(x) else ref_fwd(g, x)
+            return fn.apply(x) if _needs_grad(x) and not transformed else ref_fwd(g, x)
     else:
         def route(X, b):
             if X.device != b.device:
                 _ops.check_pair(g, name, X, b)
-            if _checking.enabled:
+            if _checking.enabled and _checking.is_enabled():
                 for i in elements:
                     check_elements(g, name, (X, b)[i])
-            if X.device.type in _NATIVE:
+            if X.device.type in _NATIVE and (_compiling() or (not _is_functorch_wrapped(X) and not
+                                                               _is_functorch_wrapped(b)
+                                                               and forward_ad._current_level < 0)):
+                return fwd(X, b)
+            transformed = _transformed(X, b)
+            if X.device.type in _NATIVE and not transformed:
                 return fwd(X, b)
             _ops.validate(g, op, (X, b))
-            return fn.apply(X, b) if _needs_grad(X, b) else ref_fwd(g, X, b)
+            return fn.apply(X, b) if _needs_grad(X, b) and not transformed else ref_fwd(g, X, b)
     route.__name__ = route.__qualname__ = f"{g.name}.{kind or name}"
     return route
+
+
+def _group_by_name(name):
+    """The module-level group object torchlie.<name> (what a pickled group object loads as)."""
+    import torchlie
+
+    return getattr(torchlie, name)
 
 
 def _batch_tuple(batch):

@@ -110,6 +110,51 @@ def output_shape(g: GroupInfo, op: Op, batch, pd):
                     "tangent_matrix": (k, k)}[op.out]
 
 
+def check_gradient(g: GroupInfo, op, first, grad, shape):
+    check_dtype(g, op, grad, "gradient")
+    if grad.device != first.device:
+        raise ValueError(f"{g.name}.{op}: arguments must be on the same device, got {first.device} and {grad.device}")
+    if tuple(grad.shape) != tuple(shape):
+        raise ValueError(f"{g.name}.{op}: expected a gradient of shape {_shape_of(shape)}, got {_shape(grad)}")
+
+
+def _shape_of(shape):
+    s = tuple(shape)
+    return "(" + ", ".join(str(x) for x in s) + ("," if len(s) == 1 else "") + ")"
+
+
+def validate_backward(g: GroupInfo, op: Op, args):
+    """The checks of the backward op torchlie::<key>_<op>_backward's arguments (the same as the
+    C++ kernels'): the saved tensors as the forward op's inputs (and output) with one dtype and
+    device and matching batch shapes, the gradient of exactly the forward output's shape."""
+    name = op.name + "_backward"
+    kind = op.backward
+    if kind == "saves_output":  # (input, output, grad)
+        x, y, grad = args
+        batch, pd = validate(g, op, (x,), name)
+        out = output_shape(g, op, batch, pd)
+        (check_matrix if op.out == "element" else check_tangent)(g, name, y)
+        check_pair(g, name, x, y)
+        if tuple(y.shape) != out:
+            raise ValueError(f"{g.name}.{name}: expected a {'group element' if op.out == 'element' else 'tangent'} "
+                             f"with the batch shape {_shape_of(batch)}, got {_shape(y)}")
+        check_gradient(g, name, x, grad, out)
+    elif kind == "inv":  # (output Y, grad)
+        Y, grad = args
+        check_matrix(g, name, Y)
+        check_gradient(g, name, Y, grad, Y.shape)
+    elif kind == "jacobian":  # (v, grad, kind)
+        v, grad, jkind = args
+        if not 0 <= jkind < len(JACOBIAN_KINDS):
+            raise ValueError(f"{g.name}.{name}: kind must be 0..3")
+        batch, pd = validate(g, op, (v, jkind), name)
+        check_gradient(g, name, v, grad, output_shape(g, op, batch, pd))
+    else:  # unary (X, grad) or binary (X, b, grad)
+        *fwd_args, grad = args
+        batch, pd = validate(g, op, tuple(fwd_args), name)
+        check_gradient(g, name, fwd_args[0], grad, output_shape(g, op, batch, pd))
+
+
 # ------------------------------------------------------------------ fake kernels
 def _register_fakes(g: GroupInfo):
     lib = f"torchlie::{g.key}_"
@@ -125,7 +170,9 @@ def _register_fakes(g: GroupInfo):
             name = op.name
             if op.backward == "jacobian":
                 kind = args[1]
-                name = JACOBIAN_KINDS[kind] if 0 <= kind < len(JACOBIAN_KINDS) else "jacobian"
+                if not 0 <= kind < len(JACOBIAN_KINDS):
+                    raise ValueError(f"{g.name}.jacobian: kind must be 0 (jl), 1 (jr), 2 (jl_inv) or 3 (jr_inv)")
+                name = JACOBIAN_KINDS[kind]
             batch, pd = validate(g, op, args, name)
             return args[0].new_empty(output_shape(g, op, batch, pd))
         return fake
@@ -133,6 +180,7 @@ def _register_fakes(g: GroupInfo):
     def backward_fake(op):
         # the gradient of each differentiable input has that input's shape
         def fake(*args):
+            validate_backward(g, op, args)
             if op.backward == "binary":
                 X, b = args[0], args[1]
                 return X.new_empty(X.shape), b.new_empty(b.shape)
@@ -207,8 +255,55 @@ def build_functions(g: GroupInfo):
     return fns
 
 
+# ------------------------------------------------------------------ batching rules (torch.vmap)
+_TRAILING = {"element": 2, "tangent": 1, "point": 1, "points": 2, "weights": 1}
+
+
+def _vmap_rule(op: Op, fwd):
+    """The batching rule of a forward op: the vmapped dimensions become leading batch dimensions
+    of the op's own batch (the ops broadcast their batch dimensions), one call for the whole
+    vmapped batch. Operands of lower batch rank are padded with singleton dimensions after the
+    vmapped one so that broadcasting aligns them; the fused normal equations, which take
+    operands of one batch shape, get the unbatched operands expanded."""
+    tensors = [i for i, kind in enumerate(op.args) if kind in _TRAILING]
+    n_out = 3 if op.out == "normal_equations" else 1
+
+    def rule(info, in_dims, *args):
+        batched = [i for i in tensors if in_dims[i] is not None]
+        if not batched:
+            out = fwd(*args)
+            return out, (None,) * n_out if n_out > 1 else None
+        args = list(args)
+        size = info.batch_size
+        for i in batched:
+            args[i] = args[i].movedim(in_dims[i], 0)
+        if op.out == "normal_equations":
+            for i in tensors:
+                if in_dims[i] is None:
+                    args[i] = args[i].unsqueeze(0).expand((size,) + tuple(args[i].shape))
+        else:
+            ranks = {i: args[i].dim() - _TRAILING[op.args[i]] - (i in batched) for i in tensors}
+            rank = max(ranks.values())
+            for i in batched:
+                pad = rank - ranks[i]
+                if pad:
+                    args[i] = args[i].reshape((size,) + (1,) * pad + tuple(args[i].shape[1:]))
+        out = fwd(*args)
+        return out, (0,) * n_out if n_out > 1 else 0
+
+    return rule
+
+
+def _register_vmaps(g: GroupInfo):
+    for op in OPS.values():
+        name = f"torchlie::{g.key}_{op.name}"
+        fwd = getattr(torch.ops.torchlie, f"{g.key}_{op.name}").default
+        torch.library.register_vmap(name, _vmap_rule(op, fwd))
+
+
 for _g in GROUPS.values():
     _register_fakes(_g)
+    _register_vmaps(_g)
 
 _GROUPS_BY_KEY = {g.key: g for g in GROUPS.values()}
 
@@ -219,6 +314,7 @@ def _reference_backward(group, op, args, kind):
     this when a backward runs with grad mode on): the formulas of torchlie.reference, recorded by
     autograd. ``args`` are the backward op's tensor arguments, ``kind`` the jacobian kind."""
     g = _GROUPS_BY_KEY[group]
+    validate_backward(g, OPS[op], tuple(args) + ((kind,) if op == "jacobian" else ()))
     if op == "jacobian":
         out = ref.jacobian_backward(g, *args, JACOBIAN_KINDS[kind])
     else:

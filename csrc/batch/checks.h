@@ -52,13 +52,6 @@ void check_matrix(const char* op, const at::Tensor& X, const char* what = "group
 }
 
 template <class G>
-void check_square(const char* op, const at::Tensor& A, int n, const char* what) {
-  check_dtype(G::name, op, A, what);
-  TORCH_CHECK_VALUE(A.dim() >= 2 && A.size(-1) == n && A.size(-2) == n, G::name, ".", op, ": expected a ", what,
-                    " of shape (..., ", n, ", ", n, "), got ", shape_str(A.sizes()));
-}
-
-template <class G>
 int check_points(const char* op, const at::Tensor& p) {
   check_dtype(G::name, op, p, "point");
   const bool ok = p.dim() >= 1 && (p.size(-1) == G::D || p.size(-1) == G::N);
@@ -92,6 +85,24 @@ inline std::vector<int64_t> concat(at::IntArrayRef a, std::initializer_list<int6
   std::vector<int64_t> out(a.begin(), a.end());
   out.insert(out.end(), b.begin(), b.end());
   return out;
+}
+
+// An operand whose batch shape must be exactly `batch` (a backward op's saved tensors)
+inline void check_batch(const char* g, const char* op, const at::Tensor& t, int trailing, at::IntArrayRef batch,
+                        const char* what) {
+  TORCH_CHECK_VALUE(batch_of(t, trailing).equals(batch), g, ".", op, ": expected a ", what, " with the batch shape ",
+                    shape_str(batch), ", got ", shape_str(t.sizes()));
+}
+
+// A backward op's incoming gradient: floating point, on the device of the op's first operand, and
+// exactly the shape of the forward output (its dtype may differ: the kernels convert it).
+inline void check_gradient(const char* g, const char* op, const at::Tensor& first, const at::Tensor& grad,
+                           at::IntArrayRef shape) {
+  check_dtype(g, op, grad, "gradient");
+  TORCH_CHECK_VALUE(grad.device() == first.device(), g, ".", op, ": arguments must be on the same device, got ",
+                    first.device(), " and ", grad.device());
+  TORCH_CHECK_VALUE(grad.sizes().equals(shape), g, ".", op, ": expected a gradient of shape ", shape_str(shape),
+                    ", got ", shape_str(grad.sizes()));
 }
 
 inline int64_t numel_of(at::IntArrayRef batch) {

@@ -112,7 +112,7 @@ __attribute__((always_inline)) inline void run_elements(int64_t n, const std::ar
 // Elements per run of the widening loop (float32): the inputs of kWidenRun
 // elements are widened to double in one pass and the outputs rounded back in one pass, so the
 // conversions run as long vectorisable loops and an element's double outputs are not reloaded
-// right after being stored (the per-element version was 2-3x slower than float64).
+// right after being stored (widening element by element runs 2-3x slower than float64).
 constexpr int kWidenRun = 8;
 
 // The per-element loop over [b0, b1), compiled twice (below): for AVX2+FMA, so that the

@@ -65,18 +65,18 @@ struct Ops {
   }
 
   static at::Tensor exp_backward(const at::Tensor& v_, const at::Tensor& X_, const at::Tensor& g_) {
-    check_tangent<G>("exp_backward", v_);
-    check_matrix<G>("exp_backward", X_);
-    check_matrix<G>("exp_backward", g_, "gradient");
+    const char* op = "exp_backward";
+    check_tangent<G>(op, v_);
+    check_matrix<G>(op, X_);
+    check_same_dtype(G::name, op, v_, X_);
+    check_batch(G::name, op, X_, 2, batch_of(v_, 1), "group element");
+    check_gradient(G::name, op, v_, g_, concat(batch_of(v_, 1), {N, N}));
     const auto v = v_.contiguous(), X = X_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
     const auto batch = batch_of(v, 1);
-    TORCH_CHECK_VALUE(batch_of(X, 2).equals(batch) && batch_of(g, 2).equals(batch), G::name,
-                      ".exp_backward: batch shapes differ");
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), v.options())};
     if constexpr (HasExpBackwardBlock<G>) {  // SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if constexpr (HasCoeffBlockedExpBackward<G>) check_same_dtype(G::name, "exp_backward", v, X);
       // SL3 / Aff2 float16 / bfloat16 through float, as in exp
       const bool via_float = !float_or_double(v) && !HasCoeffBlockedExp<G>;
       if (v.scalar_type() == X.scalar_type() && (float_or_double(v) || via_float)) {
@@ -145,9 +145,12 @@ struct Ops {
   }
 
   static at::Tensor log_backward(const at::Tensor& X_, const at::Tensor& v_, const at::Tensor& g_) {
-    check_matrix<G>("log_backward", X_);
-    check_tangent<G>("log_backward", v_);
-    check_tangent<G>("log_backward", g_, "gradient");
+    const char* op = "log_backward";
+    check_matrix<G>(op, X_);
+    check_tangent<G>(op, v_);
+    check_same_dtype(G::name, op, X_, v_);
+    check_batch(G::name, op, v_, 1, batch_of(X_, 2), "tangent");
+    check_gradient(G::name, op, X_, g_, concat(batch_of(X_, 2), {K}));
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
@@ -202,7 +205,7 @@ struct Ops {
 
   static at::Tensor inv_backward(const at::Tensor& Y_, const at::Tensor& g_) {
     check_matrix<G>("inv_backward", Y_);
-    check_matrix<G>("inv_backward", g_, "gradient");
+    check_gradient(G::name, "inv_backward", Y_, g_, Y_.sizes());
     const auto Y = Y_.contiguous(), g = g_.to(Y.scalar_type()).contiguous();
     const auto batch = batch_of(Y, 2);
     std::array<at::Tensor, 1> out{new_output(Y.sizes(), Y.options())};
@@ -225,9 +228,12 @@ struct Ops {
 
   static std::tuple<at::Tensor, at::Tensor> compose_backward(const at::Tensor& X_, const at::Tensor& Y_,
                                                              const at::Tensor& g_) {
-    check_matrix<G>("compose_backward", X_);
-    check_matrix<G>("compose_backward", Y_);
-    check_matrix<G>("compose_backward", g_, "gradient");
+    const char* op = "compose_backward";
+    check_matrix<G>(op, X_);
+    check_matrix<G>(op, Y_);
+    check_same_dtype(G::name, op, X_, Y_);
+    check_gradient(G::name, op, X_, g_,
+                   concat(broadcast_batch(G::name, op, batch_of(X_, 2), batch_of(Y_, 2), X_, Y_), {N, N}));
     const auto X = X_.contiguous(), Y = Y_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{new_output(g.sizes(), X.options()), new_output(g.sizes(), X.options())};
@@ -261,8 +267,11 @@ struct Ops {
 
   static std::tuple<at::Tensor, at::Tensor> act_backward(const at::Tensor& X_, const at::Tensor& p_,
                                                          const at::Tensor& g_) {
-    check_matrix<G>("act_backward", X_);
-    const int pd = check_points<G>("act_backward", p_);
+    const char* op = "act_backward";
+    check_matrix<G>(op, X_);
+    const int pd = check_points<G>(op, p_);
+    check_same_dtype(G::name, op, X_, p_);
+    check_gradient(G::name, op, X_, g_, concat(broadcast_batch(G::name, op, batch_of(X_, 2), batch_of(p_, 1), X_, p_), {pd}));
     const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 1);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
@@ -296,8 +305,12 @@ struct Ops {
 
   static std::tuple<at::Tensor, at::Tensor> act_jacobian_backward(const at::Tensor& X_, const at::Tensor& p_,
                                                                   const at::Tensor& g_) {
-    check_matrix<G>("act_jacobian_backward", X_);
-    const int pd = check_points<G>("act_jacobian_backward", p_);
+    const char* op = "act_jacobian_backward";
+    check_matrix<G>(op, X_);
+    const int pd = check_points<G>(op, p_);
+    check_same_dtype(G::name, op, X_, p_);
+    check_gradient(G::name, op, X_, g_,
+                   concat(broadcast_batch(G::name, op, batch_of(X_, 2), batch_of(p_, 1), X_, p_), {pd, K}));
     const auto X = X_.contiguous(), p = p_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
@@ -324,7 +337,7 @@ struct Ops {
 
   static at::Tensor adjoint_backward(const at::Tensor& X_, const at::Tensor& g_) {
     check_matrix<G>("adjoint_backward", X_);
-    check_square<G>("adjoint_backward", g_, K, "gradient");
+    check_gradient(G::name, "adjoint_backward", X_, g_, concat(batch_of(X_, 2), {K, K}));
     const auto X = X_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
@@ -357,7 +370,8 @@ struct Ops {
                                                                         const at::Tensor& a_, const at::Tensor& g_) {
     check_matrix<G>(op, X_);
     check_tangent<G>(op, a_);
-    check_tangent<G>(op, g_, "gradient");
+    check_same_dtype(G::name, op, X_, a_);
+    check_gradient(G::name, op, X_, g_, concat(broadcast_batch(G::name, op, batch_of(X_, 2), batch_of(a_, 1), X_, a_), {K}));
     const auto X = X_.contiguous(), a = a_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 1);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
@@ -408,9 +422,9 @@ struct Ops {
   }
 
   static at::Tensor jacobian_backward(const at::Tensor& v_, const at::Tensor& g_, int64_t kind) {
-    check_tangent<G>("jacobian_backward", v_);
-    check_square<G>("jacobian_backward", g_, K, "gradient");
     TORCH_CHECK_VALUE(kind >= 0 && kind <= 3, G::name, ".jacobian_backward: kind must be 0..3");
+    check_tangent<G>("jacobian_backward", v_);
+    check_gradient(G::name, "jacobian_backward", v_, g_, concat(batch_of(v_, 1), {K, K}));
     const auto v = v_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(v.sizes(), v.options())};

@@ -68,6 +68,7 @@ c10::TypedOperatorHandle<Sig> find_op(const std::string& name) {
 // by static initialisers of another translation unit, so not at this one's static init).
 template <class G, int O, class FwdSig, class BwdSig>
 struct Handles {
+  static std::string name() { return std::string(G::key) + "_" + kOpNames[O]; }
   static const c10::TypedOperatorHandle<FwdSig>& fwd() {
     static const auto h = find_op<FwdSig>(std::string(G::key) + "_" + kOpNames[O]);
     return h;
@@ -90,10 +91,29 @@ bool any_requires_grad(const Tensor& a) { return a.requires_grad(); }
 bool any_requires_grad(const Tensor& a, const Tensor& b) { return a.requires_grad() || b.requires_grad(); }
 bool any_requires_grad(const Tensor& a, int64_t) { return a.requires_grad(); }
 
+// Does t carry a forward-mode tangent (a dual tensor of torch.autograd.forward_ad, torch.func.jvp
+// or jacfwd)? The Functions below have no forward-mode formula, and a tangent they dropped would
+// read as zero: such calls raise instead. (The namespace objects, torchlie.SE3.exp etc., send
+// forward-mode AD to the reference path before it reaches these kernels.)
+constexpr uint64_t kForwardLevels = 8;
+bool has_forward_grad(const Tensor& t) {
+  if (!t.defined() || !t.unsafeGetTensorImpl()->autograd_meta()) return false;
+  for (uint64_t level = 0; level < kForwardLevels; ++level)
+    if (t._fw_grad(level).defined()) return true;
+  return false;
+}
+bool any_forward_grad(const Tensor& a) { return has_forward_grad(a); }
+bool any_forward_grad(const Tensor& a, const Tensor& b) { return has_forward_grad(a) || has_forward_grad(b); }
+bool any_forward_grad(const Tensor& a, int64_t) { return has_forward_grad(a); }
+
 // The Autograd kernel of Function Fn. Without grad (grad mode off, or no input requiring grad) it
 // goes straight to the kernel below autograd: no graph node is allocated.
 template <class Fn, class... Args>
 Tensor autograd_kernel(Args... args) {
+  TORCH_CHECK_NOT_IMPLEMENTED(!any_forward_grad(args...), "torchlie::", Fn::H::name(),
+                              ": forward-mode AD (forward_ad dual tensors, torch.func.jvp, jacfwd) is not "
+                              "implemented for the registered op; the namespace objects (torchlie.SE3.exp, ...) "
+                              "run it on the reference path");
   if (!at::GradMode::is_enabled() || !any_requires_grad(args...)) {
     at::AutoDispatchBelowADInplaceOrView below;
     return Fn::H::fwd().call(args...);
