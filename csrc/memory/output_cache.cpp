@@ -8,7 +8,11 @@
 
 #include <pthread.h>
 
+#include <cstdint>
 #include <cstdlib>
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 #include <list>
 #include <map>
 #include <mutex>
@@ -34,17 +38,31 @@ struct Block {
 class OutputCache final : public c10::Allocator {
  public:
   OutputCache() {
-    std::size_t mb = 1024;
-    if (const char* s = std::getenv("TORCHLIE_OUTPUT_CACHE_MB")) {
-      char* end = nullptr;
-      const unsigned long long v = std::strtoull(s, &end, 10);
-      if (end != s) mb = static_cast<std::size_t>(v);
-    }
-    limit_ = mb << 20;
+    limit_ = limit_from_environment();
     // a fork while another thread holds the lock (a DataLoader worker forked mid-free) must
     // not leave the child's copy locked
     pthread_atfork([] { instance().mutex_.lock(); }, [] { instance().mutex_.unlock(); },
                    [] { instance().mutex_.unlock(); });
+  }
+
+  // TORCHLIE_OUTPUT_CACHE_MB: a non-negative whole number of MiB (digits only); anything else
+  // (a sign, an exponent, a hexadecimal prefix, a value whose bytes overflow) is reported and the
+  // default of 1 GiB kept
+  static std::size_t limit_from_environment() {
+    constexpr std::size_t kDefaultMb = 1024;
+    const char* s = std::getenv("TORCHLIE_OUTPUT_CACHE_MB");
+    if (!s) return kDefaultMb << 20;
+    std::size_t mb = 0;
+    bool ok = *s != 0;
+    for (const char* c = s; ok && *c; ++c) {
+      ok = *c >= '0' && *c <= '9' && mb <= ((SIZE_MAX >> 20) - static_cast<std::size_t>(*c - '0')) / 10;
+      if (ok) mb = mb * 10 + static_cast<std::size_t>(*c - '0');
+    }
+    if (ok) return mb << 20;
+    TORCH_WARN("torchlie: TORCHLIE_OUTPUT_CACHE_MB=", s,
+               " is not a non-negative whole number of MiB; the output cache keeps its default limit of ",
+               kDefaultMb, " MiB");
+    return kDefaultMb << 20;
   }
 
   // never destroyed: tensors can be freed after static destructors have run
@@ -197,6 +215,11 @@ OutputCacheInfo output_cache_info() { return OutputCache::instance().info(); }
 
 std::size_t set_output_cache_limit(std::size_t bytes) { return OutputCache::instance().set_limit(bytes); }
 
-void empty_output_cache() { OutputCache::instance().empty_cache(); }
+void empty_output_cache() {
+  OutputCache::instance().empty_cache();
+#if defined(__GLIBC__)
+  malloc_trim(0);  // give the freed blocks' memory back to the system (glibc keeps heap pages)
+#endif
+}
 
 }  // namespace torchlie
