@@ -50,7 +50,7 @@ struct SE2 {
     Y[0] = X[0], Y[1] = X[3], Y[3] = X[1], Y[4] = X[4];
     Y[2] = -(X[0] * X[2] + X[3] * X[5]);
     Y[5] = -(X[1] * X[2] + X[4] * X[5]);
-    Y[6] = 0, Y[7] = 0, Y[8] = X[8];
+    Y[6] = 0, Y[7] = 0, Y[8] = 1;  // the exact structural row (as the reference writes it)
   }
   static void adjoint(const real* X, real* A) {  // eq 55
     A[0] = X[0], A[1] = X[1], A[2] = X[5];

@@ -86,7 +86,7 @@ struct SE3 {
       for (int j = 0; j < 3; ++j) Y[i * 4 + j] = X[j * 4 + i];
       Y[i * 4 + 3] = -(X[0 * 4 + i] * X[3] + X[1 * 4 + i] * X[7] + X[2 * 4 + i] * X[11]);
     }
-    Y[12] = 0, Y[13] = 0, Y[14] = 0, Y[15] = X[15];
+    Y[12] = 0, Y[13] = 0, Y[14] = 0, Y[15] = 1;  // the exact structural row (as the reference writes it)
   }
   static void adjoint(const real* X, real* A) {  // eq 127: [[R, t_x R], [0, R]]
     const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
