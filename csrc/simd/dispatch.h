@@ -35,9 +35,14 @@ enum SimdLevel : int { kSimdBaseline = 0, kSimdAvx2 = 1, kSimdAvx512 = 2 };
 int simd_level();
 inline bool cpu_has_avx2_fma() { return simd_level() >= kSimdAvx2; }
 inline bool cpu_has_avx512() { return simd_level() >= kSimdAvx512; }
+#if TORCHLIE_X86
 #define TORCHLIE_TARGET_AVX2 __attribute__((target("avx2,fma")))
 #define TORCHLIE_TARGET_AVX512 \
   __attribute__((target("avx512f,avx512dq,avx512vl,avx512bw,avx2,fma,prefer-vector-width=512")))
+#else
+#define TORCHLIE_TARGET_AVX2
+#define TORCHLIE_TARGET_AVX512
+#endif
 
 
 // A Body is a struct with two static, always_inline functions of the same arguments:
