@@ -9,6 +9,7 @@ from torch.autograd import forward_ad
 
 from . import _ops
 from . import _checking
+from . import _formats
 from . import reference as ref
 from ._groups import GroupInfo
 from ._ops import _NATIVE_DEVICES as _NATIVE, native
@@ -40,6 +41,8 @@ class LieGroup:
         self._route = {name: _router(self, name) for name in DIFFERENTIABLE if name != "jacobian"}
         for kind in JACOBIAN_KINDS:
             self._route[kind] = _router(self, "jacobian", kind)
+        # conversions (quaternions, (R, t), vectors, ...) and between / local / plus / tangent_grad
+        _formats.install(self)
 
     def __reduce__(self):
         # the group objects are singletons: pickling (torch.save, spawn / forkserver DataLoader

@@ -1,0 +1,436 @@
+"""Conversions (torchlie/_formats.py): quaternions, (R, t), lietorch / PyPose vectors, (x, y, theta),
+complex numbers, the [sR t; 0 1] similarity convention; between / local / plus / tangent_grad.
+
+References are independent of the implementation: scipy.spatial.transform.Rotation, matrix_exp of
+the note's generators (conftest.exp_ref), and the defining point actions."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import DIMS, GROUP_NAMES, exp_ref, random_points, random_tangents
+
+import torchlie
+
+Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
+
+SO3, SE3, SE2, SO2, Sim3 = torchlie.SO3, torchlie.SE3, torchlie.SE2, torchlie.SO2, torchlie.Sim3
+F64 = torch.float64
+
+
+def _gen(seed):
+    return torch.Generator().manual_seed(seed)
+
+
+def _axis(seed=0):
+    a = torch.randn(3, generator=_gen(seed), dtype=F64)
+    return a / a.norm()
+
+
+def _R(theta, seed=0):
+    return exp_ref("SO3", theta * _axis(seed))
+
+
+ANGLES = [0.0, 1e-8, 1.0, math.pi - 1e-9, math.pi]
+
+
+def _close_up_to_sign(a, b, atol):
+    d = torch.minimum((a - b).abs().amax(-1), (a + b).abs().amax(-1))
+    return bool((d <= atol).all())
+
+
+# ================================================================================ SO3 quaternions
+@pytest.mark.parametrize("theta", ANGLES)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_quaternion_round_trip(theta, seed):
+    R = _R(theta, seed)
+    q = SO3.to_quaternion(R)
+    half = theta / 2
+    expected = torch.cat((math.sin(half) * _axis(seed), torch.tensor([math.cos(half)], dtype=F64)))
+    assert _close_up_to_sign(q, expected, 1e-12)
+    assert q[3] >= 0
+    assert abs(float(q.norm()) - 1) < 1e-14
+    assert (SO3.from_quaternion(q) - R).abs().max() < 1e-14
+
+
+@pytest.mark.parametrize("theta", ANGLES)
+def test_quaternion_axis_aligned_at_every_angle(theta):
+    # the Shepperd branches: each coordinate axis (x, y, z largest) and the trace branch
+    for i in range(3):
+        axis = torch.zeros(3, dtype=F64)
+        axis[i] = 1
+        R = exp_ref("SO3", theta * axis)
+        q = SO3.to_quaternion(R)
+        e = torch.zeros(4, dtype=F64)
+        e[i], e[3] = math.sin(theta / 2), math.cos(theta / 2)
+        assert _close_up_to_sign(q, e, 1e-15)
+        assert (SO3.from_quaternion(q) - R).abs().max() < 1e-15
+
+
+def test_quaternion_against_scipy():
+    q = torch.randn(200, 4, generator=_gen(3), dtype=F64)
+    R = SO3.from_quaternion(q)
+    R_sp = torch.from_numpy(Rotation.from_quat(q.numpy()).as_matrix())
+    assert (R - R_sp).abs().max() < 1e-14
+    q_ours = SO3.to_quaternion(R)
+    q_sp = torch.from_numpy(Rotation.from_matrix(R.numpy()).as_quat())
+    assert _close_up_to_sign(q_ours, q_sp, 1e-14)
+    assert bool((q_ours[:, 3] >= 0).all())
+    qn = q / q.norm(dim=-1, keepdim=True)
+    assert _close_up_to_sign(q_ours, qn, 1e-14)
+
+
+def test_quaternion_wxyz_order():
+    q = torch.randn(7, 4, generator=_gen(4), dtype=F64)
+    q_wxyz = torch.cat((q[:, 3:], q[:, :3]), -1)
+    R = SO3.from_quaternion(q)
+    assert torch.equal(SO3.from_quaternion(q_wxyz, order="wxyz"), R)
+    a, b = SO3.to_quaternion(R), SO3.to_quaternion(R, order="wxyz")
+    assert torch.equal(b, torch.cat((a[:, 3:], a[:, :3]), -1))
+    assert bool((b[:, 0] >= 0).all())
+
+
+def test_quaternion_batched_and_float32():
+    q = torch.randn(2, 3, 5, 4, generator=_gen(5))
+    R = SO3.from_quaternion(q)
+    assert R.shape == (2, 3, 5, 3, 3) and R.dtype == torch.float32
+    assert bool(SO3.is_valid(R).all())
+    q2 = SO3.to_quaternion(R)
+    assert q2.shape == (2, 3, 5, 4) and q2.dtype == torch.float32
+    assert _close_up_to_sign(q2, q / q.norm(dim=-1, keepdim=True), 1e-6)
+
+
+def test_from_quaternion_gradcheck_and_normalisation_gradient():
+    q = torch.randn(4, 4, generator=_gen(6), dtype=F64) * 2
+    q.requires_grad_(True)
+    assert torch.autograd.gradcheck(SO3.from_quaternion, (q,))
+    assert torch.autograd.gradgradcheck(SO3.from_quaternion, (q,))
+    # R depends on q / |q| only: the gradient is orthogonal to q and scales as 1 / |q|
+    W = torch.randn(4, 3, 3, generator=_gen(7), dtype=F64)
+    (g,) = torch.autograd.grad((SO3.from_quaternion(q) * W).sum(), q)
+    assert (g * q).sum(-1).abs().max() < 1e-12
+    q3 = (3 * q).detach().requires_grad_(True)
+    (g3,) = torch.autograd.grad((SO3.from_quaternion(q3) * W).sum(), q3)
+    assert (3 * g3 - g).abs().max() < 1e-12
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-8, 0.5, 2.0, math.pi - 1e-3, 3.0])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_to_quaternion_gradcheck_along_group(theta, seed):
+    R0 = _R(theta, seed)
+
+    def f(d):
+        return SO3.to_quaternion(exp_ref("SO3", d) @ R0)
+
+    d = torch.zeros(3, dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(f, (d,))
+    # away from the branch boundaries, second order too
+    assert torch.autograd.gradgradcheck(f, (d,))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_to_quaternion_gradient_at_pi(seed):
+    # at theta = pi, w = 0: q and -q are both canonical and the map has a sign jump. The gradient
+    # is finite and is the derivative of the continuous branch through q(0).
+    R0 = _R(math.pi, seed)
+
+    def f(d):
+        return SO3.to_quaternion(exp_ref("SO3", d) @ R0)
+
+    d = torch.zeros(3, dtype=F64)
+    J = torch.autograd.functional.jacobian(f, d)
+    assert bool(torch.isfinite(J).all())
+    q0 = f(d)
+    h = 1e-6
+    cols = []
+    for i in range(3):
+        e = torch.zeros(3, dtype=F64)
+        e[i] = h
+        qp, qm = f(e), f(-e)
+        qp = qp if (qp @ q0) > 0 else -qp
+        qm = qm if (qm @ q0) > 0 else -qm
+        cols.append((qp - qm) / (2 * h))
+    assert (J - torch.stack(cols, -1)).abs().max() < 1e-8
+
+
+def test_to_quaternion_gradient_finite_everywhere():
+    # a batch that visits every branch, both signs and the angles 0 and pi
+    R = torch.stack([_R(t, s) for t in ANGLES for s in range(4)]
+                    + [exp_ref("SO3", math.pi * torch.eye(3, dtype=F64)[i]) for i in range(3)])
+    R.requires_grad_(True)
+    q = SO3.to_quaternion(R)
+    (g,) = torch.autograd.grad((q * torch.randn(q.shape, generator=_gen(8), dtype=F64)).sum(), R)
+    assert bool(torch.isfinite(g).all())
+
+
+def test_quaternion_errors():
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4\)"):
+        SO3.from_quaternion(torch.zeros(3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3, 3\)"):
+        SO3.to_quaternion(torch.zeros(4, 4))
+    with pytest.raises(TypeError, match="floating-point"):
+        SO3.from_quaternion(torch.zeros(4, dtype=torch.int64))
+    with pytest.raises(TypeError, match="floating-point"):
+        SO3.to_quaternion(torch.zeros(3, 3, dtype=torch.int32))
+    with pytest.raises(ValueError, match="order"):
+        SO3.from_quaternion(torch.ones(4), order="xyz")
+    with pytest.raises(ValueError, match="order"):
+        SO3.to_quaternion(torch.eye(3), order="zyxw")
+
+
+def test_format_functions_only_on_their_groups():
+    assert not hasattr(torchlie.SE3, "from_quaternion")
+    assert not hasattr(torchlie.SO3, "from_vec7")
+    assert not hasattr(torchlie.Sim2, "from_srt")
+    for G in torchlie.ALL_GROUPS:
+        for name in ("between", "local", "plus", "tangent_grad"):
+            assert callable(getattr(G, name))
+
+
+# ================================================================================ SE3
+def test_se3_rt_round_trip_and_broadcast():
+    X = SE3.random(5, generator=_gen(9), dtype=F64)
+    R, t = SE3.to_rt(X)
+    assert R.shape == (5, 3, 3) and t.shape == (5, 3)
+    assert torch.equal(SE3.from_rt(R, t), X)
+    t2 = torch.randn(2, 1, 3, generator=_gen(10), dtype=F64)
+    Y = SE3.from_rt(R, t2)
+    assert Y.shape == (2, 5, 4, 4)
+    assert torch.equal(Y[1, 3, :3, :3], R[3]) and torch.equal(Y[1, 3, :3, 3], t2[1, 0])
+    assert bool(SE3.is_valid(Y).all())
+
+
+def test_se3_vec7_against_scipy_and_action():
+    v = torch.randn(6, 7, generator=_gen(11), dtype=F64)
+    X = SE3.from_vec7(v)
+    R_sp = torch.from_numpy(Rotation.from_quat(v[:, 3:].numpy()).as_matrix())
+    p = random_points("SE3", 6)
+    expected = torch.einsum("bij,bj->bi", R_sp, p) + v[:, :3]
+    assert (SE3.act(X, p) - expected).abs().max() < 1e-13
+    w = SE3.to_vec7(X)
+    assert torch.equal(w[:, :3], v[:, :3])
+    assert _close_up_to_sign(w[:, 3:], v[:, 3:] / v[:, 3:].norm(dim=-1, keepdim=True), 1e-14)
+    assert bool((w[:, 6] >= 0).all())
+    assert (SE3.from_vec7(w) - X).abs().max() < 1e-14
+
+
+def test_se3_formats_gradcheck():
+    v = torch.randn(3, 7, generator=_gen(12), dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(SE3.from_vec7, (v,))
+    R = SO3.random(3, generator=_gen(13), dtype=F64).requires_grad_(True)
+    t = torch.randn(3, generator=_gen(14), dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(SE3.from_rt, (R, t))
+    X = SE3.from_vec7(v).detach()
+
+    def f(d):
+        return SE3.to_vec7(exp_ref("SE3", d) @ X)
+
+    assert torch.autograd.gradcheck(f, (torch.zeros(6, dtype=F64, requires_grad=True),))
+
+
+def test_se3_format_errors():
+    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+        SE3.from_vec7(torch.zeros(2, 8))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
+        SE3.to_vec7(torch.zeros(3, 3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
+        SE3.to_rt(torch.zeros(3, 3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3, 3\)"):
+        SE3.from_rt(torch.zeros(4, 4), torch.zeros(3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        SE3.from_rt(torch.eye(3), torch.zeros(4))
+    with pytest.raises(ValueError, match="broadcast"):
+        SE3.from_rt(torch.eye(3).expand(2, 3, 3), torch.zeros(3, 3))
+    with pytest.raises(TypeError, match="same dtype"):
+        SE3.from_rt(torch.eye(3), torch.zeros(3, dtype=F64))
+    with pytest.raises(TypeError, match="floating-point"):
+        SE3.from_vec7(torch.zeros(7, dtype=torch.int64))
+
+
+# ================================================================================ SE2 / SO2
+def test_se2_xytheta():
+    v = torch.randn(2, 5, 3, generator=_gen(15), dtype=F64)
+    v[..., 2] = (2 * torch.rand(2, 5, generator=_gen(16), dtype=F64) - 1) * math.pi
+    X = SE2.from_xytheta(v)
+    assert X.shape == (2, 5, 3, 3) and bool(SE2.is_valid(X).all())
+    assert (SE2.to_xytheta(X) - v).abs().max() < 1e-14
+    p = random_points("SE2", 2, 5)
+    c, s = torch.cos(v[..., 2]), torch.sin(v[..., 2])
+    expected = torch.stack((c * p[..., 0] - s * p[..., 1], s * p[..., 0] + c * p[..., 1]), -1) + v[..., :2]
+    assert (SE2.act(X, p) - expected).abs().max() < 1e-14
+    # the rotation part is exp of theta; the translation is (x, y) itself
+    assert (X[..., :2, :2] - exp_ref("SO2", v[..., 2:])).abs().max() < 1e-14
+    R, t = SE2.to_rt(X)
+    assert torch.equal(SE2.from_rt(R, t), X)
+    vg = v[0].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(SE2.from_xytheta, (vg,))
+    assert torch.autograd.gradcheck(SE2.to_xytheta, (SE2.from_xytheta(vg).detach().requires_grad_(True),))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        SE2.from_xytheta(torch.zeros(2))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3, 3\)"):
+        SE2.to_xytheta(torch.zeros(2, 2))
+
+
+def test_so2_complex():
+    th = torch.linspace(-3.1, math.pi, 11, dtype=F64)
+    R = exp_ref("SO2", th[:, None])
+    z = SO2.to_complex(R)
+    assert z.dtype == torch.complex128 and z.shape == (11,)
+    assert (z - torch.exp(1j * th)).abs().max() < 1e-14
+    assert (SO2.from_complex(z) - R).abs().max() < 1e-14
+    assert torch.equal(SO2.from_complex(torch.view_as_real(z)), SO2.from_complex(z))
+    # normalisation
+    assert (SO2.from_complex(3 * z) - R).abs().max() < 1e-14
+    assert SO2.to_complex(R.float()).dtype == torch.complex64
+    zr = torch.randn(4, 2, generator=_gen(17), dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(SO2.from_complex, (zr,))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
+        SO2.from_complex(torch.zeros(3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 2, 2\)"):
+        SO2.to_complex(torch.zeros(3, 3))
+    with pytest.raises(TypeError, match="floating-point"):
+        SO2.from_complex(torch.zeros(2, dtype=torch.int64))
+
+
+# ================================================================================ Sim3
+def _srt(batch, seed):
+    s = torch.exp(0.7 * torch.randn(batch, generator=_gen(seed), dtype=F64))
+    R = SO3.random(batch, generator=_gen(seed + 1), dtype=F64)
+    t = torch.randn(batch, 3, generator=_gen(seed + 2), dtype=F64)
+    return s, R, t
+
+
+def test_sim3_srt_action():
+    s, R, t = _srt(8, 20)
+    X = Sim3.from_srt(s, R, t)
+    assert bool(Sim3.is_valid(X).all())
+    p = random_points("Sim3", 8)
+    expected = s[:, None] * torch.einsum("bij,bj->bi", R, p) + t
+    assert (Sim3.act(X, p) - expected).abs().max() < 1e-13
+    # the matrix is [sR t; 0 1] / s
+    M = torch.zeros(8, 4, 4, dtype=F64)
+    M[:, :3, :3], M[:, :3, 3], M[:, 3, 3] = s[:, None, None] * R, t, 1
+    assert (X - M / s[:, None, None]).abs().max() < 1e-14
+    s2, R2, t2 = Sim3.to_srt(X)
+    assert (s2 - s).abs().max() < 1e-14 and torch.equal(R2, R) and (t2 - t).abs().max() < 1e-14
+
+
+def test_sim3_srt_is_a_homomorphism():
+    s1, R1, t1 = _srt(6, 30)
+    s2, R2, t2 = _srt(6, 40)
+    # (s1 R1 . + t1) o (s2 R2 . + t2) = s1 s2 R1 R2 . + s1 R1 t2 + t1
+    s12, R12 = s1 * s2, R1 @ R2
+    t12 = s1[:, None] * torch.einsum("bij,bj->bi", R1, t2) + t1
+    XY = Sim3.compose(Sim3.from_srt(s1, R1, t1), Sim3.from_srt(s2, R2, t2))
+    assert (XY - Sim3.from_srt(s12, R12, t12)).abs().max() < 1e-13
+
+
+def test_sim3_srt_broadcast_and_gradcheck():
+    s, R, t = _srt(3, 50)
+    X = Sim3.from_srt(torch.tensor(2.0, dtype=F64), R, t)
+    assert X.shape == (3, 4, 4) and torch.allclose(Sim3.to_srt(X)[0], torch.full((3,), 2.0, dtype=F64))
+    Y = Sim3.from_srt(s[:, None], R[None], t[None])
+    assert Y.shape == (3, 3, 4, 4)
+    args = tuple(a.clone().requires_grad_(True) for a in (s, R, t))
+    assert torch.autograd.gradcheck(Sim3.from_srt, args)
+    Xg = Sim3.from_srt(s, R, t).requires_grad_(True)
+    assert torch.autograd.gradcheck(Sim3.to_srt, (Xg,))
+
+
+def test_sim3_vec8():
+    v = torch.randn(5, 8, generator=_gen(60), dtype=F64)
+    v[:, 7] = torch.exp(0.5 * v[:, 7])
+    X = Sim3.from_vec8(v)
+    R_sp = torch.from_numpy(Rotation.from_quat(v[:, 3:7].numpy()).as_matrix())
+    p = random_points("Sim3", 5)
+    expected = v[:, 7:] * torch.einsum("bij,bj->bi", R_sp, p) + v[:, :3]
+    assert (Sim3.act(X, p) - expected).abs().max() < 1e-13
+    w = Sim3.to_vec8(X)
+    assert (w[:, :3] - v[:, :3]).abs().max() < 1e-14 and (w[:, 7] - v[:, 7]).abs().max() < 1e-14
+    assert _close_up_to_sign(w[:, 3:7], v[:, 3:7] / v[:, 3:7].norm(dim=-1, keepdim=True), 1e-14)
+    assert (Sim3.from_vec8(w) - X).abs().max() < 1e-14
+    s, R, t = Sim3.to_srt(X)
+    assert (Sim3.from_srt(s, R, t) - X).abs().max() < 1e-15
+    vg = v.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(Sim3.from_vec8, (vg,))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 8\)"):
+        Sim3.from_vec8(torch.zeros(7))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4, 4\)"):
+        Sim3.to_srt(torch.zeros(3, 3))
+    with pytest.raises(TypeError, match="floating-point"):
+        Sim3.from_srt(torch.tensor(1), torch.eye(3), torch.zeros(3))
+
+
+# ================================================================================ every group
+def _elements(name, *batch, seed=0):
+    return exp_ref(name, random_tangents(name, *batch, seed=seed))
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_between_local_plus(name):
+    G = getattr(torchlie, name)
+    X, Y = _elements(name, 4, seed=1), _elements(name, 4, seed=2)
+    assert (G.between(X, Y) - torch.linalg.inv(X) @ Y).abs().max() < 1e-12
+    assert (G.local(X, Y) - G.log(torch.linalg.inv(X) @ Y)).abs().max() < 1e-12
+    d = 0.1 * random_tangents(name, 4, seed=3)
+    Ex = exp_ref(name, d)
+    assert (G.plus(X, d) - X @ Ex).abs().max() < 1e-12
+    assert (G.plus(X, d, side="left") - Ex @ X).abs().max() < 1e-12
+    assert torch.equal(G.plus(X, d, side="left"), G.retract(X, d))
+    # local inverts the right plus; the left plus is the right plus of Adj_{X^-1} d
+    assert (G.local(X, G.plus(X, d)) - d).abs().max() < 1e-12
+    Ad_inv = G.adjoint(torch.linalg.inv(X))
+    dr = torch.einsum("...ij,...j->...i", Ad_inv, d)
+    assert (G.local(X, G.plus(X, d, side="left")) - dr).abs().max() < 1e-11
+    assert (G.plus(X, d, side="left") - G.plus(X, dr)).abs().max() < 1e-11
+    # batch broadcasting
+    assert G.between(X[:, None], Y[None]).shape == (4, 4) + X.shape[-2:]
+    assert G.plus(X[0], d).shape == X.shape
+    with pytest.raises(ValueError, match="side"):
+        G.plus(X, d, side="middle")
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_tangent_grad_matches_autograd(name, side):
+    G = getattr(torchlie, name)
+    k, n, _ = DIMS[name]
+    X = _elements(name, 3, seed=4)
+    W1 = torch.randn(3, n, n, generator=_gen(70), dtype=F64)
+    W2 = torch.randn(3, n, n, generator=_gen(71), dtype=F64)
+
+    def L(M):
+        return (W1 * M).sum() + (W2 * torch.sin(M)).sum() + (M @ M).pow(2).sum() * 0.1
+
+    Xg = X.clone().requires_grad_(True)
+    (gX,) = torch.autograd.grad(L(Xg), Xg)
+    d = torch.zeros(3, k, dtype=F64, requires_grad=True)
+    E = exp_ref(name, d)
+    (gd,) = torch.autograd.grad(L(E @ X if side == "left" else X @ E), d)
+    gamma = G.tangent_grad(X, gX, side=side)
+    assert gamma.shape == (3, k)
+    assert (gamma - gd).abs().max() < 1e-10 * max(1.0, float(gd.abs().max()))
+    # float32 and broadcasting of the batch dimensions
+    g32 = G.tangent_grad(X.float()[None], gX.float()[:, None], side=side)
+    assert g32.shape == (3, 3, k) and g32.dtype == torch.float32
+    assert torch.allclose(torch.diagonal(g32, dim1=0, dim2=1).T, gamma.float(), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_tangent_grad_relation_and_errors(name):
+    # right = Adj_X^T left (exp(d) X = X exp(Adj_{X^-1} d))
+    G = getattr(torchlie, name)
+    k, n, _ = DIMS[name]
+    X = _elements(name, 2, seed=5)
+    gX = torch.randn(2, n, n, generator=_gen(72), dtype=F64)
+    left, right = G.tangent_grad(X, gX), G.tangent_grad(X, gX, side="right")
+    assert (right - torch.einsum("...ji,...j->...i", G.adjoint(X), left)).abs().max() < 1e-10
+    with pytest.raises(ValueError, match=rf"\(\.\.\., {n}, {n}\)"):
+        G.tangent_grad(X, torch.zeros(n + 1, n + 1, dtype=F64))
+    with pytest.raises(ValueError, match="side"):
+        G.tangent_grad(X, gX, side="up")
+    with pytest.raises(TypeError, match="floating-point"):
+        G.tangent_grad(X, gX.to(torch.int64))

@@ -1,0 +1,331 @@
+"""Conversions to and from other parameterisations (quaternions, (R, t), lietorch / PyPose
+vectors, (x, y, theta), complex numbers, the [sR t; 0 1] similarity convention) and the derived
+operations between, local, plus and tangent_grad of every group.
+
+Everything is pure torch (differentiable, any leading batch shape, broadcasting the batch
+dimensions of multi-argument functions). docs/formats.md documents every function.
+"""
+from __future__ import annotations
+
+import types
+
+import torch
+
+from ._groups import GroupInfo
+
+_ORDERS = ("xyzw", "wxyz")
+
+
+# ---------------------------------------------------------------------------------- checks
+def _shape(t):
+    return "(" + ", ".join(str(s) for s in t.shape) + ")"
+
+
+def _check_float(g: GroupInfo, op, t, what, allow_complex=False):
+    if not isinstance(t, torch.Tensor):
+        raise TypeError(f"{g.name}.{op}: expected {what} as a torch.Tensor, got {type(t).__name__}")
+    if not (t.is_floating_point() or (allow_complex and t.is_complex())):
+        raise TypeError(f"{g.name}.{op}: expected a floating-point {what}, got {t.dtype}")
+
+
+def _check_vec(g: GroupInfo, op, t, size, what):
+    _check_float(g, op, t, what)
+    if t.dim() < 1 or t.shape[-1] != size:
+        raise ValueError(f"{g.name}.{op}: expected {what} of shape (..., {size}), got {_shape(t)}")
+
+
+def _check_mat(g: GroupInfo, op, t, rows, cols, what):
+    _check_float(g, op, t, what)
+    if t.dim() < 2 or t.shape[-2] != rows or t.shape[-1] != cols:
+        raise ValueError(f"{g.name}.{op}: expected {what} of shape (..., {rows}, {cols}), got {_shape(t)}")
+
+
+def _check_same(g: GroupInfo, op, *ts):
+    dt = {t.dtype for t in ts}
+    if len(dt) > 1:
+        raise TypeError(f"{g.name}.{op}: arguments must have the same dtype, got "
+                        + " and ".join(str(t.dtype) for t in ts))
+    dev = {t.device for t in ts}
+    if len(dev) > 1:
+        raise ValueError(f"{g.name}.{op}: arguments must be on the same device, got "
+                         + " and ".join(str(t.device) for t in ts))
+
+
+def _batch(g: GroupInfo, op, *pairs):
+    """Broadcast batch shape of (tensor, number of trailing non-batch dims) pairs."""
+    shapes = [t.shape[: t.dim() - k] for t, k in pairs]
+    try:
+        return torch.broadcast_shapes(*shapes)
+    except RuntimeError:
+        raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: "
+                         + " and ".join(_shape(t) for t, _ in pairs)) from None
+
+
+def _check_order(g, op, order):
+    if order not in _ORDERS:
+        raise ValueError(f"{g.name}.{op}: order must be 'xyzw' or 'wxyz', got {order!r}")
+
+
+def _check_side(g, op, side):
+    if side not in ("left", "right"):
+        raise ValueError(f"{g.name}.{op}: side must be 'left' or 'right', got {side!r}")
+
+
+# ---------------------------------------------------------------------------------- SO3 / quaternions
+def _quat_to_matrix(q):
+    """Unit quaternion (..., 4) in (x, y, z, w) order -> (..., 3, 3), after normalisation."""
+    q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+    x, y, z, w = q.unbind(-1)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    rows = (
+        torch.stack((1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)), -1),
+        torch.stack((2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)), -1),
+        torch.stack((2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)), -1),
+    )
+    return torch.stack(rows, -2)
+
+
+def _matrix_to_quat(R):
+    """(..., 3, 3) rotation -> (x, y, z, w), w >= 0 (Shepperd's method).
+
+    The four candidates 4w^2 = 1 + tr, 4x^2 = 1 + R00 - R11 - R22, ... sum to 4, so the
+    largest is >= 1: its square root and the divisions by it are well-conditioned at every
+    angle, and the gradient is finite everywhere (the branches not taken are evaluated on a
+    clamped, finite value and receive zero gradient)."""
+    r00, r01, r02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    r10, r11, r12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    r20, r21, r22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    cand = torch.stack((1 + r00 + r11 + r22, 1 + r00 - r11 - r22,
+                        1 - r00 + r11 - r22, 1 - r00 - r11 + r22), -1)
+    best = cand.argmax(-1)
+    # every branch on a value >= 0.5, so none produces inf / NaN (forward or backward)
+    s = 2 * torch.sqrt(cand.clamp_min(0.5))            # s = 4 * (the large component)
+    sw, sx, sy, sz = s.unbind(-1)
+    qw = torch.stack(((r21 - r12) / sw, (r02 - r20) / sw, (r10 - r01) / sw, sw / 4), -1)
+    qx = torch.stack((sx / 4, (r01 + r10) / sx, (r02 + r20) / sx, (r21 - r12) / sx), -1)
+    qy = torch.stack(((r01 + r10) / sy, sy / 4, (r12 + r21) / sy, (r02 - r20) / sy), -1)
+    qz = torch.stack(((r02 + r20) / sz, (r12 + r21) / sz, sz / 4, (r10 - r01) / sz), -1)
+    allq = torch.stack((qw, qx, qy, qz), -2)            # (..., 4 branches, 4 xyzw)
+    idx = best[..., None, None].expand(best.shape + (1, 4))
+    q = torch.gather(allq, -2, idx).squeeze(-2)
+    sign = torch.where(q[..., 3:] < 0, -1.0, 1.0).to(q.dtype)
+    return q * sign
+
+
+def _reorder_in(q, order):
+    return q if order == "xyzw" else torch.cat((q[..., 1:], q[..., :1]), -1)
+
+
+def _reorder_out(q, order):
+    return q if order == "xyzw" else torch.cat((q[..., 3:], q[..., :3]), -1)
+
+
+def from_quaternion(G, q, order="xyzw"):
+    """Rotation matrix (..., 3, 3) of the quaternion q (..., 4), normalised first.
+
+    order: "xyzw" (scipy, lietorch, PyPose, Eigen's coeffs()) or "wxyz" (Theseus, kornia,
+    PyTorch3D). The result depends only on q / |q|, so the gradient with respect to q is
+    orthogonal to q and scales as 1 / |q|; q = 0 gives NaN."""
+    g = G.info
+    _check_order(g, "from_quaternion", order)
+    _check_vec(g, "from_quaternion", q, 4, "quaternion")
+    return _quat_to_matrix(_reorder_in(q, order))
+
+
+def to_quaternion(G, R, order="xyzw"):
+    """Unit quaternion (..., 4) of the rotation R (..., 3, 3), canonical sign w >= 0.
+
+    Shepperd's branch on the largest of trace and diagonal: accurate at every angle, finite
+    gradient everywhere, including at angle pi (where w = 0 and either sign is canonical; the
+    branch's largest component is returned positive)."""
+    g = G.info
+    _check_order(g, "to_quaternion", order)
+    _check_mat(g, "to_quaternion", R, 3, 3, "rotation matrix")
+    return _reorder_out(_matrix_to_quat(R), order)
+
+
+# ---------------------------------------------------------------------------------- SE3 / Sim3
+def _rt_matrix(R, t, corner):
+    batch = torch.broadcast_shapes(R.shape[:-2], t.shape[:-1], corner.shape)
+    r = R.shape[-1]
+    R = R.expand(batch + (r, r))
+    t = t.expand(batch + (r,))
+    top = torch.cat((R, t[..., :, None]), -1)
+    bottom = torch.cat((torch.zeros(batch + (1, r), dtype=R.dtype, device=R.device),
+                        corner.expand(batch)[..., None, None]), -1)
+    return torch.cat((top, bottom), -2)
+
+
+def from_rt(G, R, t):
+    """[R t; 0 1] (..., n, n) from a rotation (..., r, r) and a translation (..., r); the
+    batch dimensions broadcast. R is used as given (see project / is_valid)."""
+    g = G.info
+    r = g.rotation_block
+    _check_mat(g, "from_rt", R, r, r, "rotation matrix")
+    _check_vec(g, "from_rt", t, r, "translation")
+    _check_same(g, "from_rt", R, t)
+    _batch(g, "from_rt", (R, 2), (t, 1))
+    return _rt_matrix(R, t, torch.ones((), dtype=R.dtype, device=R.device))
+
+
+def to_rt(G, X):
+    """(R (..., r, r), t (..., r)) of X = [R t; 0 1]."""
+    g = G.info
+    n, r = g.matrix_size, g.rotation_block
+    _check_mat(g, "to_rt", X, n, n, "group element")
+    return X[..., :r, :r], X[..., :r, r]
+
+
+def from_vec7(G, v):
+    """SE3 element from (tx, ty, tz, qx, qy, qz, qw) (..., 7): the layout of lietorch's
+    SE3.data, PyPose's SE3 LieTensor and TUM trajectory files. q is normalised."""
+    g = G.info
+    _check_vec(g, "from_vec7", v, 7, "vector")
+    return _rt_matrix(_quat_to_matrix(v[..., 3:]), v[..., :3], torch.ones((), dtype=v.dtype, device=v.device))
+
+
+def to_vec7(G, X):
+    """(tx, ty, tz, qx, qy, qz, qw) (..., 7) of an SE3 element, qw >= 0."""
+    g = G.info
+    _check_mat(g, "to_vec7", X, 4, 4, "group element")
+    return torch.cat((X[..., :3, 3], _matrix_to_quat(X[..., :3, :3])), -1)
+
+
+def from_srt(G, s, R, t):
+    """Sim3 element from the [sR t; 0 1] convention (acting as s R p + t).
+
+    torchlie's element [R t'; 0 1/s'] acts as s'(R p + t') = s' R p + s' t', so s' = s and
+    t' = t / s: the element is [R t/s; 0 1/s] = [sR t; 0 1] / s. s (...) positive, R (..., 3, 3),
+    t (..., 3); the batch dimensions broadcast."""
+    g = G.info
+    _check_float(g, "from_srt", s, "scale")
+    _check_mat(g, "from_srt", R, 3, 3, "rotation matrix")
+    _check_vec(g, "from_srt", t, 3, "translation")
+    _check_same(g, "from_srt", s, R, t)
+    _batch(g, "from_srt", (s, 0), (R, 2), (t, 1))
+    return _rt_matrix(R, t / s[..., None], 1 / s)
+
+
+def to_srt(G, X):
+    """(s (...), R (..., 3, 3), t (..., 3)) with X acting as s R p + t ([sR t; 0 1] = s X)."""
+    g = G.info
+    _check_mat(g, "to_srt", X, 4, 4, "group element")
+    s = 1 / X[..., 3, 3]
+    return s, X[..., :3, :3], s[..., None] * X[..., :3, 3]
+
+
+def from_vec8(G, v):
+    """Sim3 element from (tx, ty, tz, qx, qy, qz, qw, s) (..., 8): lietorch's Sim3.data and
+    PyPose's Sim3 LieTensor, acting as s R p + t. q is normalised, s > 0."""
+    g = G.info
+    _check_vec(g, "from_vec8", v, 8, "vector")
+    s = v[..., 7]
+    return _rt_matrix(_quat_to_matrix(v[..., 3:7]), v[..., :3] / s[..., None], 1 / s)
+
+
+def to_vec8(G, X):
+    """(tx, ty, tz, qx, qy, qz, qw, s) (..., 8) of a Sim3 element, qw >= 0."""
+    g = G.info
+    _check_mat(g, "to_vec8", X, 4, 4, "group element")
+    s = 1 / X[..., 3, 3]
+    return torch.cat((s[..., None] * X[..., :3, 3], _matrix_to_quat(X[..., :3, :3]), s[..., None]), -1)
+
+
+# ---------------------------------------------------------------------------------- SE2 / SO2
+def _rot2(c, s):
+    return torch.stack((torch.stack((c, -s), -1), torch.stack((s, c), -1)), -2)
+
+
+def from_xytheta(G, v):
+    """SE2 element [R(theta) (x, y); 0 1] (..., 3, 3) from (x, y, theta) (..., 3).
+
+    (x, y) is the translation itself, not the tangent's u: from_xytheta(v) != exp(v) unless
+    theta = 0."""
+    g = G.info
+    _check_vec(g, "from_xytheta", v, 3, "pose (x, y, theta)")
+    R = _rot2(torch.cos(v[..., 2]), torch.sin(v[..., 2]))
+    return _rt_matrix(R, v[..., :2], torch.ones((), dtype=v.dtype, device=v.device))
+
+
+def to_xytheta(G, X):
+    """(x, y, theta) (..., 3) of an SE2 element, theta = atan2(R10, R00) in (-pi, pi]."""
+    g = G.info
+    _check_mat(g, "to_xytheta", X, 3, 3, "group element")
+    th = torch.atan2(X[..., 1, 0], X[..., 0, 0])
+    return torch.cat((X[..., :2, 2], th[..., None]), -1)
+
+
+def from_complex(G, z):
+    """SO2 element [[c, -s], [s, c]] from z = c + i s: a complex tensor (...) or a real
+    tensor (..., 2) holding (c, s). z is normalised (gradient orthogonal to z, 1 / |z|);
+    z = 0 gives NaN."""
+    g = G.info
+    _check_float(g, "from_complex", z, "complex number", allow_complex=True)
+    if z.is_complex():
+        z = torch.view_as_real(z)
+    elif z.dim() < 1 or z.shape[-1] != 2:
+        raise ValueError(f"{g.name}.from_complex: expected a complex tensor (...) or a real tensor of shape "
+                         f"(..., 2), got {_shape(z)}")
+    z = z / torch.linalg.vector_norm(z, dim=-1, keepdim=True)
+    return _rot2(z[..., 0], z[..., 1])
+
+
+def to_complex(G, R):
+    """The unit complex number cos(theta) + i sin(theta) of an SO2 element, as a complex tensor
+    (...) (complex64 for float32, complex128 for float64); torch.view_as_real of it is the
+    (..., 2) real (cos, sin) form."""
+    g = G.info
+    _check_mat(g, "to_complex", R, 2, 2, "group element")
+    return torch.complex(R[..., 0, 0], R[..., 1, 0])
+
+
+# ---------------------------------------------------------------------------------- every group
+def between(G, X, Y):
+    """X^-1 Y (the relative element taking X's frame to Y's), batch dimensions broadcast."""
+    return G.compose(G.inv(X), Y)
+
+
+def local(G, X, Y):
+    """log(X^-1 Y): the right-tangent delta with Y = X exp(delta) (= plus(X, delta))."""
+    return G.log(between(G, X, Y))
+
+
+def plus(G, X, d, side="right"):
+    """X exp(d) (side="right", the body-frame update) or exp(d) X (side="left", = retract)."""
+    _check_side(G.info, "plus", side)
+    return G.compose(X, G.exp(d)) if side == "right" else G.compose(G.exp(d), X)
+
+
+def tangent_grad(G, X, grad_X, side="left"):
+    """Gradient with respect to the tangent perturbation d at d = 0 of L(exp(d) X) (side="left")
+    or L(X exp(d)) (side="right"), from the ambient gradient grad_X = dL/dX (..., n, n):
+    left: gamma_i = <G_i, grad_X X^T>, right: gamma_i = <G_i, X^T grad_X> (generators G_i,
+    <A, B> = sum of A * B). Returns (..., k); the batch dimensions broadcast."""
+    g = G.info
+    n = g.matrix_size
+    _check_side(g, "tangent_grad", side)
+    _check_mat(g, "tangent_grad", X, n, n, "group element")
+    _check_mat(g, "tangent_grad", grad_X, n, n, "gradient")
+    _check_same(g, "tangent_grad", X, grad_X)
+    _batch(g, "tangent_grad", (X, 2), (grad_X, 2))
+    M = grad_X @ X.transpose(-1, -2) if side == "left" else X.transpose(-1, -2) @ grad_X
+    gens = G.generators(dtype=X.dtype, device=X.device)
+    return torch.einsum("kab,...ab->...k", gens, M)
+
+
+_COMMON = (between, local, plus, tangent_grad)
+_SPECIFIC = {
+    "SO2": (from_complex, to_complex),
+    "SE2": (from_xytheta, to_xytheta, from_rt, to_rt),
+    "SO3": (from_quaternion, to_quaternion),
+    "SE3": (from_rt, to_rt, from_vec7, to_vec7),
+    "Sim3": (from_srt, to_srt, from_vec8, to_vec8),
+}
+
+
+def install(G) -> None:
+    """Binds the format functions of G's group (and the common ones) as methods of G."""
+    for fn in _COMMON + _SPECIFIC.get(G.name, ()):
+        setattr(G, fn.__name__, types.MethodType(fn, G))
