@@ -185,6 +185,7 @@ def test_format_functions_only_on_their_groups():
     assert not hasattr(torchlie.SE3, "from_quaternion")
     assert not hasattr(torchlie.SO3, "from_vec7")
     assert not hasattr(torchlie.Sim2, "from_srt")
+    assert not hasattr(torchlie.Aff2, "align") and not hasattr(torchlie.SL3, "align")
     for G in torchlie.ALL_GROUPS:
         for name in ("between", "local", "plus", "tangent_grad"):
             assert callable(getattr(G, name))
@@ -434,3 +435,107 @@ def test_tangent_grad_relation_and_errors(name):
         G.tangent_grad(X, gX, side="up")
     with pytest.raises(TypeError, match="floating-point"):
         G.tangent_grad(X, gX.to(torch.int64))
+
+
+# ================================================================================ align
+ALIGN_GROUPS = ["SO2", "SE2", "Sim2", "SO3", "SE3", "Sim3"]
+
+
+def _umeyama_np(p, q, w, rotation_only, with_scale):
+    """Closed-form weighted Umeyama (1991) in numpy, one problem: (R, t, s)."""
+    w = w / w.sum()
+    if rotation_only:
+        mp = mq = np.zeros(p.shape[1])
+    else:
+        mp, mq = w @ p, w @ q
+    pc, qc = p - mp, q - mq
+    C = (qc * w[:, None]).T @ pc
+    U, S, Vt = np.linalg.svd(C)
+    D = np.ones(p.shape[1])
+    D[-1] = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    R = U @ np.diag(D) @ Vt
+    s = (S * D).sum() / (w @ (pc * pc).sum(1)) if with_scale else 1.0
+    t = mq - s * R @ mp
+    return R, t, s
+
+
+def _align_case(name, batch, P, seed, noise=0.05):
+    G = getattr(torchlie, name)
+    d = DIMS[name][2]
+    X = G.random(batch, generator=_gen(seed), dtype=F64)
+    p = torch.randn(batch, P, d, generator=_gen(seed + 1), dtype=F64)
+    q = G.act(X[:, None], p) + noise * torch.randn(batch, P, d, generator=_gen(seed + 2), dtype=F64)
+    w = torch.rand(batch, P, generator=_gen(seed + 3), dtype=F64) + 0.1
+    return G, X, p, q, w
+
+
+@pytest.mark.parametrize("name", ALIGN_GROUPS)
+def test_align_against_numpy_umeyama(name):
+    G, X, p, q, w = _align_case(name, 5, 12, 80)
+    Y = G.align(p, q, w)
+    assert Y.shape == X.shape and bool(G.is_valid(Y).all())
+    rot_only = name in ("SO2", "SO3")
+    for b in range(5):
+        R, t, s = _umeyama_np(p[b].numpy(), q[b].numpy(), w[b].numpy(), rot_only, name.startswith("Sim"))
+        expected = s * (R @ p[b].numpy().T).T + t
+        assert np.abs(G.act(Y[b], p[b]).numpy() - expected).max() < 1e-12
+    # the minimiser: no nearby element does better
+    cost = (w * ((G.act(Y[:, None], p) - q) ** 2).sum(-1)).sum(-1)
+    for seed in range(5):
+        d = 1e-3 * torch.randn(5, G.dof, generator=_gen(90 + seed), dtype=F64)
+        Z = G.retract(Y, d)
+        cz = (w * ((G.act(Z[:, None], p) - q) ** 2).sum(-1)).sum(-1)
+        assert bool((cz >= cost - 1e-12).all())
+
+
+@pytest.mark.parametrize("name", ALIGN_GROUPS)
+def test_align_exact_and_unweighted(name):
+    G, X, p, q, _ = _align_case(name, 3, 8, 100, noise=0.0)
+    Y = G.align(p, q)
+    assert (Y - X).abs().max() < 1e-10
+    # zero weights drop points; unit weights are the default
+    w = torch.ones(3, 8, dtype=F64)
+    assert (G.align(p, q, w) - Y).abs().max() < 1e-14
+    q_bad = q.clone()
+    q_bad[:, -2:] += 10.0
+    w[:, -2:] = 0
+    assert (G.align(p, q_bad, w) - X).abs().max() < 1e-10
+
+
+@pytest.mark.parametrize("name", ALIGN_GROUPS)
+def test_align_reflection_safe(name):
+    # q is a mirror image of p: the best orthogonal matrix is a reflection; align stays on the group
+    G = getattr(torchlie, name)
+    d = DIMS[name][2]
+    p = torch.randn(4, 10, d, generator=_gen(110), dtype=F64)
+    q = p.clone()
+    q[..., 0] = -q[..., 0]
+    Y = G.align(p, q)
+    assert bool(G.is_valid(Y).all())
+    assert bool((torch.linalg.det(Y[..., :d, :d]) > 0).all())
+    rot_only = name in ("SO2", "SO3")
+    for b in range(4):
+        R, t, s = _umeyama_np(p[b].numpy(), q[b].numpy(), np.ones(10), rot_only, name.startswith("Sim"))
+        expected = s * (R @ p[b].numpy().T).T + t
+        assert np.abs(G.act(Y[b], p[b]).numpy() - expected).max() < 1e-12
+
+
+@pytest.mark.parametrize("name", ALIGN_GROUPS)
+def test_align_gradcheck_broadcast_and_errors(name):
+    G, X, p, q, w = _align_case(name, 2, 6, 120)
+    args = tuple(a.clone().requires_grad_(True) for a in (p, q, w))
+    assert torch.autograd.gradcheck(G.align, args)
+    # broadcasting: one point set p against a batch of q
+    d = DIMS[name][2]
+    Y = G.align(p[0], q)
+    assert Y.shape == X.shape
+    assert (Y[1] - G.align(p[0], q[1])).abs().max() < 1e-13
+    assert G.align(p.float(), q.float()).dtype == torch.float32
+    with pytest.raises(ValueError, match=rf"\(\.\.\., P, {d}\)"):
+        G.align(p[..., :1], q)
+    with pytest.raises(ValueError, match=rf"\(\.\.\., 6, {d}\)"):
+        G.align(p, q[:, :5])
+    with pytest.raises(ValueError, match=r"\(\.\.\., 6\)"):
+        G.align(p, q, w[:, :5])
+    with pytest.raises(TypeError, match="floating-point"):
+        G.align(p.to(torch.int64), q)

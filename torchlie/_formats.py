@@ -315,13 +315,63 @@ def tangent_grad(G, X, grad_X, side="left"):
     return torch.einsum("kab,...ab->...k", gens, M)
 
 
+# ---------------------------------------------------------------------------------- point-set alignment
+def align(G, p, q, weights=None):
+    """The element X minimising sum_i w_i |act(X, p_i) - q_i|^2 over the group (Kabsch for
+    SO2 / SO3 (no translation), Kabsch with centring for SE2 / SE3, Umeyama with scale for
+    Sim2 / Sim3). p, q (..., P, d), weights (..., P) non-negative (default 1); the batch
+    dimensions broadcast. Reflection-safe: the rotation has det +1 (the last singular direction
+    is flipped when the optimal orthogonal matrix would be a reflection). Differentiable where the
+    cross-covariance's singular values are distinct (the SVD's gradient); degenerate point sets
+    (collinear, coincident) give a non-unique minimiser and, for the scale, division by zero."""
+    g = G.info
+    d, r = g.point_dim, g.rotation_block
+    for name, t in (("p", p), ("q", q)):
+        _check_float(g, "align", t, "point set " + name)
+        if t.dim() < 2 or t.shape[-1] != d:
+            raise ValueError(f"{g.name}.align: expected a point set {name} of shape (..., P, {d}), got {_shape(t)}")
+    if q.shape[-2] != p.shape[-2]:
+        raise ValueError(f"{g.name}.align: expected q of shape (..., {p.shape[-2]}, {d}) (as many points as p), "
+                         f"got {_shape(q)}")
+    if weights is None:
+        weights = torch.ones(p.shape[-2:-1], dtype=p.dtype, device=p.device)
+    _check_vec(g, "align", weights, p.shape[-2], "weights")
+    _check_same(g, "align", p, q, weights)
+    _batch(g, "align", (p, 2), (q, 2), (weights, 1))
+    w = weights[..., :, None]
+    W = w.sum(-2, keepdim=True)                                  # (..., 1, 1)
+    centred = g.matrix_size > r
+    if centred:
+        mp, mq = (w * p).sum(-2, keepdim=True) / W, (w * q).sum(-2, keepdim=True) / W
+        pc, qc = p - mp, q - mq
+    else:
+        pc, qc = p, q
+    C = (w * qc).transpose(-1, -2) @ pc / W                      # (..., d, d) cross-covariance
+    U, S, Vh = torch.linalg.svd(C)
+    sign = torch.sign(torch.linalg.det(U @ Vh)).detach()
+    sign = torch.where(sign == 0, torch.ones_like(sign), sign)
+    D = torch.cat((torch.ones(sign.shape + (d - 1,), dtype=C.dtype, device=C.device), sign[..., None]), -1)
+    R = U @ (D[..., :, None] * Vh)
+    if not centred:
+        return R
+    one = torch.ones((), dtype=p.dtype, device=p.device)
+    if g.last_row == "scale":
+        var_p = (w * pc * pc).sum((-2, -1)) / W[..., 0, 0]
+        s = (S * D).sum(-1) / var_p
+        t = mq[..., 0, :] - s[..., None] * (R @ mp[..., 0, :, None])[..., 0]
+        return _rt_matrix(R, t / s[..., None], 1 / s)
+    t = mq[..., 0, :] - (R @ mp[..., 0, :, None])[..., 0]
+    return _rt_matrix(R, t, one)
+
+
 _COMMON = (between, local, plus, tangent_grad)
 _SPECIFIC = {
-    "SO2": (from_complex, to_complex),
-    "SE2": (from_xytheta, to_xytheta, from_rt, to_rt),
-    "SO3": (from_quaternion, to_quaternion),
-    "SE3": (from_rt, to_rt, from_vec7, to_vec7),
-    "Sim3": (from_srt, to_srt, from_vec8, to_vec8),
+    "SO2": (from_complex, to_complex, align),
+    "SE2": (from_xytheta, to_xytheta, from_rt, to_rt, align),
+    "Sim2": (align,),
+    "SO3": (from_quaternion, to_quaternion, align),
+    "SE3": (from_rt, to_rt, from_vec7, to_vec7, align),
+    "Sim3": (from_srt, to_srt, from_vec8, to_vec8, align),
 }
 
 
