@@ -539,3 +539,23 @@ def test_align_gradcheck_broadcast_and_errors(name):
         G.align(p, q, w[:, :5])
     with pytest.raises(TypeError, match="floating-point"):
         G.align(p.to(torch.int64), q)
+
+
+def test_conversions_under_torch_func():
+    # pure torch ops: vmap and the functional transforms apply directly
+    R = SO3.random(6, generator=_gen(130), dtype=F64)
+    q = SO3.to_quaternion(R)
+    assert torch.equal(torch.func.vmap(SO3.to_quaternion)(R), q)
+    J = torch.func.jacrev(SO3.from_quaternion)(q[0])
+    assert J.shape == (3, 3, 4) and bool(torch.isfinite(J).all())
+    Jq = torch.func.jacfwd(SO3.to_quaternion)(R[0])
+    assert (Jq - torch.autograd.functional.jacobian(SO3.to_quaternion, R[0])).abs().max() < 1e-14
+    v = torch.randn(6, 7, generator=_gen(131), dtype=F64)
+    assert (torch.func.vmap(SE3.from_vec7)(v) - SE3.from_vec7(v)).abs().max() == 0
+
+
+def test_error_message_names_shapes():
+    with pytest.raises(ValueError, match=r"^SO3\.from_quaternion: expected quaternion of shape \(\.\.\., 4\), got \(3,\)$"):
+        SO3.from_quaternion(torch.zeros(3))
+    with pytest.raises(ValueError, match=r"got \(2, 5\)$"):
+        SE3.to_vec7(torch.zeros(2, 5))

@@ -17,8 +17,7 @@ _ORDERS = ("xyzw", "wxyz")
 
 
 # ---------------------------------------------------------------------------------- checks
-def _shape(t):
-    return "(" + ", ".join(str(s) for s in t.shape) + ")"
+from ._ops import _shape  # "(3,)", "(2, 4)"
 
 
 def _check_float(g: GroupInfo, op, t, what, allow_complex=False):
