@@ -184,7 +184,7 @@ def test_quaternion_errors():
 def test_format_functions_only_on_their_groups():
     assert not hasattr(torchlie.SE3, "from_quaternion")
     assert not hasattr(torchlie.SO3, "from_vec7")
-    assert not hasattr(torchlie.Sim2, "from_srt")
+    assert not hasattr(torchlie.Sim2, "from_vec8") and not hasattr(torchlie.SE3, "from_srt")
     assert not hasattr(torchlie.Aff2, "align") and not hasattr(torchlie.SL3, "align")
     for G in torchlie.ALL_GROUPS:
         for name in ("between", "local", "plus", "tangent_grad"):
@@ -297,48 +297,64 @@ def test_so2_complex():
 
 
 # ================================================================================ Sim3
-def _srt(batch, seed):
+def _srt(name, batch, seed):
+    d = DIMS[name][2]
     s = torch.exp(0.7 * torch.randn(batch, generator=_gen(seed), dtype=F64))
-    R = SO3.random(batch, generator=_gen(seed + 1), dtype=F64)
-    t = torch.randn(batch, 3, generator=_gen(seed + 2), dtype=F64)
+    R = (SO3 if d == 3 else SO2).random(batch, generator=_gen(seed + 1), dtype=F64)
+    t = torch.randn(batch, d, generator=_gen(seed + 2), dtype=F64)
     return s, R, t
 
 
-def test_sim3_srt_action():
-    s, R, t = _srt(8, 20)
-    X = Sim3.from_srt(s, R, t)
-    assert bool(Sim3.is_valid(X).all())
-    p = random_points("Sim3", 8)
+@pytest.mark.parametrize("name", ["Sim2", "Sim3"])
+def test_sim_srt_action(name):
+    G = getattr(torchlie, name)
+    d = DIMS[name][2]
+    s, R, t = _srt(name, 8, 20)
+    X = G.from_srt(s, R, t)
+    assert bool(G.is_valid(X).all())
+    p = random_points(name, 8)
     expected = s[:, None] * torch.einsum("bij,bj->bi", R, p) + t
-    assert (Sim3.act(X, p) - expected).abs().max() < 1e-13
+    assert (G.act(X, p) - expected).abs().max() < 1e-13
     # the matrix is [sR t; 0 1] / s
-    M = torch.zeros(8, 4, 4, dtype=F64)
-    M[:, :3, :3], M[:, :3, 3], M[:, 3, 3] = s[:, None, None] * R, t, 1
+    M = torch.zeros(8, d + 1, d + 1, dtype=F64)
+    M[:, :d, :d], M[:, :d, d], M[:, d, d] = s[:, None, None] * R, t, 1
     assert (X - M / s[:, None, None]).abs().max() < 1e-14
-    s2, R2, t2 = Sim3.to_srt(X)
+    s2, R2, t2 = G.to_srt(X)
     assert (s2 - s).abs().max() < 1e-14 and torch.equal(R2, R) and (t2 - t).abs().max() < 1e-14
 
 
-def test_sim3_srt_is_a_homomorphism():
-    s1, R1, t1 = _srt(6, 30)
-    s2, R2, t2 = _srt(6, 40)
+@pytest.mark.parametrize("name", ["Sim2", "Sim3"])
+def test_sim_srt_is_a_homomorphism(name):
+    G = getattr(torchlie, name)
+    s1, R1, t1 = _srt(name, 6, 30)
+    s2, R2, t2 = _srt(name, 6, 40)
     # (s1 R1 . + t1) o (s2 R2 . + t2) = s1 s2 R1 R2 . + s1 R1 t2 + t1
     s12, R12 = s1 * s2, R1 @ R2
     t12 = s1[:, None] * torch.einsum("bij,bj->bi", R1, t2) + t1
-    XY = Sim3.compose(Sim3.from_srt(s1, R1, t1), Sim3.from_srt(s2, R2, t2))
-    assert (XY - Sim3.from_srt(s12, R12, t12)).abs().max() < 1e-13
+    XY = G.compose(G.from_srt(s1, R1, t1), G.from_srt(s2, R2, t2))
+    assert (XY - G.from_srt(s12, R12, t12)).abs().max() < 1e-13
 
 
-def test_sim3_srt_broadcast_and_gradcheck():
-    s, R, t = _srt(3, 50)
-    X = Sim3.from_srt(torch.tensor(2.0, dtype=F64), R, t)
-    assert X.shape == (3, 4, 4) and torch.allclose(Sim3.to_srt(X)[0], torch.full((3,), 2.0, dtype=F64))
-    Y = Sim3.from_srt(s[:, None], R[None], t[None])
-    assert Y.shape == (3, 3, 4, 4)
+@pytest.mark.parametrize("name", ["Sim2", "Sim3"])
+def test_sim_srt_broadcast_and_gradcheck(name):
+    G = getattr(torchlie, name)
+    d = DIMS[name][2]
+    s, R, t = _srt(name, 3, 50)
+    X = G.from_srt(torch.tensor(2.0, dtype=F64), R, t)
+    assert X.shape == (3, d + 1, d + 1) and torch.allclose(G.to_srt(X)[0], torch.full((3,), 2.0, dtype=F64))
+    assert torch.equal(G.from_srt(2.0, R, t), X)
+    Y = G.from_srt(s[:, None], R[None], t[None])
+    assert Y.shape == (3, 3, d + 1, d + 1)
     args = tuple(a.clone().requires_grad_(True) for a in (s, R, t))
-    assert torch.autograd.gradcheck(Sim3.from_srt, args)
-    Xg = Sim3.from_srt(s, R, t).requires_grad_(True)
-    assert torch.autograd.gradcheck(Sim3.to_srt, (Xg,))
+    assert torch.autograd.gradcheck(G.from_srt, args)
+    Xg = G.from_srt(s, R, t).requires_grad_(True)
+    assert torch.autograd.gradcheck(G.to_srt, (Xg,))
+    with pytest.raises(ValueError, match=rf"\(\.\.\., {d}, {d}\)"):
+        G.from_srt(s, torch.zeros(3, d + 1, d + 1, dtype=F64), t)
+    with pytest.raises(ValueError, match="broadcast"):
+        G.from_srt(s[:2], R, t)
+    with pytest.raises(TypeError, match="floating-point"):
+        G.from_srt(torch.tensor(1), R, t)
 
 
 def test_sim3_vec8():

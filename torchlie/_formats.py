@@ -193,26 +193,30 @@ def to_vec7(G, X):
 
 
 def from_srt(G, s, R, t):
-    """Sim3 element from the [sR t; 0 1] convention (acting as s R p + t).
+    """Sim3 / Sim2 element from the [sR t; 0 1] convention (acting as s R p + t).
 
     torchlie's element [R t'; 0 1/s'] acts as s'(R p + t') = s' R p + s' t', so s' = s and
-    t' = t / s: the element is [R t/s; 0 1/s] = [sR t; 0 1] / s. s (...) positive, R (..., 3, 3),
-    t (..., 3); the batch dimensions broadcast."""
+    t' = t / s: the element is [R t/s; 0 1/s] = [sR t; 0 1] / s. s (...) positive (a tensor or a
+    Python number), R (..., r, r), t (..., r); the batch dimensions broadcast."""
     g = G.info
+    r = g.rotation_block
+    if isinstance(s, (int, float)) and not isinstance(s, bool) and isinstance(R, torch.Tensor):
+        s = torch.tensor(float(s), dtype=R.dtype, device=R.device)
     _check_float(g, "from_srt", s, "scale")
-    _check_mat(g, "from_srt", R, 3, 3, "rotation matrix")
-    _check_vec(g, "from_srt", t, 3, "translation")
+    _check_mat(g, "from_srt", R, r, r, "rotation matrix")
+    _check_vec(g, "from_srt", t, r, "translation")
     _check_same(g, "from_srt", s, R, t)
     _batch(g, "from_srt", (s, 0), (R, 2), (t, 1))
     return _rt_matrix(R, t / s[..., None], 1 / s)
 
 
 def to_srt(G, X):
-    """(s (...), R (..., 3, 3), t (..., 3)) with X acting as s R p + t ([sR t; 0 1] = s X)."""
+    """(s (...), R (..., r, r), t (..., r)) with X acting as s R p + t ([sR t; 0 1] = s X)."""
     g = G.info
-    _check_mat(g, "to_srt", X, 4, 4, "group element")
-    s = 1 / X[..., 3, 3]
-    return s, X[..., :3, :3], s[..., None] * X[..., :3, 3]
+    n, r = g.matrix_size, g.rotation_block
+    _check_mat(g, "to_srt", X, n, n, "group element")
+    s = 1 / X[..., r, r]
+    return s, X[..., :r, :r], s[..., None] * X[..., :r, r]
 
 
 def from_vec8(G, v):
@@ -367,7 +371,7 @@ _COMMON = (between, local, plus, tangent_grad)
 _SPECIFIC = {
     "SO2": (from_complex, to_complex, align),
     "SE2": (from_xytheta, to_xytheta, from_rt, to_rt, align),
-    "Sim2": (align,),
+    "Sim2": (from_srt, to_srt, align),
     "SO3": (from_quaternion, to_quaternion, align),
     "SE3": (from_rt, to_rt, from_vec7, to_vec7, align),
     "Sim3": (from_srt, to_srt, from_vec8, to_vec8, align),
