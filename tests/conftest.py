@@ -148,6 +148,22 @@ def act_ref(name, X, p):
     return q[..., :d] / q[..., d:]
 
 
+def jr_jl_ref(name, v):
+    """(jr, jl) of one tangent v (k,): jr = d/dδ vee(exp(v)^-1 exp(v+δ)), jl = d/dδ
+    vee(exp(v+δ) exp(v)^-1) at δ=0, by autograd of matrix_exp.
+
+    log is linear (== vee) to first order at the identity, so no logm is needed."""
+    k = DIMS[name][0]
+    E = exp_ref(name, v)
+    Ei = torch.linalg.inv(E)
+    D = torch.autograd.functional.jacobian(lambda d: exp_ref(name, v + d),
+                                           torch.zeros(k, dtype=torch.float64))  # (n,n,k)
+    D = D.permute(2, 0, 1)  # (k,n,n)
+    jr = vee_ref(name, Ei @ D).T
+    jl = vee_ref(name, D @ Ei).T
+    return jr, jl
+
+
 def rel_err(a, b):
     """Frobenius relative error per batch element (over the trailing matrix/vector dims)."""
     a = a.to(torch.float64)
@@ -346,6 +362,19 @@ def inverse_adjoint_mp(name, X, dps=40):
                 for i in range(k):
                     out.view(-1, k, k)[e, i, j] = float(col[i])
     return out
+
+
+# --------------------------------------------------------------------------------------
+# the reference path
+# --------------------------------------------------------------------------------------
+@pytest.fixture
+def reference_path(monkeypatch):
+    """Route CPU tensors through the path of the devices without C++ kernels (torchlie.reference
+    inside autograd.Functions) by declaring only "meta" native."""
+    from torchlie import _group, _ops
+
+    monkeypatch.setattr(_ops, "_NATIVE_DEVICES", ("meta",))
+    monkeypatch.setattr(_group, "_NATIVE", ("meta",))
 
 
 # --------------------------------------------------------------------------------------

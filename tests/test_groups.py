@@ -14,7 +14,8 @@ import torch
 
 from conftest import (CURATED, DIMS, GROUP_NAMES, NOTE_GENERATORS, ROT, ROTATION_GROUPS,
                       SCALE, TRANS, act_ref, adjoint_ref, curated_batch, curated_params,
-                      exp_ref, expm_mp, group, hat_ref, inverse_adjoint_mp, max_abs, max_rel, random_elements,
+                      exp_ref, expm_mp, group, hat_ref, inverse_adjoint_mp, jr_jl_ref, max_abs, max_rel,
+                      random_elements,
                       random_points, random_tangents, rel_err, rotation_angle, vee_ref)
 
 F64 = torch.float64
@@ -405,25 +406,10 @@ def test_act_jacobian_vs_autograd_of_definition(name, homogeneous):
 # --------------------------------------------------------------------------------------
 # Jacobians jl / jr
 # --------------------------------------------------------------------------------------
-def _jr_jl_ref(name, v):
-    """jr = d/dδ vee(exp(v)^-1 exp(v+δ)), jl = d/dδ vee(exp(v+δ) exp(v)^-1) at δ=0.
-
-    log is linear (== vee) to first order at the identity, so no logm is needed."""
-    k = DIMS[name][0]
-    E = exp_ref(name, v)
-    Ei = torch.linalg.inv(E)
-    D = torch.autograd.functional.jacobian(lambda d: exp_ref(name, v + d),
-                                           torch.zeros(k, dtype=F64))  # (n,n,k)
-    D = D.permute(2, 0, 1)  # (k,n,n)
-    jr = vee_ref(name, Ei @ D).T
-    jl = vee_ref(name, D @ Ei).T
-    return jr, jl
-
-
 @pytest.mark.parametrize("name,label,v", curated_params())
 def test_jl_jr_vs_autograd_of_definition(name, label, v):
     G = group(name)
-    jr_ref, jl_ref = _jr_jl_ref(name, v)
+    jr_ref, jl_ref = jr_jl_ref(name, v)
     jr = G.jr(v[None])[0]
     jl = G.jl(v[None])[0]
     tol = 1e-10
