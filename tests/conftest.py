@@ -217,10 +217,16 @@ def _set_rot_angle(name, v, angle, seed=0):
 
 
 def curated_tangents(name) -> List[Tuple[str, torch.Tensor]]:
-    """(label, tangent float64 (k,)) pairs: the hard elements for `name`."""
+    """(label, tangent float64 (k,)) pairs: the hard elements for `name`: torchlie.testing's
+    hard_tangents (identity, tiny tangents, angles near pi, large translation and scale, SL3 / Aff2
+    eigenvalues near the negative axis), then the suite's own cases."""
+    import torchlie
+    import torchlie.testing
+
     k = DIMS[name][0]
-    out = [
-        ("zero", torch.zeros(k, dtype=torch.float64)),
+    labels, V = torchlie.testing.hard_tangents(getattr(torchlie, name))
+    out = list(zip(labels, V.unbind(0)))
+    out += [
         ("tiny1e-8", 1e-8 * _unit(k, 1)),
         ("small1e-4", 1e-4 * _unit(k, 2)),
         ("ordinary", _ordinary(name, 0)),

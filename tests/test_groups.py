@@ -436,7 +436,7 @@ def test_jacobian_identities(name, label, v):
     # jl(v) = Adj_exp(v) jr(v)
     Adj = adjoint_ref(name, exp_ref(name, v))
     assert max_rel(jl, Adj @ jr) <= 1e-10
-    if label == "zero":
+    if label == "identity":
         assert max_abs(jl, eye) <= 1e-15 and max_abs(jri, eye) <= 1e-15
 
 
