@@ -214,10 +214,9 @@ class _Lifted:
         def grads(*args):
             ins, gos = args[:n], args[n:]
             outs = self(*ins)
-            outs = (outs,) if isinstance(outs, torch.Tensor) else tuple(outs)
-            pairs = [(o, g) for o, g in zip(outs, gos) if o.requires_grad]
-            gs = torch.autograd.grad([o for o, _ in pairs], [ins[i] for i in self._diff], [g for _, g in pairs],
-                                     create_graph=True, allow_unused=True)
+            outs = [o for o in ((outs,) if isinstance(outs, torch.Tensor) else outs) if o.requires_grad]
+            gs = torch.autograd.grad(outs, [ins[i] for i in self._diff], list(gos), create_graph=True,
+                                     allow_unused=True)
             return tuple(torch.zeros_like(ins[i]) if g is None else g for i, g in zip(self._diff, gs))
 
         return grads, tuple(self.leaves) + tuple(grad_outputs)
@@ -303,11 +302,13 @@ def _run(check, where, fn, inputs, groups, side, output_groups, kw, second_order
     eps, atol, rtol = kw.get("eps", 1e-6), kw.get("atol", 1e-5), kw.get("rtol", 1e-3)
     if second_order:
         if grad_outputs is None:
-            with torch.no_grad():
+            # like torch.autograd.gradgradcheck's: uniform in [-1, 1], one per differentiable output,
+            # from a fixed seed (the same check every run)
+            with torch.enable_grad():
                 outs = lifted(*lifted.leaves)
-            outs = (outs,) if isinstance(outs, torch.Tensor) else tuple(outs)
+            outs = [o for o in ((outs,) if isinstance(outs, torch.Tensor) else outs) if o.requires_grad]
             gen = torch.Generator(device="cpu").manual_seed(0)
-            grad_outputs = tuple(torch.randn(o.shape, generator=gen, dtype=torch.float64).to(o.device)
+            grad_outputs = tuple((2 * torch.rand(o.shape, generator=gen, dtype=torch.float64) - 1).to(o)
                                  .requires_grad_() for o in outs)
         elif isinstance(grad_outputs, torch.Tensor):
             grad_outputs = (grad_outputs,)
@@ -353,8 +354,10 @@ def gradcheck(fn: Callable, inputs, groups: Optional[Dict[int, LieGroup]] = None
 def gradgradcheck(fn: Callable, inputs, groups: Optional[Dict[int, LieGroup]] = None, side: str = "left",
                   output_groups: Optional[Dict[int, LieGroup]] = None, grad_outputs=None, **kw) -> bool:
     """torch.autograd.gradgradcheck with the perturbations of :func:`gradcheck`: the second
-    derivatives along the group. grad_outputs default to fixed float64 random tensors (seed 0)
-    of the (lifted) outputs' shapes; kw as for torch.autograd.gradgradcheck."""
+    derivatives along the group. grad_outputs (one per output that requires grad, of the shapes
+    of the outputs as checked: local coordinates for output_groups) default to uniform [-1, 1]
+    tensors from a fixed seed, like torch's random ones but the same every run; kw as for
+    torch.autograd.gradgradcheck."""
     return _run(torch.autograd.gradgradcheck, "gradgradcheck", fn, inputs, groups, side, output_groups, dict(kw),
                 True, grad_outputs)
 
