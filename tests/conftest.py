@@ -1,16 +1,22 @@
-"""Shared fixtures and independent references for the torchlie test-suite.
+"""Shared fixtures, the op table and independent references for the torchlie test-suite.
 
-Everything here is written from the reference note (Eade, "Lie Groups for Computer
-Vision") and does NOT use the implementation: generators are transcribed from the note,
-group elements are built as torch.linalg.matrix_exp(hat(v)) in float64, inverses with
-torch.linalg.inv, adjoints by conjugation (eq 17), and the hard-case tangents are curated
-the way Sophus' LieGroupTests does (identity, tiny, ordinary, near pi, large translation,
-large scale).
+The references are written from the reference note (Eade, "Lie Groups for Computer Vision")
+and do NOT use the implementation: generators are transcribed from the note, group elements
+are built as torch.linalg.matrix_exp(hat(v)) in float64, inverses with torch.linalg.inv,
+adjoints by conjugation (eq 17), Jacobians by autograd of matrix_exp, high-precision values with
+mpmath; torchlie.testing's helpers are checked against them (tests/test_testing.py).
+
+The curated hard tangents are torchlie.testing.hard_tangents (identity, tiny, near pi, large
+translation and scale, Sophus-style) followed by the suite's own cases. The op / argument table
+of the public API (API_ARGS) is built from torchlie's op table (torchlie/_optable.py, whose
+argument kinds test_ops_registration.py checks against the C++ schemas), with input builders
+per argument kind (make_input, standard_inputs).
 """
 from __future__ import annotations
 
 import math
 import os
+import sys
 from typing import Dict, List, Tuple
 
 import pytest
@@ -368,6 +374,143 @@ def inverse_adjoint_mp(name, X, dps=40):
                 for i in range(k):
                     out.view(-1, k, k)[e, i, j] = float(col[i])
     return out
+
+
+# --------------------------------------------------------------------------------------
+# The op / argument table of the public API, built from torchlie's own op table
+# (torchlie/_optable.py: each registered op's argument kinds; test_ops_registration.py checks
+# those kinds against the C++ schemas of csrc/library/ops.def)
+# --------------------------------------------------------------------------------------
+# argument kinds: element (..., n, n), tangent (..., k), point (..., d) Euclidean, hpoint (..., n)
+# homogeneous, matrix (..., n, n) any matrix, and points / weights of act_normal_equations
+HOMOGENEOUS = {"act": "act_h", "act_jacobian": "act_jacobian_h"}
+DERIVED_OPS = {"interpolate": ("element", "element"), "retract": ("element", "tangent")}
+PYTHON_OPS = {"hat": ("tangent",), "vee": ("matrix",), "project": ("matrix",), "is_valid": ("element",)}
+
+
+def _load_optable():
+    # the file itself (pure Python): the table is readable even when the extension is not built
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "torchlie", "_optable.py")
+    spec = importlib.util.spec_from_file_location("_torchlie_optable_for_tests", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # (dataclasses look their module up)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+OPTABLE = _load_optable()
+
+
+def _api_table():
+    JACOBIAN_KINDS, TABLE = OPTABLE.JACOBIAN_KINDS, OPTABLE.OPS
+    out = {}
+    for name, op in TABLE.items():
+        if name == "jacobian":
+            for kind in JACOBIAN_KINDS:  # one public method per Jacobian kind
+                out[kind] = ("tangent",)
+            continue
+        out[name] = tuple(op.args)
+        if name in HOMOGENEOUS:
+            out[HOMOGENEOUS[name]] = tuple("hpoint" if a == "point" else a for a in op.args)
+    out.update(DERIVED_OPS)
+    out.update(PYTHON_OPS)
+    return out
+
+
+# public op name -> argument kinds; act_h / act_jacobian_h: act / act_jacobian with homogeneous
+# points; jl, jr, jl_inv, jr_inv: the jacobian op's kinds; interpolate (at t = 0.3) and retract:
+# compositions; hat, vee, project, is_valid: pure PyTorch
+API_ARGS: Dict[str, Tuple[str, ...]] = _api_table()
+# the ops that dispatch one registered C++ op (act_normal_equations aside: forward only, other args)
+KERNEL_OPS = [o for o in API_ARGS if o not in DERIVED_OPS and o not in PYTHON_OPS and o != "act_normal_equations"]
+
+
+def api_ops(homogeneous=True, derived=True, python=(), normal_equations=False, only=None):
+    """Public op names in table order: the kernel ops (with the homogeneous-point variants unless
+    homogeneous=False), interpolate and retract (derived=True), the named pure-PyTorch ops, and
+    act_normal_equations; ``only`` restricts to a subset."""
+    ops = [o for o in KERNEL_OPS if homogeneous or not o.endswith("_h")]
+    if derived:
+        ops += list(DERIVED_OPS)
+    ops += [o for o in PYTHON_OPS if o in python]
+    if normal_equations:
+        ops.append("act_normal_equations")
+    if only is not None:
+        ops = [o for o in ops if o in only]
+    return ops
+
+
+def applies(name, op):
+    """False for the homogeneous-point variants of SO2 / SO3 (d == n: points are already
+    homogeneous, the Euclidean case covers them)."""
+    k, n, d = DIMS[name]
+    return not (op.endswith("_h") and n == d)
+
+
+def op_params(ops, groups=GROUP_NAMES):
+    """pytest params (name, op), id name-op, for every group and op that applies."""
+    return [pytest.param(name, op, id=f"{name}-{op}") for name in groups for op in ops if applies(name, op)]
+
+
+def method(G, op, t=0.3):
+    """The public callable of op: act_h is act, interpolate is taken at t."""
+    if op == "interpolate":
+        return lambda X, Y: G.interpolate(X, Y, t)
+    return getattr(G, op[:-2] if op.endswith("_h") else op)
+
+
+def call(G, op, *args, t=0.3):
+    return method(G, op, t)(*args)
+
+
+def element_positions(op):
+    return [i for i, kind in enumerate(API_ARGS[op]) if kind == "element"]
+
+
+def build_inputs(op, make):
+    """The arguments of op: make(kind, position) for each of its argument kinds."""
+    return tuple(make(kind, i) for i, kind in enumerate(API_ARGS[op]))
+
+
+def standard_seed(kind, position):
+    """Seeds of standard_inputs: elements 1 and 2 (first, second), tangents 3, points 0."""
+    return {"element": 1 + position, "tangent": 3}.get(kind, 0)
+
+
+def make_input(name, kind, batch=(3,), dtype=torch.float64, scale=0.6, seed=0):
+    """One argument of a kind: exp_ref of random tangents (elements), random tangents, random
+    Euclidean / homogeneous points, alg(random tangent) (matrix)."""
+    if kind == "element":
+        t = random_elements(name, *batch, scale=scale, seed=seed)
+    elif kind == "tangent":
+        t = random_tangents(name, *batch, scale=scale, seed=seed)
+    elif kind in ("point", "hpoint"):
+        t = random_points(name, *batch, homogeneous=kind == "hpoint", seed=seed)
+    elif kind == "matrix":
+        t = hat_ref(name, random_tangents(name, *batch, scale=scale, seed=seed))
+    else:
+        raise KeyError(kind)
+    return t.to(dtype)
+
+
+def normal_equation_inputs(name, X, points=5):
+    """(X, p, target, weight) of act_normal_equations: (B, P, d) points per problem and their
+    targets, (B, P) weights."""
+    p = torch.stack([random_points(name, points, seed=i) for i in range(X.shape[0])]).to(X.dtype)
+    t = p + 0.01 * torch.randn(p.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(4)).to(X.dtype)
+    w = torch.linspace(0.5, 1.5, p.shape[0] * p.shape[1], dtype=X.dtype).reshape(p.shape[:-1])
+    return (X, p, t, w)
+
+
+def standard_inputs(name, op, batch=(3,), dtype=torch.float64, scale=0.6, seed=standard_seed):
+    """Ordinary arguments of op for group name (float64 by default): make_input of each kind with
+    seed(kind, position)."""
+    if op == "act_normal_equations":
+        X = make_input(name, "element", batch, dtype, scale, seed("element", 0))
+        return normal_equation_inputs(name, X)
+    return build_inputs(op, lambda kind, i: make_input(name, kind, batch, dtype, scale, seed(kind, i)))
 
 
 # --------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import GROUP_NAMES, group
+from conftest import API_ARGS, GROUP_NAMES, api_ops, call, group
 
 _BENCH = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "benchmarks", "accuracy.py")
 _spec = importlib.util.spec_from_file_location("torchlie_benchmarks_accuracy", _BENCH)
@@ -233,8 +233,7 @@ def test_log_at_pi(name):
 # ------------------------------------------------------------------------------------------
 # finiteness of values and gradients on the whole sweep
 # ------------------------------------------------------------------------------------------
-FINITE_OPS = ["exp", "log", "jl", "jr", "jl_inv", "jr_inv", "act", "act_jacobian", "inv", "adjoint",
-              "adjoint_apply", "adjoint_transpose_apply", "compose", "interpolate"]
+FINITE_OPS = api_ops(homogeneous=False)  # conftest's table: the kernel ops, interpolate, retract
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
@@ -248,20 +247,29 @@ def test_values_and_gradients_finite(name, op, dtype):
     P = torch.tensor(acc.act_point(name)).to(dtype).expand(len(pts), -1).contiguous()
     a = torch.tensor(np.linspace(-1, 1, G.dof)).to(dtype).expand(len(pts), -1).contiguous()
 
-    def run(*args):
-        if op == "exp" or op in ("jl", "jr", "jl_inv", "jr_inv"):
-            return getattr(G, op)(args[0]), (0,)
-        if op in ("log", "inv", "adjoint"):
-            return getattr(G, op)(args[1]), (1,)
-        if op in ("act", "act_jacobian"):
-            return getattr(G, op)(args[1], args[2]), (1, 2)
-        if op in ("adjoint_apply", "adjoint_transpose_apply"):
-            return getattr(G, op)(args[1], args[3]), (1, 3)
-        if op == "compose":
-            return G.compose(args[1], G.exp(args[0])), (0, 1)
-        if op == "interpolate":
-            return G.interpolate(G.identity(len(pts), dtype=dtype), args[1], 0.3), (1,)
-        raise KeyError(op)
+    def run(*ins):
+        """op on the sweep: tangents V (a for adjoint_apply / adjoint_transpose_apply), elements X
+        (compose's second: exp(V); interpolate's first: the identity), points P; and the
+        positions in ins of the arguments it differentiates."""
+        V, X, P, a = ins
+        args, used = [], set()
+        for i, kind in enumerate(API_ARGS[op]):
+            if kind == "tangent":
+                j = 3 if op.startswith("adjoint_") else 0
+                args.append(ins[j])
+                used.add(j)
+            elif kind == "point":
+                args.append(P)
+                used.add(2)
+            elif op == "compose" and i == 1:
+                args.append(G.exp(V))
+                used.add(0)
+            elif op == "interpolate" and i == 0:
+                args.append(G.identity(len(pts), dtype=dtype))
+            else:
+                args.append(X)
+                used.add(1)
+        return call(G, op, *args), tuple(sorted(used))
 
     ins = [t.clone().requires_grad_(True) for t in (V, X, P, a)]
     out, used = run(*ins)

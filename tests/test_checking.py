@@ -16,7 +16,7 @@ import pytest
 import torch
 
 import torchlie
-from conftest import GROUP_NAMES, ROTATION_GROUPS, group
+from conftest import API_ARGS, GROUP_NAMES, ROTATION_GROUPS, api_ops, element_positions, group
 
 STRUCTURAL = ["SE2", "Sim2", "Aff2", "SE3", "Sim3"]  # groups with a structural last row
 BATCH = (2, 3)
@@ -108,26 +108,26 @@ def _corrupt(name, X, corruption, indices):
 
 
 def _element_ops(name):
-    """(op label, callable(X) running an op whose group-element argument is X)."""
+    """(op label, callable(X) running an op with X as one of its group-element arguments): every
+    kernel op of conftest's table with Euclidean points, once per element argument (compose:
+    first and second), the other arguments fixed."""
     G = group(name)
     k, d = G.dof, G.point_dim
     p = 0.2 * torch.ones(*BATCH, d, dtype=torch.float64)
     a = torch.linspace(-1, 1, k, dtype=torch.float64).expand(*BATCH, k)
 
-    def cast(t, X):
-        return t.to(X.dtype)
+    def other(kind, X):
+        if kind == "element":
+            return G.identity(*BATCH, dtype=X.dtype)
+        return (p if kind == "point" else a).to(X.dtype)
 
-    return [
-        ("log", lambda X: G.log(X)),
-        ("inv", lambda X: G.inv(X)),
-        ("adjoint", lambda X: G.adjoint(X)),
-        ("compose", lambda X: G.compose(X, G.identity(*BATCH, dtype=X.dtype))),
-        ("compose", lambda X: G.compose(G.identity(*BATCH, dtype=X.dtype), X)),  # second argument
-        ("act", lambda X: G.act(X, cast(p, X))),
-        ("act_jacobian", lambda X: G.act_jacobian(X, cast(p, X))),
-        ("adjoint_apply", lambda X: G.adjoint_apply(X, cast(a, X))),
-        ("adjoint_transpose_apply", lambda X: G.adjoint_transpose_apply(X, cast(a, X))),
-    ]
+    def run(op, pos):
+        def fn(X):
+            args = [X if i == pos else other(kind, X) for i, kind in enumerate(API_ARGS[op])]
+            return getattr(G, op)(*args)
+        return fn
+
+    return [(op, run(op, pos)) for op in api_ops(homogeneous=False, derived=False) for pos in element_positions(op)]
 
 
 @pytest.mark.parametrize("name,corruption", _corruption_params())

@@ -21,7 +21,7 @@ import time
 import pytest
 import torch
 
-from conftest import GROUP_NAMES, group
+from conftest import API_ARGS, GROUP_NAMES, api_ops, group
 
 NTHREADS = 8
 LARGE = 2500  # > the kernels' light-op grain (2048): parallel_for splits it with 2 threads
@@ -43,11 +43,16 @@ def _inputs(name, batch, seed=0):
             "p": 0.3 * r(batch, d), "a": r(batch, k)}
 
 
-OPS = {
-    "exp": ("v",), "log": ("X",), "inv": ("X",), "adjoint": ("X",), "jl": ("v",), "jr_inv": ("v",),
-    "compose": ("X", "Y"), "act": ("X", "p"), "act_jacobian": ("X", "p"),
-    "adjoint_apply": ("X", "a"), "adjoint_transpose_apply": ("X", "a"),
-}
+def _env_keys(op):
+    """op's inputs (conftest's table) by their names in _inputs: v the tangent of exp and the
+    Jacobians, a the linear tangent of adjoint_apply / adjoint_transpose_apply, X / Y elements, p."""
+    keys = {"tangent": "a" if op.startswith("adjoint_") else "v", "point": "p"}
+    return tuple(("X", "Y")[i] if kind == "element" else keys[kind] for i, kind in enumerate(API_ARGS[op]))
+
+
+# the kernel ops with Euclidean points (of the Jacobians: jl and jr_inv)
+OPS = {op: _env_keys(op) for op in api_ops(homogeneous=False, derived=False)
+       if op not in ("jr", "jl_inv")}
 
 
 def _run(G, op, env, backward=True):

@@ -6,73 +6,54 @@ import re
 import pytest
 import torch
 
-from conftest import DIMS, GROUP_NAMES, exp_ref, group, random_points, random_tangents
+from conftest import API_ARGS, DIMS, GROUP_NAMES, api_ops, call, group, make_input, op_params
 
 F64 = torch.float64
 
-# op -> argument kinds (v: tangent, X: element, p: Euclidean point, ph: homogeneous point)
-OP_ARGS = {
-    "exp": ["v"], "log": ["X"], "inv": ["X"], "compose": ["X", "X"], "act": ["X", "p"],
-    "adjoint": ["X"], "adjoint_apply": ["X", "v"], "adjoint_transpose_apply": ["X", "v"],
-    "act_jacobian": ["X", "p"], "interpolate": ["X", "X"], "retract": ["X", "v"],
-    "jl": ["v"], "jr": ["v"], "jl_inv": ["v"], "jr_inv": ["v"], "hat": ["v"], "vee": ["X"],
-    "project": ["X"], "is_valid": ["X"],
-}
-OPS = list(OP_ARGS)
-BINARY = [o for o, a in OP_ARGS.items() if len(a) == 2]
+# every public op of conftest's table with Euclidean points, hat, vee, project and is_valid
+# (vee and project are given group elements: matrices of the right shape)
+OPS = api_ops(homogeneous=False, python=("hat", "vee", "project", "is_valid"))
+BINARY = [o for o in OPS if len(API_ARGS[o]) == 2]
 
 
-def _call(G, op, *args):
-    if op == "interpolate":
-        return G.interpolate(*args, 0.3)
-    return getattr(G, op)(*args)
+def _kinds(op):
+    return ["element" if kind == "matrix" else kind for kind in API_ARGS[op]]
 
 
 def _make(name, kind, batch=(3,), dtype=F64, device="cpu", seed=0):
-    k, n, d = DIMS[name]
-    if kind == "v":
-        t = random_tangents(name, *batch, scale=0.5, seed=seed)
-    elif kind == "X":
-        t = exp_ref(name, random_tangents(name, *batch, scale=0.5, seed=seed))
-    elif kind == "p":
-        t = random_points(name, *batch, seed=seed)
-    return t.to(dtype=dtype, device=device)
+    return make_input(name, kind, batch, scale=0.5, seed=seed).to(dtype=dtype, device=device)
 
 
 def _shape_str(shape):
     return "(..., " + ", ".join(str(s) for s in shape) + ")"
 
 
-def _params(ops):
-    return [pytest.param(n, o, id=f"{n}-{o}") for n in GROUP_NAMES for o in ops]
-
-
 # --------------------------------------------------------------------------------------
 # shapes
 # --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("name,op", _params(OPS))
+@pytest.mark.parametrize("name,op", op_params(OPS))
 def test_wrong_trailing_shape(name, op):
     G = group(name)
     k, n, d = DIMS[name]
-    kinds = OP_ARGS[op]
+    kinds = _kinds(op)
     for i, kind in enumerate(kinds):
         args = [_make(name, kd, seed=j) for j, kd in enumerate(kinds)]
-        if kind == "v":
+        if kind == "tangent":
             bad, expected = torch.zeros(5, k + 1, dtype=F64), _shape_str((k,))
-        elif kind == "X":
+        elif kind == "element":
             bad, expected = torch.zeros(5, n + 1, n + 1, dtype=F64), _shape_str((n, n))
         else:  # points: neither d nor n (the homogeneous size)
             bad, expected = torch.zeros(5, n + 1, dtype=F64), _shape_str((d,))
         args[i] = bad
         with pytest.raises(ValueError) as ei:
-            _call(G, op, *args)
+            call(G, op, *args)
         msg = str(ei.value)
         assert expected in msg, f"message should name the expected shape {expected}: {msg!r}"
         assert str(tuple(bad.shape)) in msg, f"message should name the shape given: {msg!r}"
     # a flattened matrix where a matrix is expected is rejected
-    if kinds[0] == "X":
+    if kinds[0] == "element":
         with pytest.raises(ValueError):
-            _call(G, op, torch.zeros(3, n * n, dtype=F64), *[_make(name, kd) for kd in kinds[1:]])
+            call(G, op, torch.zeros(3, n * n, dtype=F64), *[_make(name, kd) for kd in kinds[1:]])
 
 
 def test_error_message_example_from_design():
@@ -82,14 +63,14 @@ def test_error_message_example_from_design():
     assert "SE3" in str(ei.value)
 
 
-@pytest.mark.parametrize("name,op", _params(BINARY))
+@pytest.mark.parametrize("name,op", op_params(BINARY))
 def test_non_broadcastable_batch_shapes(name, op):
     G = group(name)
-    kinds = OP_ARGS[op]
+    kinds = _kinds(op)
     a = _make(name, kinds[0], batch=(2,))
     b = _make(name, kinds[1], batch=(3,), seed=1)
     with pytest.raises(ValueError) as ei:
-        _call(G, op, a, b)
+        call(G, op, a, b)
     msg = str(ei.value)
     assert "(2" in msg and "(3" in msg, f"message should name both shapes: {msg!r}"
 
@@ -98,38 +79,38 @@ def test_non_broadcastable_batch_shapes(name, op):
 # dtypes and devices
 # --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("dtype", [torch.int64, torch.int32, torch.bool, torch.complex128])
-@pytest.mark.parametrize("name,op", _params(OPS))
+@pytest.mark.parametrize("name,op", op_params(OPS))
 def test_non_floating_dtype_is_type_error(name, op, dtype):
     G = group(name)
-    kinds = OP_ARGS[op]
+    kinds = _kinds(op)
     for i in range(len(kinds)):
         args = [_make(name, kd, seed=j) for j, kd in enumerate(kinds)]
         args[i] = args[i].round().to(dtype) if dtype != torch.complex128 else args[i].to(dtype)
         with pytest.raises(TypeError):
-            _call(G, op, *args)
+            call(G, op, *args)
 
 
-@pytest.mark.parametrize("name,op", _params(BINARY))
+@pytest.mark.parametrize("name,op", op_params(BINARY))
 def test_mixed_dtypes_is_type_error(name, op):
     G = group(name)
-    kinds = OP_ARGS[op]
+    kinds = _kinds(op)
     a = _make(name, kinds[0], dtype=torch.float32)
     b = _make(name, kinds[1], dtype=F64, seed=1)
     with pytest.raises(TypeError):
-        _call(G, op, a, b)
+        call(G, op, a, b)
     with pytest.raises(TypeError):
-        _call(G, op, a.double(), b.float())
+        call(G, op, a.double(), b.float())
 
 
-@pytest.mark.parametrize("name,op", _params(BINARY))
+@pytest.mark.parametrize("name,op", op_params(BINARY))
 def test_mixed_devices_error(name, op):
     G = group(name)
-    kinds = OP_ARGS[op]
+    kinds = _kinds(op)
     a = _make(name, kinds[0])
     b = _make(name, kinds[1], seed=1)
     for x, y in ((a, b.to("meta")), (a.to("meta"), b)):
         with pytest.raises((ValueError, TypeError)) as ei:
-            _call(G, op, x, y)
+            call(G, op, x, y)
         msg = str(ei.value).lower()
         assert "device" in msg and "cpu" in msg and "meta" in msg, (
             f"mixed-device message should say which devices: {ei.value!r}")
@@ -138,16 +119,16 @@ def test_mixed_devices_error(name, op):
 # --------------------------------------------------------------------------------------
 # NaN isolation
 # --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("name,op", _params([o for o in OPS if o != "is_valid"]))
+@pytest.mark.parametrize("name,op", op_params([o for o in OPS if o != "is_valid"]))
 def test_nan_only_in_that_element(name, op):
     G = group(name)
-    kinds = OP_ARGS[op]
+    kinds = _kinds(op)
     clean = [_make(name, kd, batch=(4,), seed=j) for j, kd in enumerate(kinds)]
-    ref = _call(G, op, *clean)
+    ref = call(G, op, *clean)
     for i in range(len(kinds)):
         args = [a.clone() for a in clean]
         args[i][2] = float("nan")
-        out = _call(G, op, *args)
+        out = call(G, op, *args)
         keep = [0, 1, 3]
         torch.testing.assert_close(out[keep], ref[keep], rtol=1e-14, atol=1e-15)
         if name == "SO2" and (op in ("jl", "jr", "jl_inv", "jr_inv", "adjoint")
@@ -159,7 +140,7 @@ def test_nan_only_in_that_element(name, op):
 @pytest.mark.parametrize("name", GROUP_NAMES)
 def test_is_valid_nan_is_false(name):
     G = group(name)
-    X = _make(name, "X", batch=(3,))
+    X = _make(name, "element", batch=(3,))
     X[1, 0, 0] = float("nan")
     ok = G.is_valid(X)
     assert ok.tolist() == [True, False, True]
@@ -179,14 +160,14 @@ def _expected_shape(name, op, batch):
     }[op]
 
 
-@pytest.mark.parametrize("name,op", _params(OPS))
+@pytest.mark.parametrize("name,op", op_params(OPS))
 def test_meta_tensors_give_output_shapes(name, op):
     G = group(name)
     k, n, d = DIMS[name]
-    sizes = {"v": (k,), "X": (n, n), "p": (d,)}
-    kinds = OP_ARGS[op]
+    sizes = {"tangent": (k,), "element": (n, n), "point": (d,)}
+    kinds = _kinds(op)
     args = [torch.empty((2, 5) + sizes[kd], dtype=torch.float32, device="meta") for kd in kinds]
-    out = _call(G, op, *args)
+    out = call(G, op, *args)
     assert out.device.type == "meta"
     assert tuple(out.shape) == _expected_shape(name, op, (2, 5))
     if op != "is_valid":
@@ -197,4 +178,4 @@ def test_meta_tensors_give_output_shapes(name, op):
     if len(kinds) == 2:
         a = torch.empty((2, 1) + sizes[kinds[0]], device="meta")
         b = torch.empty((1, 7) + sizes[kinds[1]], device="meta")
-        assert tuple(_call(G, op, a, b).shape) == _expected_shape(name, op, (2, 7))
+        assert tuple(call(G, op, a, b).shape) == _expected_shape(name, op, (2, 7))

@@ -22,16 +22,11 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import mutually_broadcastable_shapes
 
-from conftest import GROUP_NAMES, group
+from conftest import API_ARGS, GROUP_NAMES, api_ops, group, method
 
-# op -> argument kinds: v tangent (k,), X element (n, n), p Euclidean point (d,),
-# ph homogeneous point (n,)
-OPS = {
-    "exp": ("v",), "log": ("X",), "inv": ("X",), "adjoint": ("X",),
-    "jl": ("v",), "jr": ("v",), "jl_inv": ("v",), "jr_inv": ("v",),
-    "compose": ("X", "X"), "act": ("X", "p"), "act_h": ("X", "ph"), "act_jacobian": ("X", "p"),
-    "act_jacobian_h": ("X", "ph"), "adjoint_apply": ("X", "v"), "adjoint_transpose_apply": ("X", "v"),
-}
+# op -> argument kinds (conftest's table): the ops that dispatch one registered op, with
+# Euclidean and homogeneous points: tangent (k,), element (n, n), point (d,), hpoint (n,)
+OPS = {op: API_ARGS[op] for op in api_ops(derived=False)}
 UNARY = [op for op, a in OPS.items() if len(a) == 1]
 BINARY = [op for op, a in OPS.items() if len(a) == 2]
 FLOATS = [torch.float64, torch.float32, torch.float16, torch.bfloat16]
@@ -43,13 +38,12 @@ def fuzz(n):
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-def _fn(G, op):
-    return getattr(G, op[:-2] if op.endswith("_h") else op)
+_fn = method
 
 
 def _trailing(G, kind):
     k, n, d = G.dof, G.matrix_size, G.point_dim
-    return {"v": (k,), "X": (n, n), "p": (d,), "ph": (n,)}[kind]
+    return {"tangent": (k,), "element": (n, n), "point": (d,), "hpoint": (n,)}[kind]
 
 
 def _scale(regime, dtype):
@@ -66,7 +60,7 @@ def _make(G, kind, batch, dtype, regime, gen):
     """A float64 tensor of values exactly representable in dtype."""
     tr = _trailing(G, kind)
     s = _scale(regime, dtype)
-    if kind == "X":
+    if kind == "element":
         v = 0.5 * torch.randn(*batch, G.dof, generator=gen, dtype=torch.float64)
         X = G.exp(v)
         n = G.matrix_size
@@ -75,7 +69,7 @@ def _make(G, kind, batch, dtype, regime, gen):
         t = X
     else:
         t = torch.randn(*batch, *tr, generator=gen, dtype=torch.float64)
-        if kind == "p" and G.name == "SL3" and regime == "normal":
+        if kind == "point" and G.name == "SL3" and regime == "normal":
             t = 0.3 * t
         t = t * s
     return t.to(dtype).to(torch.float64)
@@ -216,9 +210,9 @@ def _shape_str(shape):
 
 def _expected_shape_text(G, kind):
     k, n, d = G.dof, G.matrix_size, G.point_dim
-    if kind == "v":
+    if kind == "tangent":
         return [f"(..., {k})"]
-    if kind == "X":
+    if kind == "element":
         return [f"(..., {n}, {n})"]
     return [f"(..., {d})"] + ([f"(..., {n})"] if d != n else [])
 
@@ -235,10 +229,10 @@ def wrong_shape_case(draw):
     for i, kind in enumerate(kinds):
         tr = _trailing(G, kind)
         if i == which:
-            valid = {G.point_dim, G.matrix_size} if kind == "p" else {tr[-1]}
+            valid = {G.point_dim, G.matrix_size} if kind == "point" else {tr[-1]}
             bad = draw(st.integers(0, 9).filter(lambda x: x not in valid))
             n = G.matrix_size
-            if kind == "X":
+            if kind == "element":
                 style = draw(st.sampled_from(["last", "first", "vector", "scalar"]))
                 shapes.append({"last": batch + (n, bad), "first": batch + (bad, n), "vector": (n,),
                                "scalar": ()}[style])

@@ -16,25 +16,24 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import GROUP_NAMES, group
+from conftest import API_ARGS, GROUP_NAMES, api_ops, group, method, op_params
 
 B = 4          # batch size of the poisoning tests
 BAD_INDEX = 1  # the poisoned batch element
 CLEAN = [i for i in range(B) if i != BAD_INDEX]
 
-# op -> argument kinds (v tangent, X/Y elements, p Euclidean point, ph homogeneous point)
-OPS = {
-    "exp": ("v",), "log": ("X",), "inv": ("X",), "adjoint": ("X",),
-    "jl": ("v",), "jr": ("v",), "jl_inv": ("v",), "jr_inv": ("v",),
-    "compose": ("X", "Y"), "act": ("X", "p"), "act_homogeneous": ("X", "ph"),
-    "act_jacobian": ("X", "p"), "act_jacobian_homogeneous": ("X", "ph"),
-    "adjoint_apply": ("X", "v"), "adjoint_transpose_apply": ("X", "v"),
-}
+
+def _env_keys(op):
+    """The inputs of op (conftest's table) by their names in _inputs: v tangent, X / Y first and
+    second element, p Euclidean point, ph homogeneous point."""
+    keys = {"tangent": "v", "point": "p", "hpoint": "ph"}
+    return tuple(("X", "Y")[i] if kind == "element" else keys[kind] for i, kind in enumerate(API_ARGS[op]))
+
+
+# the ops that dispatch one registered op, with Euclidean and homogeneous points
+OPS = {op: _env_keys(op) for op in api_ops(derived=False)}
 BADS = {"nan": float("nan"), "+inf": float("inf"), "-inf": float("-inf")}
-
-
-def _fn(G, op):
-    return getattr(G, op.replace("_homogeneous", ""))
+_fn = method
 
 
 def _inputs(name, seed=0, batch=B, dtype=torch.float64):
@@ -74,13 +73,7 @@ def _depends(G, op, env, args, ai, pos, at=BAD_INDEX):
 
 
 def _cases():
-    out = []
-    for name in GROUP_NAMES:
-        for op, args in OPS.items():
-            if op.endswith("_homogeneous") and group(name).point_dim == group(name).matrix_size:
-                continue  # SO2/SO3: points are already "homogeneous"
-            out.append(pytest.param(name, op, id=f"{name}-{op}"))
-    return out
+    return op_params(OPS)  # (SO2/SO3: points are already homogeneous, no _h variant)
 
 
 def _entries(t):

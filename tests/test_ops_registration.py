@@ -4,20 +4,22 @@ fullgraph=True, and their names in the profiler."""
 from __future__ import annotations
 
 import functools
+import re
 
 import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from conftest import DIMS, GROUP_NAMES, exp_ref, group, random_points, random_tangents
+from conftest import API_ARGS, GROUP_NAMES, OPTABLE, api_ops, applies, call, group, op_params, random_points, \
+    random_tangents, standard_inputs
 
 F64 = torch.float64
 OPCHECK_UTILS = ("test_schema", "test_faketensor", "test_aot_dispatch_dynamic")
 
-API_OPS = ["exp", "log", "inv", "compose", "act", "act_h", "adjoint", "adjoint_apply",
-           "adjoint_transpose_apply", "act_jacobian", "act_jacobian_h", "jl", "jr", "jl_inv",
-           "jr_inv", "interpolate", "retract", "act_normal_equations"]
+# every public op that dispatches a registered op (conftest's table): the kernel ops (with the
+# homogeneous-point variants), interpolate, retract and act_normal_equations
 # (hat, vee, project, is_valid are pure PyTorch compositions: they dispatch no torchlie op)
+API_OPS = api_ops(normal_equations=True)
 
 
 def registered_ops():
@@ -41,37 +43,6 @@ class _Recorder(TorchDispatchMode):
         return func(*args, **kwargs)
 
 
-def _inputs(name, op, batch=3):
-    k, n, d = DIMS[name]
-    X = exp_ref(name, random_tangents(name, batch, scale=0.6, seed=1))
-    Y = exp_ref(name, random_tangents(name, batch, scale=0.6, seed=2))
-    v = random_tangents(name, batch, scale=0.6, seed=3)
-    p = random_points(name, batch)
-    ph = random_points(name, batch, homogeneous=True)
-    return {
-        "exp": (v,), "log": (X,), "inv": (X,), "compose": (X, Y), "act": (X, p),
-        "act_h": (X, ph), "adjoint": (X,), "adjoint_apply": (X, v),
-        "adjoint_transpose_apply": (X, v), "act_jacobian": (X, p), "act_jacobian_h": (X, ph),
-        "jl": (v,), "jr": (v,), "jl_inv": (v,), "jr_inv": (v,), "interpolate": (X, Y),
-        "retract": (X, v), "act_normal_equations": _normal_equation_inputs(name, X),
-        "hat": (v,), "vee": (X,), "project": (X + 1e-3,), "is_valid": (X,),
-    }[op]
-
-
-def _normal_equation_inputs(name, X, points=5):
-    # (B, P, d) points per problem and their targets, (B, P) weights
-    p = torch.stack([random_points(name, points, seed=i) for i in range(X.shape[0])])
-    t = p + 0.01 * torch.randn(p.shape, dtype=p.dtype, generator=torch.Generator().manual_seed(4))
-    w = torch.linspace(0.5, 1.5, p.shape[0] * p.shape[1], dtype=p.dtype).reshape(p.shape[:-1])
-    return (X, p, t, w)
-
-
-def _call(G, op, *args):
-    if op == "interpolate":
-        return G.interpolate(*args, 0.3)
-    return getattr(G, op[:-2] if op.endswith("_h") else op)(*args)
-
-
 @functools.lru_cache(maxsize=None)
 def record(name, op):
     """Run op forward and first-order backward; return {op_name: (overload, args, kwargs)}."""
@@ -79,10 +50,10 @@ def record(name, op):
     # act_normal_equations is a forward-only fused op (a solver's inner loop): without autograd
     # it dispatches torchlie::<key>_act_normal_equations, with autograd it composes act/act_jacobian
     fused = op == "act_normal_equations"
-    args = [a.clone() if fused else a.clone().requires_grad_() for a in _inputs(name, op)]
+    args = [a.clone() if fused else a.clone().requires_grad_() for a in standard_inputs(name, op)]
     rec = _Recorder()
     with rec:
-        out = _call(G, op, *args)
+        out = call(G, op, *args)
         if isinstance(out, torch.Tensor) and out.dtype.is_floating_point and out.requires_grad:
             g = torch.ones_like(out)
             torch.autograd.grad(out, [a for a in args], g, allow_unused=True)
@@ -93,15 +64,10 @@ def record(name, op):
 _CHECKED = set()
 
 
-@pytest.mark.parametrize("name", GROUP_NAMES)
-@pytest.mark.parametrize("op", API_OPS)
+@pytest.mark.parametrize("name,op", op_params(API_OPS))
 def test_opcheck(name, op):
-    k, n, d = DIMS[name]
-    if op.endswith("_h") and n == d:
-        pytest.skip("d == n (SO2, SO3): Euclidean and homogeneous points coincide, covered by the Euclidean case")
     calls = record(name, op)
-    if not calls:
-        pytest.skip(f"{name}.{op} dispatches no torchlie op (pure PyTorch composition)")
+    assert calls, f"{name}.{op} dispatches no torchlie op"
     for key, (func, args, kwargs) in sorted(calls.items()):
         if key in _CHECKED:  # already opchecked through another public op (e.g. interpolate)
             continue
@@ -141,10 +107,8 @@ def test_every_registered_op_is_exercised_and_opchecked():
     seen = set()
     for name in GROUP_NAMES:
         for op in API_OPS:
-            k, n, d = DIMS[name]
-            if op.endswith("_h") and n == d:
-                continue
-            seen |= {key.split(".")[0] for key in record(name, op)}
+            if applies(name, op):
+                seen |= {key.split(".")[0] for key in record(name, op)}
     missing = [o for o in ops if o not in seen and o not in _COMPOSITE_ONLY]
     assert not missing, f"registered ops never reached through the public API: {missing}"
     # every group has forward and backward C++ ops
@@ -263,7 +227,6 @@ def test_ops_visible_in_profiler():
 # the op table: csrc/library/ops.def and torchlie/_optable.py describe the same ops
 def _ops_def():
     import os
-    import re
 
     path = os.path.join(os.path.dirname(__file__), "..", "csrc", "library", "ops.def")
     text = open(path).read()
@@ -279,6 +242,19 @@ _KIND_OF_FUNCTION = {"SavesOutputFn": "saves_output", "InvFn": "inv", "UnaryFn":
                      "BinaryFn": "binary", "JacobianFn": "jacobian", None: None}
 
 
+# the argument names of the C++ schemas and the kinds of the op table
+_KIND_OF_SCHEMA_ARGUMENT = {"X": "element", "Y": "element", "v": "tangent", "a": "tangent", "w": "tangent",
+                            "p": "point", "kind": "jacobian_kind", "target": "points", "weight": "weights"}
+
+
+def _schema_kinds(name, schema):
+    args = re.findall(r"(Tensor|int) (\w+)", schema.split("->")[0])
+    kinds = [_KIND_OF_SCHEMA_ARGUMENT[a] for _, a in args]
+    if name == "act_normal_equations":  # p is the (..., P, d) points there
+        kinds[1] = "points"
+    return tuple(kinds)
+
+
 def test_op_table_matches_ops_def():
     from torchlie._optable import OPS
 
@@ -290,6 +266,27 @@ def test_op_table_matches_ops_def():
         # one schema argument per table argument
         n_args = schema.split("->")[0].count("Tensor") + schema.split("->")[0].count("int ")
         assert n_args == len(op.args), name
+        # of the kinds the schema's argument names say (the tests' argument table is built from
+        # the op table: this keeps it tied to the C++ kernels)
+        assert _schema_kinds(name, schema) == tuple(op.args), (name, schema, op.args)
+
+
+def test_argument_table_of_the_tests():
+    """conftest's public-op table: the op table's kinds, one entry per Jacobian kind, the
+    homogeneous-point variants, and the compositions with their documented arguments."""
+    from torchlie._optable import OPS
+
+    as_tuples = lambda table: {n: (o.args, o.out, o.backward) for n, o in table.items()}  # noqa: E731
+    assert as_tuples(OPTABLE.OPS) == as_tuples(OPS)  # (conftest reads the file itself)
+    for name, op in OPS.items():
+        if name != "jacobian":
+            assert API_ARGS[name] == op.args
+    for kind in ("jl", "jr", "jl_inv", "jr_inv"):
+        assert API_ARGS[kind] == ("tangent",)
+    assert API_ARGS["act_h"] == API_ARGS["act_jacobian_h"] == ("element", "hpoint")
+    assert API_ARGS["interpolate"] == ("element", "element") and API_ARGS["retract"] == ("element", "tangent")
+    assert set(API_ARGS) == set(OPS) - {"jacobian"} | {"jl", "jr", "jl_inv", "jr_inv", "act_h", "act_jacobian_h",
+                                                       "interpolate", "retract", "hat", "vee", "project", "is_valid"}
 
 
 @pytest.mark.parametrize("name", GROUP_NAMES)

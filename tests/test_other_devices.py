@@ -9,37 +9,23 @@ import pytest
 import torch
 
 import torchlie
-from torchlie import _group, _ops
-from conftest import GROUP_NAMES, random_elements, random_points, random_tangents
+from conftest import api_ops, method, op_params, random_elements, random_points, random_tangents, standard_inputs
 
 F64 = torch.float64
-# op name -> (arguments builder, how many of them are group elements perturbed along the group)
-_OPS = ["exp", "log", "inv", "compose", "act", "act_jacobian", "adjoint", "adjoint_apply",
-        "adjoint_transpose_apply", "jl", "jr", "jl_inv", "jr_inv"]
+# the ops that dispatch one registered op, with Euclidean and homogeneous points (conftest's
+# table); the fixture reference_path (conftest) routes CPU tensors through the reference path
+_OPS = api_ops(derived=False)
 
 
 def _args(name, op):
-    X = random_elements(name, 3, scale=0.6, seed=1)
-    Y = random_elements(name, 3, scale=0.6, seed=2)
-    v = random_tangents(name, 3, scale=0.6, seed=3)
-    p = random_points(name, 3)
-    return {"exp": (v,), "log": (X,), "inv": (X,), "compose": (X, Y), "act": (X, p),
-            "act_jacobian": (X, p), "adjoint": (X,), "adjoint_apply": (X, v),
-            "adjoint_transpose_apply": (X, v), "jl": (v,), "jr": (v,), "jl_inv": (v,),
-            "jr_inv": (v,)}[op]
-
-
-@pytest.fixture
-def reference_path(monkeypatch):
-    monkeypatch.setattr(_ops, "_NATIVE_DEVICES", ("meta",))
-    monkeypatch.setattr(_group, "_NATIVE", ("meta",))
+    return standard_inputs(name, op)
 
 
 def _run(G, op, args):
     """Value, first-order gradients (random cotangent) and the gradients of their sum
     (a second-order quantity) of G.<op>(*args)."""
     ins = [a.clone().requires_grad_() for a in args]
-    out = getattr(G, op)(*ins)
+    out = method(G, op)(*ins)
     cot = torch.randn(out.shape, dtype=out.dtype, generator=torch.Generator().manual_seed(7))
     grads = torch.autograd.grad(out, ins, cot, create_graph=True)
     total = sum(g.sum() for g in grads)
@@ -49,8 +35,7 @@ def _run(G, op, args):
     return out.detach(), [g.detach() for g in grads], second
 
 
-@pytest.mark.parametrize("name", GROUP_NAMES)
-@pytest.mark.parametrize("op", _OPS)
+@pytest.mark.parametrize("name,op", op_params(_OPS))
 def test_reference_path_equals_cpp_path(name, op, request):
     G = getattr(torchlie, name)
     args = _args(name, op)
