@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+import torchlie.testing as tlt
 from conftest import (CURATED, DIMS, curated_params, exp_ref, expm_mp, gens, group, hat_ref,
                       max_abs, max_rel, random_elements, random_tangents)
 
@@ -61,8 +62,7 @@ def test_so3_log_and_jacobian_vs_cv2_rodrigues(r):
     Gs = gens("SO3")
     D = torch.stack([(Gs[i] @ R).reshape(9) for i in range(3)], dim=1)  # (9,3)
     ref = torch.from_numpy(J_cv).T @ D
-    J = torch.autograd.functional.jacobian(lambda d: G.log((exp_ref("SO3", d) @ R)[None])[0],
-                                           torch.zeros(3, dtype=F64))
+    J = tlt.analytic_jacobian(G.log, R, G)
     # (OpenCV's Jacobian error grows like eps / theta^2)
     assert max_abs(J, ref) <= 1e-11 + 1e-15 / theta**2, f"d log along group vs cv2: {max_abs(J, ref):.3g}"
 

@@ -1,49 +1,45 @@
 """gradcheck / gradgradcheck of every op of every group, in float64.
 
-Group-valued inputs are perturbed along the group: X = matrix_exp(hat(delta)) @ X0 with the
-independent reference exponential, so that each check exercises the op's own backward
-(the ambient gradient formulas are only meaningful along the group).
+Group-valued inputs are perturbed along the group by torchlie.testing.gradcheck /
+gradgradcheck: X = matrix_exp(hat(delta)) @ X0 (the definition of exp, not the kernels), so that
+each check exercises the op's own backward (the ambient gradient formulas are only meaningful
+along the group).
 """
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
 import torch
-from torch.autograd import gradcheck, gradgradcheck
 
-from conftest import (DIMS, GROUP_NAMES, ROT, ROTATION_GROUPS, TRANS, exp_ref, expm_mp, group,
-                      hat_ref, max_abs, random_points, random_tangents)
+import torchlie.testing as tlt
+from conftest import (API_ARGS, DIMS, GROUP_NAMES, ROT, ROTATION_GROUPS, TRANS, api_ops, call, exp_ref, expm_mp,
+                      group, hat_ref, max_abs, method, op_params, random_points, random_tangents)
 
 F64 = torch.float64
 EPS32 = torch.finfo(torch.float32).eps
-
-import os
 
 FAST = os.environ.get("TORCHLIE_FAST_GRADCHECK") == "1"  # random projections everywhere
 FULL = os.environ.get("TORCHLIE_FULL_GRADCHECK") == "1"  # full Jacobians everywhere
 POINTS = {"zero": 0.0, "tiny1e-7": 1e-7, "ordinary": 0.5}
 
-# op -> argument kinds: X (group element, perturbed along the group), v (tangent at the
-# chosen point), a (ordinary tangent, a linear argument), p / ph (points), M (matrix), t
-OP_ARGS = {
-    "exp": ["v"], "log": ["X"], "inv": ["X"], "compose": ["X", "X"],
-    "act": ["X", "p"], "act_h": ["X", "ph"],
-    "adjoint": ["X"], "adjoint_apply": ["X", "a"], "adjoint_transpose_apply": ["X", "a"],
-    "act_jacobian": ["X", "p"], "act_jacobian_h": ["X", "ph"],
-    "interpolate": ["X", "X"], "retract": ["X", "v"],
-    "jl": ["v"], "jr": ["v"], "jl_inv": ["v"], "jr_inv": ["v"],
-    "hat": ["a"], "vee": ["M"],
-}
-OPS = list(OP_ARGS)
+# every public op, hat and vee (the table of conftest); a tangent argument is the point of the
+# check ("v": exp, the Jacobians, retract) or an ordinary linear argument ("a": adjoint_apply,
+# adjoint_transpose_apply, hat)
+OPS = api_ops(python=("hat", "vee"))
+LINEAR_TANGENT = ("adjoint_apply", "adjoint_transpose_apply", "hat")
 
 
-def _method(G, op):
-    if op.endswith("_h"):
-        op = op[:-2]
-    if op == "interpolate":
-        return lambda X, Y: G.interpolate(X, Y, 0.3)
-    return getattr(G, op)
+def _kind(op, kind):
+    """The role of an argument: X (group element), v / a (tangent, see above), p / ph (points), M."""
+    if kind == "tangent":
+        return "a" if op in LINEAR_TANGENT else "v"
+    return {"element": "X", "point": "p", "hpoint": "ph", "matrix": "M"}[kind]
+
+
+def _roles(op):
+    return [_kind(op, kind) for kind in API_ARGS[op]]
 
 
 def _point_tangent(name, point, batch, seed):
@@ -66,65 +62,48 @@ def _point_tangent(name, point, batch, seed):
 
 
 def build(name, op, point, batch=2):
-    """Returns (f, leaves): f(*leaves) is the op with group inputs perturbed along the group."""
+    """Returns (f, inputs, groups): the op, its arguments at the point (group elements X0 and the
+    tensors that require grad) and the positions of the group elements, for torchlie.testing."""
     k, n, d = DIMS[name]
     G = group(name)
-    leaves, makers = [], []
-    for i, kind in enumerate(OP_ARGS[op]):
+    inputs, groups = [], {}
+    for i, kind in enumerate(_roles(op)):
         seed = 10 * i + 1
         if kind == "X":
-            X0 = exp_ref(name, _point_tangent(name, point, batch, seed))
-            leaves.append(torch.zeros(batch, k, dtype=F64, requires_grad=True))
-            makers.append(lambda delta, X0=X0: exp_ref(name, delta) @ X0)
+            inputs.append(exp_ref(name, _point_tangent(name, point, batch, seed)))
+            groups[i] = G
         elif kind == "v":
-            leaves.append(_point_tangent(name, point, batch, seed).requires_grad_())
-            makers.append(lambda x: x)
+            inputs.append(_point_tangent(name, point, batch, seed).requires_grad_())
         elif kind == "a":
-            leaves.append(random_tangents(name, batch, scale=0.7, seed=seed).requires_grad_())
-            makers.append(lambda x: x)
+            inputs.append(random_tangents(name, batch, scale=0.7, seed=seed).requires_grad_())
         elif kind in ("p", "ph"):
-            leaves.append(random_points(name, batch, homogeneous=kind == "ph", seed=seed)
+            inputs.append(random_points(name, batch, homogeneous=kind == "ph", seed=seed)
                           .requires_grad_())
-            makers.append(lambda x: x)
         elif kind == "M":
-            leaves.append(torch.randn(batch, n, n, dtype=F64,
+            inputs.append(torch.randn(batch, n, n, dtype=F64,
                                       generator=torch.Generator().manual_seed(seed))
                           .requires_grad_())
-            makers.append(lambda x: x)
-    fn = _method(G, op)
-
-    def f(*xs):
-        return fn(*[m(x) for m, x in zip(makers, xs)])
-
-    return f, leaves
+    return method(G, op), inputs, groups
 
 
 def _params(points):
-    out = []
-    for name in GROUP_NAMES:
-        k, n, d = DIMS[name]
-        for op in OPS:
-            if op.endswith("_h") and n == d:
-                continue
-            for pt in points:
-                out.append(pytest.param(name, op, pt, id=f"{name}-{op}-{pt}"))
-    return out
+    return [pytest.param(*p.values, pt, id=f"{p.id}-{pt}") for p in op_params(OPS) for pt in points]
 
 
 @pytest.mark.parametrize("name,op,point", _params(list(POINTS)))
 def test_gradcheck(name, op, point):
-    f, leaves = build(name, op, point, batch=2)
-    assert gradcheck(f, leaves, eps=1e-6, atol=1e-7, rtol=1e-5)
+    f, inputs, groups = build(name, op, point, batch=2)
+    assert tlt.gradcheck(f, inputs, groups=groups, eps=1e-6, atol=1e-7, rtol=1e-5)
 
 
 @pytest.mark.parametrize("name,op,point", _params(list(POINTS)))
 def test_gradgradcheck(name, op, point):
-    f, leaves = build(name, op, point, batch=1)
+    f, inputs, groups = build(name, op, point, batch=1)
     # full second-order Jacobians at the ordinary point; random projections (fast_mode) at
     # the identity and 1e-7 keep the suite inside its time budget (TORCHLIE_FULL_GRADCHECK=1
     # makes every check full)
     fast = FAST or (point != "ordinary" and not FULL)
-    assert gradgradcheck(f, leaves, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=fast)
+    assert tlt.gradgradcheck(f, inputs, groups=groups, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=fast)
 
 
 NEAR_PI_OPS = ["exp", "log", "jl", "jr", "jl_inv", "jr_inv", "adjoint", "interpolate"]
@@ -133,8 +112,8 @@ NEAR_PI_OPS = ["exp", "log", "jl", "jr", "jl_inv", "jr_inv", "adjoint", "interpo
 @pytest.mark.parametrize("name", ROTATION_GROUPS)
 @pytest.mark.parametrize("op", NEAR_PI_OPS)
 def test_gradcheck_near_pi(name, op):
-    f, leaves = build(name, op, "near_pi", batch=2)
-    assert gradcheck(f, leaves, eps=1e-7, atol=1e-6, rtol=1e-5)
+    f, inputs, groups = build(name, op, "near_pi", batch=2)
+    assert tlt.gradcheck(f, inputs, groups=groups, eps=1e-7, atol=1e-6, rtol=1e-5)
 
 
 @pytest.mark.parametrize("name", GROUP_NAMES)
@@ -143,7 +122,7 @@ def test_interpolate_gradient_wrt_t(name):
     X = exp_ref(name, random_tangents(name, 2, seed=1))
     Y = exp_ref(name, random_tangents(name, 2, scale=0.4, seed=2)) @ X
     t = torch.tensor([0.3, 0.8], dtype=F64, requires_grad=True)
-    assert gradcheck(lambda t: G.interpolate(X, Y, t), (t,), eps=1e-6, atol=1e-7, rtol=1e-5)
+    assert tlt.gradcheck(lambda t: G.interpolate(X, Y, t), (t,), eps=1e-6, atol=1e-7, rtol=1e-5)
 
 
 # --------------------------------------------------------------------------------------
@@ -182,11 +161,9 @@ def test_log_values_and_gradients_finite_at_exact_pi(name):
     (gX,) = torch.autograd.grad(out, X, g)
     assert torch.isfinite(gX).all(), gX
     # along the group: d log(exp(delta) X)/d delta at 0
-    for b in range(X.shape[0]):
-        Xb = X[b].detach()
-        J = torch.autograd.functional.jacobian(lambda d: G.log(exp_ref(name, d) @ Xb),
-                                               torch.zeros(k, dtype=F64))
-        assert torch.isfinite(J).all(), J
+    J = tlt.analytic_jacobian(G.log, X.detach(), G)
+    assert J.shape == (X.shape[0], k, k)
+    assert torch.isfinite(J).all(), J
     # double backward finite as well
     Xd = X.detach().requires_grad_()
     out = G.log(Xd)
@@ -204,18 +181,12 @@ def test_values_and_gradients_finite_at_identity(name, op):
     I = torch.eye(n, dtype=F64).expand(2, n, n).clone().requires_grad_()
     v0 = torch.zeros(2, k, dtype=F64, requires_grad=True)
     p = random_points(name, 2)
-    if op in ("exp", "jl", "jr", "jl_inv", "jr_inv"):
-        x = v0
-        out = getattr(G, op)(v0)
-    elif op == "interpolate":
-        x = I
-        out = G.interpolate(I, I.detach(), 0.5)
-    elif op == "act_jacobian":
-        x = I
-        out = G.act_jacobian(I, p)
-    else:
-        x = I
-        out = getattr(G, op)(I)
+    # the first argument (zero tangent or identity) is differentiated; a second element is the
+    # (constant) identity, points are random
+    args = [v0 if kind == "tangent" else p if kind == "point" else I if i == 0 else I.detach()
+            for i, kind in enumerate(API_ARGS[op])]
+    x = args[0]
+    out = call(G, op, *args, t=0.5)
     assert torch.isfinite(out).all()
     g = torch.randn(out.shape, dtype=F64, generator=torch.Generator().manual_seed(1))
     (gx,) = torch.autograd.grad(out, x, g, create_graph=True)
@@ -231,7 +202,7 @@ def test_values_and_gradients_finite_at_identity(name, op):
 def _direct_inputs(name, op, batch=4):
     k, n, d = DIMS[name]
     out = []
-    for i, kind in enumerate(OP_ARGS[op]):
+    for i, kind in enumerate(_roles(op)):
         seed = 10 * i + 3
         if kind == "X":
             out.append(exp_ref(name, random_tangents(name, batch, scale=0.5, seed=seed)))
@@ -245,11 +216,10 @@ def _direct_inputs(name, op, batch=4):
     return out
 
 
-@pytest.mark.parametrize("name,op", [pytest.param(n, o, id=f"{n}-{o}") for n in GROUP_NAMES
-                                     for o in OPS if not (o.endswith("_h") and DIMS[n][1] == DIMS[n][2])])
+@pytest.mark.parametrize("name,op", op_params(OPS))
 def test_float32_close_to_float64(name, op):
     G = group(name)
-    fn = _method(G, op)
+    fn = method(G, op)
     x64 = _direct_inputs(name, op)
     x32 = [a.float().requires_grad_() for a in x64]
     x64 = [a.float().double().requires_grad_() for a in x32]  # identical values
@@ -257,7 +227,7 @@ def test_float32_close_to_float64(name, op):
     o64 = fn(*x64)
     assert o32.dtype == torch.float32
     cond = 1.0
-    for kind, a in zip(OP_ARGS[op], x64):
+    for kind, a in zip(_roles(op), x64):
         if kind == "X":
             cond = max(cond, float(torch.linalg.cond(a.detach()).max()))
     scale = float(o64.detach().abs().max()) or 1.0
@@ -284,11 +254,11 @@ def test_float32_close_to_float64(name, op):
 @pytest.mark.parametrize("name,op,point", _params(["ordinary", "zero"]))
 def test_cpp_backward_equals_differentiable_backward(name, op, point):
     G = group(name)
-    fn = _method(G, op)
+    fn = method(G, op)
     k, n, d = DIMS[name]
     if point == "zero":
         args = []
-        for i, kind in enumerate(OP_ARGS[op]):
+        for i, kind in enumerate(_roles(op)):
             if kind == "X":
                 args.append(torch.eye(n, dtype=F64).expand(2, n, n).clone())
             elif kind == "v":

@@ -12,11 +12,12 @@ import math
 import pytest
 import torch
 
+import torchlie.testing as tlt
 from conftest import (CURATED, DIMS, GROUP_NAMES, NOTE_GENERATORS, ROT, ROTATION_GROUPS,
-                      SCALE, TRANS, act_ref, adjoint_ref, curated_batch, curated_params,
+                      SCALE, TRANS, act_ref, adjoint_ref, api_ops, call, curated_batch, curated_params,
                       exp_ref, expm_mp, group, hat_ref, inverse_adjoint_mp, jr_jl_ref, max_abs, max_rel,
-                      random_elements,
-                      random_points, random_tangents, rel_err, rotation_angle, vee_ref)
+                      op_params, random_elements, random_points, random_tangents, rel_err, rotation_angle,
+                      standard_inputs, vee_ref)
 
 F64 = torch.float64
 EPS64 = torch.finfo(F64).eps
@@ -219,13 +220,15 @@ def test_compose_vs_matmul_and_broadcasting(name):
     torch.testing.assert_close(C2, A[0, 0] @ B[0], rtol=1e-13, atol=1e-14)
 
 
-@ALL
-@pytest.mark.parametrize("homogeneous", [False, True])
+# (name, homogeneous points?): SO2 / SO3 have d == n, their Euclidean points are homogeneous
+POINT_KINDS = [pytest.param(p.values[0], p.values[1] == "act_h", id=f"{p.values[0]}-{p.values[1] == 'act_h'}")
+               for p in op_params(["act", "act_h"])]
+
+
+@pytest.mark.parametrize("name,homogeneous", POINT_KINDS)
 def test_act_vs_homogeneous_definition(name, homogeneous):
     G = group(name)
     k, n, d = DIMS[name]
-    if homogeneous and n == d:
-        pytest.skip("d == n: Euclidean and homogeneous action coincide")
     labels, V, X = _curated_X(name)
     p = random_points(name, X.shape[0], homogeneous=homogeneous)
     got = G.act(X, p)
@@ -381,13 +384,10 @@ def _act_jacobian_ref(name, X, p):
     return torch.autograd.functional.jacobian(f, torch.zeros(k, dtype=F64))
 
 
-@ALL
-@pytest.mark.parametrize("homogeneous", [False, True])
+@pytest.mark.parametrize("name,homogeneous", POINT_KINDS)
 def test_act_jacobian_vs_autograd_of_definition(name, homogeneous):
     G = group(name)
     k, n, d = DIMS[name]
-    if homogeneous and n == d:
-        pytest.skip("d == n (SO2, SO3): Euclidean and homogeneous points coincide, covered by the Euclidean case")
     labels, V, X = _curated_X(name)
     p = random_points(name, X.shape[0], homogeneous=homogeneous, seed=3)
     got = G.act_jacobian(X, p)
@@ -524,7 +524,8 @@ def test_identity_random_is_valid(name):
     R2 = G.random(7, dtype=F64, generator=torch.Generator().manual_seed(5))
     assert torch.equal(R, R2), "random with the same generator seed must be reproducible"
     R3 = G.random(7, dtype=torch.float32)
-    assert R3.dtype == torch.float32 and G.is_valid(R3).all()
+    assert R3.dtype == torch.float32
+    tlt.assert_on_group(R3, G)
     # random elements are not all the identity
     assert (R - torch.eye(n, dtype=F64)).abs().max() > 1e-3
     # curated elements are valid
@@ -546,8 +547,8 @@ def test_project(name):
     assert not G.is_valid(X + 1e-3 * noise / 1e-6, atol=1e-6).any()
     P = G.project(Xn)
     assert P.shape == X.shape
-    assert G.is_valid(P).all()
-    assert G.is_valid(P, atol=1e-10).all()
+    tlt.assert_on_group(P, G)
+    tlt.assert_on_group(P, G, atol=1e-10)
     assert (P - X).abs().max() < 1e-5
     # projection of a valid element is (numerically) itself; idempotent
     torch.testing.assert_close(G.project(X), X, rtol=1e-10, atol=1e-10)
@@ -560,43 +561,18 @@ def test_project(name):
 # dtype, contiguity, zero-size and non-contiguous inputs, for every op
 # --------------------------------------------------------------------------------------
 def make_inputs(name, op, batch=(3,), dtype=F64, seed=0):
-    k, n, d = DIMS[name]
-    X = lambda s: random_elements(name, *batch, scale=0.6, seed=seed + s).to(dtype)  # noqa: E731
-    v = lambda s: random_tangents(name, *batch, scale=0.6, seed=seed + s).to(dtype)  # noqa: E731
-    p = lambda h: random_points(name, *batch, homogeneous=h, seed=seed).to(dtype)  # noqa: E731
-    return {
-        "exp": (v(1),), "log": (X(1),), "inv": (X(1),), "compose": (X(1), X(2)),
-        "act": (X(1), p(False)), "act_h": (X(1), p(True)),
-        "adjoint": (X(1),), "adjoint_apply": (X(1), v(2)), "adjoint_transpose_apply": (X(1), v(2)),
-        "act_jacobian": (X(1), p(False)), "act_jacobian_h": (X(1), p(True)),
-        "interpolate": (X(1), X(2)), "retract": (X(1), v(2)),
-        "jl": (v(1),), "jr": (v(1),), "jl_inv": (v(1),), "jr_inv": (v(1),),
-        "hat": (v(1),), "vee": (hat_ref(name, v(1).double()).to(dtype),),
-    }[op]
+    """op's arguments (conftest's table): elements and tangents of seed + 1 + position, points
+    of seed, the algebra element alg(tangent) for vee."""
+    return standard_inputs(name, op, batch, dtype, 0.6,
+                           lambda kind, i: seed if kind in ("point", "hpoint") else seed + 1 + i)
 
 
-OPS = ["exp", "log", "inv", "compose", "act", "act_h", "adjoint", "adjoint_apply",
-       "adjoint_transpose_apply", "act_jacobian", "act_jacobian_h", "interpolate", "retract",
-       "jl", "jr", "jl_inv", "jr_inv", "hat", "vee"]
+OPS = api_ops(python=("hat", "vee"))  # every public op (both point kinds), hat and vee
 
 
-def call(G, op, *args):
-    if op == "interpolate":
-        return G.interpolate(*args, 0.3)
-    return getattr(G, op.replace("_h", "") if op.endswith("_h") else op)(*args)
-
-
-def _skip_if_same(name, op):
-    k, n, d = DIMS[name]
-    if op.endswith("_h") and n == d:
-        pytest.skip("d == n (SO2, SO3): Euclidean and homogeneous points coincide, covered by the Euclidean case")
-
-
-@ALL
-@pytest.mark.parametrize("op", OPS)
+@pytest.mark.parametrize("name,op", op_params(OPS))
 @pytest.mark.parametrize("dtype", [torch.float32, F64])
 def test_output_dtype_and_contiguity(name, op, dtype):
-    _skip_if_same(name, op)
     G = group(name)
     args = make_inputs(name, op, dtype=dtype)
     out = call(G, op, *args)
@@ -618,10 +594,8 @@ def test_half_dtypes_accepted(name, op, dtype):
     assert max_abs(out, ref) <= tol
 
 
-@ALL
-@pytest.mark.parametrize("op", OPS)
+@pytest.mark.parametrize("name,op", op_params(OPS))
 def test_zero_size_batch(name, op):
-    _skip_if_same(name, op)
     G = group(name)
     args = make_inputs(name, op, batch=(0,))
     ref_shape = call(G, op, *make_inputs(name, op, batch=(2,))).shape
@@ -648,11 +622,9 @@ def _non_contiguous(a, how):
     return b
 
 
-@ALL
-@pytest.mark.parametrize("op", OPS)
+@pytest.mark.parametrize("name,op", op_params(OPS))
 @pytest.mark.parametrize("how", ["transposed", "sliced"])
 def test_non_contiguous_inputs(name, op, how):
-    _skip_if_same(name, op)
     G = group(name)
     args = make_inputs(name, op, batch=(4,))
     ref = call(G, op, *args)

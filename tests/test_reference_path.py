@@ -1,4 +1,5 @@
-"""Tests of torchlie/reference.py (the pure-PyTorch reference) against the definitions.
+"""Tests of torchlie.reference (the pure-PyTorch reference, the path of devices without C++
+kernels) against the definitions.
 
 Definitions used as ground truth (Eade's note): exp = matrix exponential of hat(v), Adj_X a =
 vee(X hat(a) X^-1) (eq 17), act = dehom(X [p;1]), jl/jr = derivative of
@@ -7,9 +8,7 @@ of the dtype's unit roundoff EPS (2^-53 / 2^-24) with the measured maximum in th
 """
 from __future__ import annotations
 
-import importlib.util
 import math
-import pathlib
 
 import mpmath as mp
 import numpy as np
@@ -17,22 +16,11 @@ import pytest
 import scipy.linalg
 import torch
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def _load(modname, relpath):
-    spec = importlib.util.spec_from_file_location(modname, ROOT / relpath)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-try:  # the package (and its C++ extension) may not be built yet: fall back to the files
-    from torchlie import reference as ref
-    from torchlie._groups import GROUPS
-except Exception:  # pragma: no cover - depends on the build state
-    GROUPS = _load("_torchlie_groups_standalone", "torchlie/_groups.py").GROUPS
-    ref = _load("_torchlie_reference_standalone", "torchlie/reference.py")
+import torchlie
+import torchlie.testing as tlt
+from torchlie import reference as ref
+from torchlie._groups import GROUPS
+from conftest import OPTABLE, api_ops
 
 F64, F32 = torch.float64, torch.float32
 EPS = {F64: 2.0 ** -53, F32: 2.0 ** -24}
@@ -41,7 +29,7 @@ ROT = {"SO2": [0], "SE2": [2], "Sim2": [2], "Aff2": [2], "SL3": [2], "SO3": [0, 
        "SE3": [3, 4, 5], "Sim3": [3, 4, 5]}  # tangent indices of the rotation part
 ROT3 = ["SO3", "SE3", "Sim3"]
 MATRIX_LOG = ["Aff2", "SL3"]
-pytestmark = pytest.mark.parametrize("name", NAMES)
+ALL = pytest.mark.parametrize("name", NAMES)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -98,6 +86,7 @@ def batch_jacobian(f, x):
 # ---------------------------------------------------------------------------------------------
 # exp
 # ---------------------------------------------------------------------------------------------
+@ALL
 def test_exp_vs_matrix_exp(name):
     g = GROUPS[name]
     for scale in [1e-12, 1e-8, 1e-4, 1e-2, 0.3, 1.0, 2.0]:
@@ -107,6 +96,7 @@ def test_exp_vs_matrix_exp(name):
         assert relmax(X, Xr) <= 1e-14, scale
 
 
+@ALL
 def test_exp_at_branch_limits(name):
     # theta^2 = 4 (theta series limit), |lambda| = 2, lambda^2 + theta^2 = 1 (2-D Sim series)
     g = GROUPS[name]
@@ -123,6 +113,7 @@ def test_exp_at_branch_limits(name):
     assert relmax(ref.exp(g, v), torch.linalg.matrix_exp(ref.hat(g, v))) <= 64 * EPS[F64]
 
 
+@ALL
 def test_exp_float32(name):
     g = GROUPS[name]
     v = tangent(g, (64,), 1.5, dtype=F32, seed=4)
@@ -132,6 +123,7 @@ def test_exp_float32(name):
     assert relmax(X.double(), Xr) <= 16 * EPS[F32]  # measured <= 2.5 EPS
 
 
+@ALL
 @pytest.mark.parametrize("dtype", [F32, F64])
 def test_exp_zero_is_identity(name, dtype):
     g = GROUPS[name]
@@ -143,6 +135,7 @@ def test_exp_zero_is_identity(name, dtype):
 # ---------------------------------------------------------------------------------------------
 # log
 # ---------------------------------------------------------------------------------------------
+@ALL
 def test_log_exp_roundtrip(name):
     g = GROUPS[name]
     for scale in [0.0, 1e-10, 1e-6, 1e-3, 0.3, 1.0, 2.0]:
@@ -153,10 +146,10 @@ def test_log_exp_roundtrip(name):
         assert (L - v).abs().max() <= 64 * EPS[F64] * max(scale, 1.0), scale
 
 
+@pytest.mark.parametrize("name", [n for n in NAMES if n not in MATRIX_LOG])
 def test_log_near_and_at_pi(name):
+    # (Aff2 / SL3: no principal log at rotation angle pi, see test_matrix_log_nan)
     g = GROUPS[name]
-    if name in MATRIX_LOG:
-        pytest.skip("no principal log at rotation angle pi (tested in test_matrix_log_nan)")
     for angle in [math.pi - 1e-3, math.pi - 1e-6, math.pi - 1e-9]:
         v = with_rotation(g, angle, seed=7)
         L = ref.log(g, torch.linalg.matrix_exp(ref.hat(g, v)))
@@ -173,6 +166,7 @@ def test_log_near_and_at_pi(name):
     assert relmax(torch.linalg.matrix_exp(ref.hat(g, L)), X) <= 64 * EPS[F64]  # measured 1.8e-15
 
 
+@ALL
 def test_log_float32(name):
     g = GROUPS[name]
     v = tangent(g, (32,), 1.5, seed=9)
@@ -182,10 +176,9 @@ def test_log_float32(name):
     assert (L.double() - ref.log(g, X.double())).abs().max() <= 64 * EPS[F32]  # measured 3.1 EPS
 
 
+@pytest.mark.parametrize("name", MATRIX_LOG)
 def test_matrix_log_vs_scipy(name):
     g = GROUPS[name]
-    if name not in MATRIX_LOG:
-        pytest.skip("closed-form log")
     v = tangent(g, (8,), 2.5, seed=10)
     X = torch.linalg.matrix_exp(ref.hat(g, v))
     # a strongly non-normal element (large shear / perspective), and identity
@@ -197,10 +190,9 @@ def test_matrix_log_vs_scipy(name):
         assert np.abs(L[i].numpy() - Ls).max() <= 1e-13 * max(1.0, np.abs(Ls).max())  # meas. 1.3e-14
 
 
+@pytest.mark.parametrize("name", MATRIX_LOG)
 def test_matrix_log_nan(name):
     g = GROUPS[name]
-    if name not in MATRIX_LOG:
-        pytest.skip("closed-form log")
     Q = torch.linalg.matrix_exp(ref.hat(g, tangent(g, (), 0.7, seed=11)))
     bad = [torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=F64)),     # half-turn: eigenvalue -1
            torch.diag(torch.tensor([-2.0, -0.5, 1.0], dtype=F64))]     # two negative eigenvalues
@@ -222,6 +214,7 @@ def test_matrix_log_nan(name):
 # ---------------------------------------------------------------------------------------------
 # inverse, compose, action
 # ---------------------------------------------------------------------------------------------
+@ALL
 def test_inv(name):
     g = GROUPS[name]
     X = element(g, (32,), 2.0, seed=13)
@@ -230,6 +223,7 @@ def test_inv(name):
     assert relmax(ref.inv(g, X) @ X, torch.eye(g.matrix_size, dtype=F64).expand_as(X)) <= 64 * EPS[F64]
 
 
+@ALL
 def test_compose_broadcast(name):
     g = GROUPS[name]
     X, Y = element(g, (3, 1), seed=14), element(g, (5,), seed=15)
@@ -246,6 +240,7 @@ def _act_definition(g, X, p):
     return q[..., :d] / q[..., d:]
 
 
+@ALL
 def test_act_and_jacobian(name):
     g = GROUPS[name]
     n, d = g.matrix_size, g.point_dim
@@ -273,6 +268,7 @@ def test_act_and_jacobian(name):
 # ---------------------------------------------------------------------------------------------
 # adjoint
 # ---------------------------------------------------------------------------------------------
+@ALL
 def test_adjoint(name):
     g = GROUPS[name]
     X, Y = element(g, (16,), 1.5, seed=18), element(g, (16,), 1.5, seed=19)
@@ -294,6 +290,7 @@ def test_adjoint(name):
 # ---------------------------------------------------------------------------------------------
 # Jacobians
 # ---------------------------------------------------------------------------------------------
+@ALL
 def test_jacobians(name):
     g = GROUPS[name]
     v = torch.cat([tangent(g, (6,), 1.5, seed=21), tangent(g, (2,), 1e-7, seed=22),
@@ -316,6 +313,7 @@ def test_jacobians(name):
     assert relmax(ref.adjoint(g, X) @ ref.jr(g, v), ref.jl(g, v)) <= tol
 
 
+@ALL
 def test_jacobians_float32(name):
     g = GROUPS[name]
     v = tangent(g, (16,), 1.5, seed=23)
@@ -328,20 +326,22 @@ def test_jacobians_float32(name):
 # ---------------------------------------------------------------------------------------------
 # backward formulas: an autograd.Function with reference forward + reference backward
 # ---------------------------------------------------------------------------------------------
-OPS = {
-    "exp": (ref.exp, lambda g, i, o, go: (ref.exp_backward(g, i[0], o, go),)),
-    "log": (ref.log, lambda g, i, o, go: (ref.log_backward(g, i[0], o, go),)),
-    "inv": (ref.inv, lambda g, i, o, go: (ref.inv_backward(g, o, go),)),
-    "compose": (ref.compose, lambda g, i, o, go: ref.compose_backward(g, *i, go)),
-    "act": (ref.act, lambda g, i, o, go: ref.act_backward(g, *i, go)),
-    "act_jacobian": (ref.act_jacobian, lambda g, i, o, go: ref.act_jacobian_backward(g, *i, go)),
-    "adjoint": (ref.adjoint, lambda g, i, o, go: (ref.adjoint_backward(g, i[0], go),)),
-    "adjoint_apply": (ref.adjoint_apply, lambda g, i, o, go: ref.adjoint_apply_backward(g, *i, go)),
-    "adjoint_transpose_apply": (ref.adjoint_transpose_apply,
-                                lambda g, i, o, go: ref.adjoint_transpose_apply_backward(g, *i, go)),
-    **{k: (getattr(ref, k), (lambda k: lambda g, i, o, go: (ref.jacobian_backward(g, i[0], go, k),))(k))
-       for k in ("jl", "jr", "jl_inv", "jr_inv")},
-}
+def _backward(name):
+    """(g, inputs, output, grad) -> the gradients of the inputs: the reference backward of name,
+    called with what its backward kind (torchlie/_optable.py) saves."""
+    kind = OPTABLE.OPS["jacobian" if name in OPTABLE.JACOBIAN_KINDS else name].backward
+    if kind == "jacobian":
+        return lambda g, i, o, go: (ref.jacobian_backward(g, i[0], go, name),)
+    b = getattr(ref, name + "_backward")
+    return {"saves_output": lambda g, i, o, go: (b(g, i[0], o, go),),
+            "inv": lambda g, i, o, go: (b(g, o, go),),
+            "unary": lambda g, i, o, go: (b(g, i[0], go),),
+            "binary": lambda g, i, o, go: tuple(b(g, *i, go))}[kind]
+
+
+# the differentiable ops (conftest's table, Euclidean and homogeneous points alike here):
+# reference forward and backward
+OPS = {name: (getattr(ref, name), _backward(name)) for name in api_ops(homogeneous=False, derived=False)}
 
 
 class RefOp(torch.autograd.Function):
@@ -358,12 +358,13 @@ class RefOp(torch.autograd.Function):
         return (None, None, *OPS[ctx.op][1](ctx.g, inputs, out, gout))
 
 
-def _check(fn, *args):
+def _check(fn, *args, groups=None):
     # second order in fast_mode (random projections): the full check costs ~5x the time
-    assert torch.autograd.gradcheck(fn, args, atol=1e-7, rtol=1e-6)
-    assert torch.autograd.gradgradcheck(fn, args, atol=1e-6, rtol=1e-5, fast_mode=True)
+    assert tlt.gradcheck(fn, args, groups=groups, atol=1e-7, rtol=1e-6)
+    assert tlt.gradgradcheck(fn, args, groups=groups, atol=1e-6, rtol=1e-5, fast_mode=True)
 
 
+@ALL
 def test_backward_tangent_ops(name):
     # exp and the Jacobians take a free tangent: plain gradcheck / gradgradcheck
     g = GROUPS[name]
@@ -372,27 +373,30 @@ def test_backward_tangent_ops(name):
         _check(lambda v: RefOp.apply(g, op, v), v)
 
 
+@ALL
 def test_backward_group_ops(name):
-    # The ambient gradient formulas are only meaningful along the group: differentiate
-    # delta -> op(exp(delta) X0, ...) (finite differences of the true op vs the formula).
+    # The ambient gradient formulas are only meaningful along the group: torchlie.testing
+    # differentiates delta -> op(exp(delta) X0, ...) (finite differences of the true op vs the
+    # formula), exp = matrix_exp of the generator combination.
     g = GROUPS[name]
+    G = getattr(torchlie, name)
     X0 = torch.cat([element(g, (1,), 1.2, seed=25), torch.eye(g.matrix_size, dtype=F64)[None]])
     Y0 = element(g, (2,), 0.8, seed=26)
-    delta = torch.zeros(2, g.dof, dtype=F64, requires_grad=True)
     a = torch.randn(2, g.dof, generator=gen(27), dtype=F64, requires_grad=True)
-    on = lambda d, X=X0: torch.linalg.matrix_exp(ref.hat(g, d)) @ X  # noqa: E731
-    _check(lambda d: RefOp.apply(g, "log", on(d)), delta)
-    _check(lambda d: RefOp.apply(g, "inv", on(d)), delta)
-    _check(lambda d, e: RefOp.apply(g, "compose", on(d), on(e, Y0)), delta, delta.detach().clone().requires_grad_())
-    _check(lambda d: RefOp.apply(g, "adjoint", on(d)), delta)
-    _check(lambda d, a: RefOp.apply(g, "adjoint_apply", on(d), a), delta, a)
-    _check(lambda d, a: RefOp.apply(g, "adjoint_transpose_apply", on(d), a), delta, a)
+    on = {0: G}
+    _check(lambda X: RefOp.apply(g, "log", X), X0, groups=on)
+    _check(lambda X: RefOp.apply(g, "inv", X), X0, groups=on)
+    _check(lambda X, Y: RefOp.apply(g, "compose", X, Y), X0, Y0, groups={0: G, 1: G})
+    _check(lambda X: RefOp.apply(g, "adjoint", X), X0, groups=on)
+    _check(lambda X, a: RefOp.apply(g, "adjoint_apply", X, a), X0, a, groups=on)
+    _check(lambda X, a: RefOp.apply(g, "adjoint_transpose_apply", X, a), X0, a, groups=on)
     for m in sorted({g.point_dim, g.matrix_size}):
         p = (torch.randn(2, 3, m, generator=gen(28), dtype=F64) * 0.5).requires_grad_()
-        _check(lambda d, p: RefOp.apply(g, "act", on(d)[:, None], p), delta, p)
-        _check(lambda d, p: RefOp.apply(g, "act_jacobian", on(d)[:, None], p), delta, p)
+        _check(lambda X, p: RefOp.apply(g, "act", X[:, None], p), X0, p, groups=on)
+        _check(lambda X, p: RefOp.apply(g, "act_jacobian", X[:, None], p), X0, p, groups=on)
 
 
+@ALL
 def test_backward_broadcast_shapes(name):
     g = GROUPS[name]
     n = g.matrix_size
@@ -429,6 +433,7 @@ def _finite_to_second_order(f, x):
     assert g2 is None or torch.isfinite(g2).all()
 
 
+@ALL
 @pytest.mark.parametrize("dtype", [F32, F64])
 def test_finite_gradients_at_zero_and_pi(name, dtype):
     g = GROUPS[name]
@@ -455,6 +460,7 @@ def test_finite_gradients_at_zero_and_pi(name, dtype):
 # ---------------------------------------------------------------------------------------------
 # shapes, dtypes, devices
 # ---------------------------------------------------------------------------------------------
+@ALL
 @pytest.mark.parametrize("batch", [(0,), (2, 0), (2, 3)])
 def test_batch_shapes(name, batch):
     g = GROUPS[name]
@@ -476,6 +482,7 @@ def test_batch_shapes(name, batch):
     assert ref.log_backward(g, X, v, torch.ones_like(v)).shape == X.shape
 
 
+@ALL
 def test_hat_vee(name):
     g = GROUPS[name]
     v = torch.randn(5, g.dof, dtype=F64)
@@ -507,9 +514,8 @@ def _mp_sim(t2, lam):
 
 
 @pytest.mark.parametrize("dtype", [F32, F64])
-def test_coefficients_vs_mpmath(name, dtype):
-    if name != "SO3":
-        pytest.skip("group independent; run once")
+def test_coefficients_vs_mpmath(dtype):
+    # (the coefficient functions are group independent)
     eps = EPS[dtype]
     x = torch.tensor(_T2, dtype=dtype)
     for m in range(1, 6):  # f1..f5: error relative to f_m(0) = 1/m! (f1 has zeros at k pi)
@@ -540,6 +546,7 @@ def test_coefficients_vs_mpmath(name, dtype):
             assert abs(float(got) / float(ex) - 1) <= 16 * eps  # measured <= 8 EPS
 
 
+@ALL
 def test_meta_device(name):
     # plain torch ops only: shape propagation works on the meta device (the matrix log of
     # Aff2/SL3 has data-dependent iteration counts and needs real data)
