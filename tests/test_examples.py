@@ -100,3 +100,18 @@ def test_roundtrip_all_groups(dtype, tol):
         assert r["non_finite"] == 0, name
         assert r["max_rel_err_tangent"] < tol, (name, r)
         assert r["max_rel_err_exp_log_random"] < tol, (name, r)
+
+
+def test_gradcheck_layer():
+    out, text = run_example("gradcheck_layer.py", "--cameras", 2, "--points", 4, "--seed", 1)
+    assert (out["cameras"], out["points"]) == (2, 4)
+    # the layer is correct: the checks along SE3 pass, the plain check on the matrices does not
+    assert out["gradcheck"] is True and out["gradcheck_right"] is True and out["gradgradcheck"] is True
+    assert out["plain_gradcheck_on_matrix"] is False
+    # its tangent Jacobian is the hand-derived d proj / d q . act_jacobian
+    assert out["jacobian_max_rel_err_analytic"] < 1e-12
+    assert out["jacobian_max_rel_err_numerical"] < 1e-7
+    # the broken layer (transposed rotation in the points' gradient) is caught and named
+    assert out["broken_layer_caught"] is True
+    assert "with respect to input 1 is wrong: worst entry" in out["broken_message"]
+    assert "torchlie.testing.gradcheck (poses along SE3, left):  True" in text

@@ -1,9 +1,9 @@
-"""README.md's code runs, and the documentation's relative links resolve.
+"""README.md's and docs/testing.md's code runs, and the documentation's relative links resolve.
 
-Every ```python block of README.md is executed on its own, in a fresh namespace (no block
-depends on another, so each must be self-contained), in the order it appears; a block that
-raises (a failed ``assert`` included) fails its test. The blocks use small synthetic data, so
-the whole module runs in a few seconds.
+Every ```python block of README.md and of docs/testing.md is executed on its own, in a fresh
+namespace (no block depends on another, so each must be self-contained), in the order it
+appears; a block that raises (a failed ``assert`` included) fails its test. The blocks use small
+synthetic data, so the whole module runs in a few seconds.
 
 Every relative link (``[text](path)`` or ``![alt](path)``) in README.md and docs/*.md must name
 a file or folder that exists, resolved from the linking file's folder, and an ``#anchor`` into a
@@ -30,7 +30,15 @@ def python_blocks(text):
     return [(text.count("\n", 0, m.start()) + 2, m.group(1)) for m in _BLOCK.finditer(text)]
 
 
+TESTING = ROOT / "docs" / "testing.md"
 BLOCKS = python_blocks(README.read_text(encoding="utf-8"))
+TESTING_BLOCKS = python_blocks(TESTING.read_text(encoding="utf-8"))
+
+
+def _run_block(name, source):
+    linecache.cache[name] = (len(source), None, source.splitlines(True), name)  # tracebacks show the line
+    with torch.random.fork_rng():  # a block's torch.manual_seed does not leak into other tests
+        exec(compile(source, name, "exec"), {"__name__": "readme_block"})
 
 
 def test_readme_has_python_blocks():
@@ -39,10 +47,16 @@ def test_readme_has_python_blocks():
 
 @pytest.mark.parametrize("line,source", [pytest.param(l, s, id=f"line{l}") for l, s in BLOCKS])
 def test_readme_block_runs(line, source):
-    name = f"README.md, block at line {line}"
-    linecache.cache[name] = (len(source), None, source.splitlines(True), name)  # tracebacks show the line
-    with torch.random.fork_rng():  # a block's torch.manual_seed does not leak into other tests
-        exec(compile(source, name, "exec"), {"__name__": "readme_block"})
+    _run_block(f"README.md, block at line {line}", source)
+
+
+def test_testing_doc_has_python_blocks():
+    assert len(TESTING_BLOCKS) >= 6
+
+
+@pytest.mark.parametrize("line,source", [pytest.param(l, s, id=f"line{l}") for l, s in TESTING_BLOCKS])
+def test_testing_doc_block_runs(line, source):
+    _run_block(f"docs/testing.md, block at line {line}", source)
 
 
 def test_readme_install_commands():
