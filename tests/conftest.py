@@ -190,6 +190,15 @@ def max_abs(a, b):
     return (a.to(torch.float64) - b.to(torch.float64)).abs().max().item() if a.numel() else 0.0
 
 
+# the marker of the tests that take over 5 s (pyproject.toml; the plain command runs them too)
+SLOW = pytest.mark.slow
+
+
+def slow_params(values, slow):
+    """values as pytest params, those in ``slow`` marked slow."""
+    return [pytest.param(v, marks=SLOW) if v in slow else v for v in values]
+
+
 # --------------------------------------------------------------------------------------
 # Curated hard tangents (Sophus-style)
 # --------------------------------------------------------------------------------------

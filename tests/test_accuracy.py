@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import API_ARGS, GROUP_NAMES, api_ops, call, group
+from conftest import API_ARGS, GROUP_NAMES, SLOW, api_ops, call, group, slow_params
 
 _BENCH = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "benchmarks", "accuracy.py")
 _spec = importlib.util.spec_from_file_location("torchlie_benchmarks_accuracy", _BENCH)
@@ -97,8 +97,9 @@ def test_exp_float32(name):
     assert np.all(e["exp"] <= EXP32), _report(name, pts, e["exp"], EXP32)
 
 
+# (Sim3: the 40-digit references of its sweep take over 5 s, whichever kind computes them first)
 @pytest.mark.parametrize("kind", ["jl", "jr", "jl_inv", "jr_inv"])
-@pytest.mark.parametrize("name", GROUP_NAMES)
+@pytest.mark.parametrize("name", slow_params(GROUP_NAMES, ["Sim3"]))
 def test_jacobians_float64(name, kind):
     pts, _, e = _measure(name, torch.float64, [kind])
     assert np.all(e[kind] <= JAC64), _report(name, pts, e[kind], JAC64)
@@ -689,6 +690,7 @@ torch.save(out, sys.argv[1])
 """
 
 
+@SLOW
 def test_baseline_avx2_and_avx512_bodies_agree(tmp_path):
     """The vectorised kernels have AVX-512, AVX2+FMA and baseline x86-64 bodies (picked at run
     time; TORCHLIE_DISABLE_AVX512=1 caps the choice at AVX2, TORCHLIE_DISABLE_AVX2=1 forces the

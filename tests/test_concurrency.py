@@ -21,7 +21,7 @@ import time
 import pytest
 import torch
 
-from conftest import API_ARGS, GROUP_NAMES, api_ops, group
+from conftest import API_ARGS, GROUP_NAMES, SLOW, api_ops, group
 
 NTHREADS = 8
 LARGE = 2500  # > the kernels' light-op grain (2048): parallel_for splits it with 2 threads
@@ -76,7 +76,8 @@ def _tasks(batch):
     return [(name, op, envs[name]) for name in GROUP_NAMES for op in OPS]
 
 
-@pytest.mark.parametrize("batch,intra", [(16, 1), (LARGE, 2)], ids=["small-batch", "large-batch-2-intra-op-threads"])
+@pytest.mark.parametrize("batch,intra", [pytest.param(16, 1, id="small-batch"),
+                                         pytest.param(LARGE, 2, id="large-batch-2-intra-op-threads", marks=SLOW)])
 def test_threads_get_serial_results(batch, intra, intra_op_threads):
     intra_op_threads(intra)
     tasks = _tasks(batch)
@@ -195,6 +196,7 @@ def _rss_bytes():
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+@SLOW
 def test_100k_forward_backward_calls_do_not_grow_memory(intra_op_threads):
     intra_op_threads(1)
     calls = []

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import SLOW
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
@@ -33,6 +35,7 @@ def _finite(*xs):
     return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
 
 
+@SLOW
 def test_homography_parity_with_opencv():
     out, text = run_example("homography_refinement.py", "--n-problems", 256, "--repeat", 1, "--seed", 3)
     for k in ("n_problems", "rmse_torchlie", "rmse_opencv", "rmse_kornia",
@@ -69,6 +72,7 @@ def test_homography_outliers_robust():
     assert out["rmse_opencv"] > 3 * out["rmse_torchlie"]
 
 
+@SLOW
 def test_homography_photometric():
     out, _ = run_example("homography_refinement.py", "--n-problems", 32, "--repeat", 1, "--no-opencv",
                          "--no-kornia", "--photometric", "--n-patches", 16, "--photo-iters", 15)
@@ -81,6 +85,7 @@ def test_homography_photometric():
     assert out["photo_grad_cos_exp_vs_act"] > 0.999
 
 
+@SLOW
 def test_vo_layer_training_reduces_error():
     out, _ = run_example("vo_layer.py", "--steps", 60, "--batch", 16, "--n-test", 256, "--no-peer")
     for k in ("rot_err_deg_before", "rot_err_deg_after", "trans_err_before", "trans_err_after", "train_step_ms"):
@@ -91,6 +96,7 @@ def test_vo_layer_training_reduces_error():
     assert out["train_step_ms"] > 0
 
 
+@SLOW
 @pytest.mark.parametrize("dtype,tol", [("float64", 1e-11), ("float32", 2e-5)])
 def test_roundtrip_all_groups(dtype, tol):
     out, _ = run_example("roundtrip.py", "--batch", 20000, "--dtype", dtype, "--repeat", 1)
