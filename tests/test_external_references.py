@@ -9,8 +9,8 @@ import pytest
 import torch
 
 import torchlie.testing as tlt
-from conftest import (CURATED, DIMS, curated_params, exp_ref, expm_mp, gens, group, hat_ref,
-                      max_abs, max_rel, random_elements, random_tangents)
+from conftest import (curated_params, exp_ref, expm_mp, gens, group, max_abs, max_rel, random_elements,
+                      random_tangents)
 
 F64 = torch.float64
 

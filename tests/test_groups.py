@@ -13,11 +13,10 @@ import pytest
 import torch
 
 import torchlie.testing as tlt
-from conftest import (CURATED, DIMS, GROUP_NAMES, NOTE_GENERATORS, ROT, ROTATION_GROUPS,
-                      SCALE, TRANS, act_ref, adjoint_ref, api_ops, call, curated_batch, curated_params,
-                      exp_ref, expm_mp, group, hat_ref, inverse_adjoint_mp, jr_jl_ref, max_abs, max_rel,
-                      op_params, random_elements, random_points, random_tangents, rel_err, rotation_angle,
-                      standard_inputs, vee_ref)
+from conftest import (CURATED, DIMS, GROUP_NAMES, NOTE_GENERATORS, ROT, TRANS, act_ref, adjoint_ref, api_ops, call,
+                      curated_batch, curated_params, exp_ref, expm_mp, group, hat_ref, inverse_adjoint_mp,
+                      jr_jl_ref, max_abs, max_rel, op_params, random_elements, random_points, random_tangents,
+                      rel_err, rotation_angle, standard_inputs, vee_ref)
 
 F64 = torch.float64
 EPS64 = torch.finfo(F64).eps
@@ -540,7 +539,6 @@ def test_identity_random_is_valid(name):
 @ALL
 def test_project(name):
     G = group(name)
-    n = DIMS[name][1]
     X = random_elements(name, 8, scale=0.8, seed=41)
     noise = 1e-6 * torch.randn(X.shape, dtype=F64, generator=torch.Generator().manual_seed(42))
     Xn = X + noise

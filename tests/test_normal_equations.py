@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from conftest import DIMS, GROUP_NAMES, exp_ref, group, random_points, random_tangents
+from conftest import GROUP_NAMES, exp_ref, group, random_points, random_tangents
 
 F64 = torch.float64
 

@@ -27,7 +27,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 import torchlie
 import torchlie.testing as tlt
 from conftest import (DIMS, GROUP_NAMES, ROT, SCALE, TRANS, act_ref, exp_ref, expm_mp, gens, group, jr_jl_ref,
-                      max_rel, random_points, random_tangents, vee_ref)
+                      max_rel, random_points, random_tangents)
 
 F64 = torch.float64
 
