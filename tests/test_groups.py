@@ -328,11 +328,11 @@ def test_adjoint_homomorphism(name):
     Y = random_elements(name, 6, scale=0.8, seed=2)
     AXY = G.adjoint(X @ Y)
     torch.testing.assert_close(AXY, G.adjoint(X) @ G.adjoint(Y), rtol=1e-11, atol=1e-12)
-    # Adj(X^-1) = Adj(X)^-1, the right side exact (mpmath). It was torch.linalg.inv of G.adjoint(X):
-    # SL3 adjoints have condition numbers near 1e5, so that float64 inverse turned last-bit
-    # differences of G.adjoint(X) into 1e-11 relative ones (at the commit before this check
-    # changed, 3 of 40 seeds failed for SL3, the worst by 244x the tolerance, and 1 for Aff2;
-    # against the exact side the worst of 20 seeds is 0.016x the tolerance, SL3).
+    # Adj(X^-1) = Adj(X)^-1, the right side exact (mpmath), not torch.linalg.inv of G.adjoint(X):
+    # SL3 adjoints have condition numbers near 1e5, so a float64 inverse turns last-bit
+    # differences of G.adjoint(X) into 1e-11 relative ones (measured: 3 of 40 seeds over the
+    # tolerance for SL3, the worst by 244x, and 1 for Aff2; against the exact side the worst of
+    # 20 seeds is 0.016x the tolerance, SL3).
     torch.testing.assert_close(G.adjoint(torch.linalg.inv(X)), inverse_adjoint_mp(name, X),
                                rtol=1e-11, atol=1e-12)
     # eq 22: exp(Adj_X a) = X exp(a) X^-1
