@@ -295,6 +295,18 @@ def test_local_coordinates_of_the_identity_map_are_the_perturbation(side):
     assert analytic == pytest.approx(2.0, rel=1e-9) and numerical == pytest.approx(1.0, rel=1e-6)
 
 
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_local_coordinates_are_the_logarithm_near_the_identity(name):
+    """The chart of group-valued outputs is log: for Z = exp(a) near the identity it returns a
+    (to the rounding of Z's entries, a few 1e-16; the series' truncation is far below it), not only
+    a's first-order part (wrong by |a|^2 / 2)."""
+    a = random_tangents(name, 4, scale=1.0, seed=30)
+    for size in (1e-2, 1e-4):
+        v = size * a / a.norm(dim=-1, keepdim=True)
+        got = tlt._log_near_identity(group(name), exp_ref(name, v))
+        torch.testing.assert_close(got, v, rtol=1e-12, atol=1e-15)
+
+
 def test_argument_errors():
     G = torchlie.SE3
     X = _elements("SE3")
