@@ -21,7 +21,7 @@ import time
 import pytest
 import torch
 
-from conftest import GROUP_NAMES, group
+from conftest import API_ARGS, GROUP_NAMES, SLOW, api_ops, group
 
 NTHREADS = 8
 LARGE = 2500  # > the kernels' light-op grain (2048): parallel_for splits it with 2 threads
@@ -43,11 +43,16 @@ def _inputs(name, batch, seed=0):
             "p": 0.3 * r(batch, d), "a": r(batch, k)}
 
 
-OPS = {
-    "exp": ("v",), "log": ("X",), "inv": ("X",), "adjoint": ("X",), "jl": ("v",), "jr_inv": ("v",),
-    "compose": ("X", "Y"), "act": ("X", "p"), "act_jacobian": ("X", "p"),
-    "adjoint_apply": ("X", "a"), "adjoint_transpose_apply": ("X", "a"),
-}
+def _env_keys(op):
+    """op's inputs (conftest's table) by their names in _inputs: v the tangent of exp and the
+    Jacobians, a the linear tangent of adjoint_apply / adjoint_transpose_apply, X / Y elements, p."""
+    keys = {"tangent": "a" if op.startswith("adjoint_") else "v", "point": "p"}
+    return tuple(("X", "Y")[i] if kind == "element" else keys[kind] for i, kind in enumerate(API_ARGS[op]))
+
+
+# the kernel ops with Euclidean points (of the Jacobians: jl and jr_inv)
+OPS = {op: _env_keys(op) for op in api_ops(homogeneous=False, derived=False)
+       if op not in ("jr", "jl_inv")}
 
 
 def _run(G, op, env, backward=True):
@@ -71,7 +76,8 @@ def _tasks(batch):
     return [(name, op, envs[name]) for name in GROUP_NAMES for op in OPS]
 
 
-@pytest.mark.parametrize("batch,intra", [(16, 1), (LARGE, 2)], ids=["small-batch", "large-batch-2-intra-op-threads"])
+@pytest.mark.parametrize("batch,intra", [pytest.param(16, 1, id="small-batch"),
+                                         pytest.param(LARGE, 2, id="large-batch-2-intra-op-threads", marks=SLOW)])
 def test_threads_get_serial_results(batch, intra, intra_op_threads):
     intra_op_threads(intra)
     tasks = _tasks(batch)
@@ -190,6 +196,7 @@ def _rss_bytes():
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+@SLOW
 def test_100k_forward_backward_calls_do_not_grow_memory(intra_op_threads):
     intra_op_threads(1)
     calls = []
