@@ -575,3 +575,45 @@ def test_error_message_names_shapes():
         SO3.from_quaternion(torch.zeros(3))
     with pytest.raises(ValueError, match=r"got \(2, 5\)$"):
         SE3.to_vec7(torch.zeros(2, 5))
+
+
+# ---------------------------------------------------------------------------------------------
+# side="right" on retract and act_jacobian; check mode names the other similarity convention
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_retract_and_act_jacobian_right_side(name):
+    G = getattr(torchlie, name)
+    X = exp_ref(name, random_tangents(name, 3, scale=0.5, seed=21))
+    d = random_tangents(name, 3, scale=0.3, seed=22)
+    torch.testing.assert_close(G.retract(X, d, side="right"), X @ exp_ref(name, d), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(G.retract(X, d), exp_ref(name, d) @ X, rtol=1e-12, atol=1e-12)
+    p = random_points(name, 3, seed=23)
+    J = G.act_jacobian(X, p, side="right")
+    # independent: autograd of delta -> act(X matrix_exp(hat(delta)), p) at 0, per element
+    for b in range(3):
+        def f(delta):
+            return G.act(X[b] @ torch.linalg.matrix_exp(G.hat(delta)), p[b])
+        Jb = torch.autograd.functional.jacobian(f, torch.zeros(G.dof, dtype=torch.float64))
+        torch.testing.assert_close(J[b], Jb, rtol=1e-10, atol=1e-10)
+    with pytest.raises(ValueError, match="side"):
+        G.retract(X, d, side="middle")
+    with pytest.raises(ValueError, match="side"):
+        G.act_jacobian(X, p, side="up")
+
+
+@pytest.mark.parametrize("name", ["Sim2", "Sim3"])
+def test_check_mode_names_the_other_similarity_convention(name):
+    G = getattr(torchlie, name)
+    r = G.info.rotation_block
+    R = exp_ref("SO3" if r == 3 else "SO2", random_tangents("SO3" if r == 3 else "SO2", scale=0.5, seed=24))
+    n = G.matrix_size
+    M = torch.eye(n, dtype=torch.float64)
+    M[:r, :r] = 2.5 * R
+    M[:r, r] = torch.arange(1.0, r + 1, dtype=torch.float64)
+    with torchlie.checking():
+        with pytest.raises(ValueError, match=r"\[sR t; 0 1\] similarity.*from_srt"):
+            G.log(M)
+        bad = M.clone()
+        bad[0, 1] += 0.3  # not a similarity of either convention: no hint
+        with pytest.raises(ValueError) as e:
+            G.log(bad)
+        assert "from_srt" not in str(e.value)

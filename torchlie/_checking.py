@@ -119,5 +119,25 @@ def check_elements(g: GroupInfo, op: str, X: torch.Tensor) -> None:
     # the first offending element in batch (row-major) order, with everything wrong with it
     first = tuple(int(i) for i in torch.nonzero(~ok)[0]) if ok.dim() else ()
     whats = [what for what, bad in reasons if bool(bad[first])]
+    hint = ""
+    if g.last_row == "scale" and _is_scaled_rotation_similarity(g, X[first]):
+        hint = (f" (it looks like an [sR t; 0 1] similarity, the convention of lietorch / PyPose / "
+                f"Umeyama: use {g.name}.from_srt; torchlie's elements are [R t; 0 1/s])")
     raise ValueError(f"{g.name}.{op}: input is not a valid {g.name} element at batch index {first}: "
-                     f"it has {' and '.join(whats)}")
+                     f"it has {' and '.join(whats)}{hint}")
+
+
+def _is_scaled_rotation_similarity(g: GroupInfo, M: torch.Tensor) -> bool:
+    """Is M = [sR t; 0 1] with R a rotation and s > 0 (the other similarity convention)?"""
+    M = M.detach().to(torch.float64)
+    r, n = g.rotation_block, g.matrix_size
+    A = M[:r, :r]
+    det = torch.linalg.det(A)
+    if not bool(torch.isfinite(M).all()) or float(det) <= 0:
+        return False
+    s = float(det) ** (1.0 / r)
+    R = A / s
+    eye = torch.eye(r, dtype=M.dtype)
+    tol = 1e-6
+    return (bool((R.T @ R - eye).abs().max() < tol) and bool(M[n - 1, : n - 1].abs().max() < tol)
+            and abs(float(M[n - 1, n - 1]) - 1) < tol and abs(s - 1) > tol)

@@ -92,9 +92,16 @@ class LieGroup:
         """Group action on points: (..., d) Euclidean (dehomogenised) or (..., n) homogeneous."""
         return self._route["act"](X, p)
 
-    def act_jacobian(self, X: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        """d act(exp(delta) X, p) / d delta at delta = 0: (..., d, k) or (..., n, k) (eq 35)."""
-        return self._route["act_jacobian"](X, p)
+    def act_jacobian(self, X: torch.Tensor, p: torch.Tensor, side: str = "left") -> torch.Tensor:
+        """d act(exp(delta) X, p) / d delta at delta = 0 (side="left", eq 35), or
+        d act(X exp(delta), p) / d delta (side="right": the left one times Adj_X):
+        (..., d, k) or (..., n, k)."""
+        if side == "left":
+            return self._route["act_jacobian"](X, p)
+        if side == "right":
+            # the point batch and X's batch broadcast as in act_jacobian: J (..., d, k) @ Adj_X
+            return self._route["act_jacobian"](X, p) @ self.adjoint(X)
+        raise ValueError(f'{self.name}.act_jacobian: side must be "left" or "right", got {side!r}')
 
     def adjoint(self, X: torch.Tensor) -> torch.Tensor:
         """Adj_X (..., k, k), with Adj_X a = vee(X hat(a) X^-1) (eq 17)."""
@@ -152,9 +159,14 @@ class LieGroup:
         return self._route["jr_inv"](v)
 
     # ------------------------------------------------------------------ derived operations
-    def retract(self, X: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-        """exp(d) X (left update, the convention of act_jacobian)."""
-        return self.compose(self.exp(d), X)
+    def retract(self, X: torch.Tensor, d: torch.Tensor, side: str = "left") -> torch.Tensor:
+        """exp(d) X (side="left", the convention of act_jacobian's default) or X exp(d)
+        (side="right")."""
+        if side == "left":
+            return self.compose(self.exp(d), X)
+        if side == "right":
+            return self.compose(X, self.exp(d))
+        raise ValueError(f'{self.name}.retract: side must be "left" or "right", got {side!r}')
 
     def interpolate(self, X: torch.Tensor, Y: torch.Tensor, t) -> torch.Tensor:
         """exp(t log(Y X^-1)) X (eq 7); t a float or a tensor broadcasting over the batch."""
