@@ -617,3 +617,50 @@ def test_check_mode_names_the_other_similarity_convention(name):
         with pytest.raises(ValueError) as e:
             G.log(bad)
         assert "from_srt" not in str(e.value)
+
+
+# ---------------------------------------------------------------------------------------------
+# Euler angles, against scipy's Rotation for every sequence
+_SEQS = [a + b + c for a in "xyz" for b in "xyz" for c in "xyz" if a != b and b != c]
+_SEQS = _SEQS + [s.upper() for s in _SEQS]
+
+
+@pytest.mark.parametrize("seq", _SEQS)
+def test_euler_against_scipy(seq):
+    from scipy.spatial.transform import Rotation as Rot
+    import warnings
+
+    SO3 = torchlie.SO3
+    R = exp_ref("SO3", random_tangents("SO3", 64, scale=1.5, seed=31))
+    ours = SO3.to_euler(R, seq)
+    theirs = torch.from_numpy(Rot.from_matrix(R.numpy()).as_euler(seq))
+    torch.testing.assert_close(ours, theirs, rtol=0, atol=1e-12)
+    torch.testing.assert_close(SO3.from_euler(theirs, seq), torch.from_numpy(
+        Rot.from_euler(seq, theirs.numpy()).as_matrix()), rtol=0, atol=1e-12)
+    torch.testing.assert_close(SO3.from_euler(ours, seq), R, rtol=0, atol=1e-12)
+    # gimbal lock: the middle angle at its singular values
+    proper = seq[0].lower() == seq[2].lower()
+    mids = (0.0, math.pi) if proper else (math.pi / 2, -math.pi / 2)
+    ang = torch.tensor([[0.4, m, -0.9] for m in mids], dtype=torch.float64)
+    Rl = SO3.from_euler(ang, seq)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # scipy's gimbal-lock warning
+        theirs = torch.from_numpy(Rot.from_matrix(Rl.numpy()).as_euler(seq))
+    ours = SO3.to_euler(Rl, seq)
+    torch.testing.assert_close(SO3.from_euler(ours, seq), Rl, rtol=0, atol=1e-12)
+    torch.testing.assert_close(ours, theirs, rtol=0, atol=1e-9)
+
+
+def test_euler_gradients_and_errors():
+    SO3 = torchlie.SO3
+    a = torch.tensor([[0.3, -0.7, 1.1]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a: SO3.from_euler(a, "XYZ"), (a,))
+    R0 = exp_ref("SO3", random_tangents("SO3", scale=1.0, seed=32))
+    d = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(
+        lambda d: SO3.to_euler(torch.linalg.matrix_exp(SO3.hat(d)) @ R0, "zyx"), (d,))
+    for bad in ("xxy", "xYz", "ab", "xyzx", 3):
+        with pytest.raises(ValueError, match="seq"):
+            SO3.to_euler(R0, bad)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        SO3.from_euler(torch.zeros(2, dtype=torch.float64), "xyz")

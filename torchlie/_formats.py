@@ -7,6 +7,7 @@ dimensions of multi-argument functions). docs/formats.md documents every functio
 """
 from __future__ import annotations
 
+import math
 import types
 
 import torch
@@ -143,6 +144,88 @@ def to_quaternion(G, R, order="xyzw"):
     _check_order(g, "to_quaternion", order)
     _check_mat(g, "to_quaternion", R, 3, 3, "rotation matrix")
     return _reorder_out(_matrix_to_quat(R), order)
+
+
+def _check_seq(g, op, seq):
+    if (not isinstance(seq, str) or len(seq) != 3 or not (seq.isupper() or seq.islower())
+            or any(c not in "xyzXYZ" for c in seq) or seq[0].lower() == seq[1].lower()
+            or seq[1].lower() == seq[2].lower()):
+        raise ValueError(f"{g.name}.{op}: seq must be three axes from 'xyz' (extrinsic) or 'XYZ' "
+                         f"(intrinsic), no axis twice in a row, got {seq!r}")
+
+
+def _elementary(axis, angle):
+    c, s = angle.cos(), angle.sin()
+    o, z = torch.ones_like(c), torch.zeros_like(c)
+    rows = {0: ((o, z, z), (z, c, -s), (z, s, c)),
+            1: ((c, z, s), (z, o, z), (-s, z, c)),
+            2: ((c, -s, z), (s, c, z), (z, z, o))}[axis]
+    return torch.stack([torch.stack(r, -1) for r in rows], -2)
+
+
+def from_euler(G, angles, seq):
+    """Rotation (..., 3, 3) of Euler angles (..., 3) in radians, with scipy's sequence
+    semantics: upper case intrinsic (rotations about the moving axes, R = R_a1 R_a2 R_a3), lower
+    case extrinsic (about the fixed axes, R = R_a3 R_a2 R_a1)."""
+    g = G.info
+    _check_seq(g, "from_euler", seq)
+    _check_vec(g, "from_euler", angles, 3, "angles")
+    axes = ["xyz".index(c.lower()) for c in seq]
+    Rs = [_elementary(a, angles[..., i]) for i, a in enumerate(axes)]
+    return Rs[0] @ Rs[1] @ Rs[2] if seq.isupper() else Rs[2] @ Rs[1] @ Rs[0]
+
+
+def to_euler(G, R, seq):
+    """Euler angles (..., 3) of the rotation R in scipy's conventions (see from_euler): the first
+    and third in (-pi, pi], the second in [0, pi] for proper Euler sequences (first axis = third)
+    and [-pi/2, pi/2] for Tait-Bryan ones. At gimbal lock (second angle 0 or pi, resp. +-pi/2) the
+    first and third are not determined separately: the third is set to 0 (as scipy does) and the
+    first carries the whole rotation about that axis. From the quaternion (Bernardes and Viollet's
+    method, as scipy's)."""
+    g = G.info
+    _check_seq(g, "to_euler", seq)
+    _check_mat(g, "to_euler", R, 3, 3, "rotation matrix")
+    extrinsic = seq.islower()
+    axes = ["xyz".index(c.lower()) for c in seq]
+    if not extrinsic:  # an intrinsic sequence is the reversed extrinsic one
+        axes = axes[::-1]
+    i, j, k = axes
+    symmetric = i == k
+    if symmetric:
+        k = 3 - i - j
+    sign = float((i - j) * (j - k) * (k - i) // 2)
+    q = _matrix_to_quat(R)  # (x, y, z, w)
+    qi, qj, qk, qw = q[..., i], q[..., j], q[..., k], q[..., 3]
+    if symmetric:
+        a, b, c, d = qw, qi, qj, qk * sign
+    else:
+        a, b, c, d = qw - qj, qi + qk * sign, qj + qw, qk * sign - qi
+    second = 2 * torch.atan2(torch.hypot(c, d), torch.hypot(a, b))
+    half_sum = torch.atan2(b, a)     # (first + third) / 2 of the extrinsic form
+    half_diff = torch.atan2(-d, c)   # (first - third) / 2
+    eps = 1e-7 if R.dtype == torch.float64 else 1e-3
+    lock0 = second.abs() <= eps
+    lockpi = (second - math.pi).abs() <= eps
+    locked = lock0 | lockpi
+    # at gimbal lock the angle that scipy sets to 0 is the third of the sequence as given: for an
+    # intrinsic one that is the first of the reversed (extrinsic) form
+    locked_angle = torch.where(lock0, 2 * half_sum, (2.0 if extrinsic else -2.0) * half_diff)
+    zero = torch.zeros_like(second)
+    first = torch.where(locked, locked_angle if extrinsic else zero, half_sum + half_diff)
+    third = torch.where(locked, zero if extrinsic else locked_angle, half_sum - half_diff)
+    first, third = _wrap(first), _wrap(third)
+    if not symmetric:
+        third = third * sign
+        second = second - math.pi / 2
+    if not extrinsic:
+        first, third = third, first
+    return torch.stack((first, second, third), -1)
+
+
+def _wrap(x):
+    """Angles to (-pi, pi]."""
+    y = torch.remainder(x + math.pi, 2 * math.pi) - math.pi
+    return torch.where(y == -math.pi, torch.full_like(y, math.pi), y)
 
 
 # ---------------------------------------------------------------------------------- SE3 / Sim3
@@ -372,7 +455,7 @@ _SPECIFIC = {
     "SO2": (from_complex, to_complex, align),
     "SE2": (from_xytheta, to_xytheta, from_rt, to_rt, align),
     "Sim2": (from_srt, to_srt, align),
-    "SO3": (from_quaternion, to_quaternion, align),
+    "SO3": (from_quaternion, to_quaternion, from_euler, to_euler, align),
     "SE3": (from_rt, to_rt, from_vec7, to_vec7, align),
     "Sim3": (from_srt, to_srt, from_vec8, to_vec8, align),
 }
