@@ -433,7 +433,8 @@ def test_tangent_grad_matches_autograd(name, side):
     # float32 and broadcasting of the batch dimensions
     g32 = G.tangent_grad(X.float()[None], gX.float()[:, None], side=side)
     assert g32.shape == (3, 3, k) and g32.dtype == torch.float32
-    assert torch.allclose(torch.diagonal(g32, dim1=0, dim2=1).T, gamma.float(), rtol=1e-4, atol=1e-4)
+    # the float32 rounding of X and grad_X: at most 6.6e-7 (|d| / (|gamma| + 1)) measured over the groups
+    assert torch.allclose(torch.diagonal(g32, dim1=0, dim2=1).T, gamma.float(), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("name", GROUP_NAMES)
@@ -584,6 +585,7 @@ def test_retract_and_act_jacobian_right_side(name):
     G = getattr(torchlie, name)
     X = exp_ref(name, random_tangents(name, 3, scale=0.5, seed=21))
     d = random_tangents(name, 3, scale=0.3, seed=22)
+    # against torch's matrix_exp: at most 5.2e-16 (|diff| / (|x| + 1)) measured over the groups
     torch.testing.assert_close(G.retract(X, d, side="right"), X @ exp_ref(name, d), rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(G.retract(X, d), exp_ref(name, d) @ X, rtol=1e-12, atol=1e-12)
     p = random_points(name, 3, seed=23)

@@ -36,7 +36,9 @@ def _pyproject():
 
 def _git_tracked(*paths):
     """Files that git tracks under ``paths`` (and that exist: a deletion in progress is not
-    expected in the sdist), or skip when git or a git checkout of this tree is missing."""
+    expected in the sdist), or skip when git or a git checkout of this tree is missing: the
+    suite run from an unpacked sdist has no git history to compare against (CI runs on a git
+    clone, where these tests run)."""
     git = shutil.which("git")
     if git is None:
         pytest.skip("git is not available")

@@ -78,6 +78,10 @@ def broadcast_batch(g: GroupInfo, op, a, ta, b, tb):
         raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: {_shape(a)} and {_shape(b)}") from None
 
 
+# the trailing (per-element) dimensions of each argument kind of the op table
+_TRAILING = {"element": 2, "tangent": 1, "point": 1, "points": 2, "weights": 1}
+
+
 def validate(g: GroupInfo, op: Op, args, name=None):
     """The checks of op's arguments by their kinds (the same as the C++ kernels'): shapes, dtypes,
     one device and dtype for two tensor operands, broadcastable batch shapes. Returns the
@@ -88,13 +92,13 @@ def validate(g: GroupInfo, op: Op, args, name=None):
     for a, kind in zip(args, op.args):
         if kind == "element":
             check_matrix(g, name, a)
-            trailing.append(2)
         elif kind == "tangent":
             check_tangent(g, name, a)
-            trailing.append(1)
         elif kind == "point":
             pd = check_points(g, name, a)
-            trailing.append(1)
+        else:
+            continue
+        trailing.append(_TRAILING[kind])
     if len(trailing) == 2:
         X, b = args[0], args[1]
         check_pair(g, name, X, b)
@@ -161,7 +165,7 @@ def _register_fakes(g: GroupInfo):
 
     def forward_fake(op):
         def fake(*args):
-            if op.name == "act_normal_equations":
+            if op.out == "normal_equations":
                 X = args[0]
                 check_matrix(g, op.name, X)
                 batch = X.shape[:-2]
@@ -256,7 +260,6 @@ def build_functions(g: GroupInfo):
 
 
 # ------------------------------------------------------------------ batching rules (torch.vmap)
-_TRAILING = {"element": 2, "tangent": 1, "point": 1, "points": 2, "weights": 1}
 
 
 def _vmap_rule(op: Op, fwd):

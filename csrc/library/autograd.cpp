@@ -18,6 +18,8 @@
 // the C++ backward ops.
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/csrc/autograd/custom_function.h>
+#include <torch/csrc/autograd/forward_grad.h>
+#include <torch/csrc/autograd/variable.h>
 #include <torch/library.h>
 
 #include <array>
@@ -87,24 +89,25 @@ variable_list reference_backward(const char* group, int op, variable_list args, 
   return h.call(group, kOpNames[op], args, kind);
 }
 
-bool any_requires_grad(const Tensor& a) { return a.requires_grad(); }
-bool any_requires_grad(const Tensor& a, const Tensor& b) { return a.requires_grad() || b.requires_grad(); }
-bool any_requires_grad(const Tensor& a, int64_t) { return a.requires_grad(); }
-
-// Does t carry a forward-mode tangent (a dual tensor of torch.autograd.forward_ad, torch.func.jvp
-// or jacfwd)? The Functions below have no forward-mode formula, and a tangent they dropped would
-// read as zero: such calls raise instead. (The namespace objects, torchlie.SE3.exp etc., send
-// forward-mode AD to the reference path before it reaches these kernels.)
-constexpr uint64_t kForwardLevels = 8;
+// Does t carry a forward-mode tangent at any level (a dual tensor of torch.autograd.forward_ad,
+// torch.func.jvp or jacfwd)? The Functions below have no forward-mode formula, and a tangent they
+// dropped would read as zero: such calls raise instead. (The namespace objects, torchlie.SE3.exp
+// etc., send forward-mode AD to the reference path before it reaches these kernels.)
 bool has_forward_grad(const Tensor& t) {
-  if (!t.defined() || !t.unsafeGetTensorImpl()->autograd_meta()) return false;
-  for (uint64_t level = 0; level < kForwardLevels; ++level)
-    if (t._fw_grad(level).defined()) return true;
-  return false;
+  const auto* meta = t.defined() ? torch::autograd::impl::get_autograd_meta(t) : nullptr;
+  return meta && meta->fw_grad_ && !meta->fw_grad_->empty();
 }
-bool any_forward_grad(const Tensor& a) { return has_forward_grad(a); }
-bool any_forward_grad(const Tensor& a, const Tensor& b) { return has_forward_grad(a) || has_forward_grad(b); }
-bool any_forward_grad(const Tensor& a, int64_t) { return has_forward_grad(a); }
+bool has_forward_grad(int64_t) { return false; }
+bool requires_grad(const Tensor& t) { return t.requires_grad(); }
+bool requires_grad(int64_t) { return false; }
+template <class... Args>
+bool any_requires_grad(const Args&... args) {
+  return (requires_grad(args) || ...);
+}
+template <class... Args>
+bool any_forward_grad(const Args&... args) {
+  return (has_forward_grad(args) || ...);
+}
 
 // The Autograd kernel of Function Fn. Without grad (grad mode off, or no input requiring grad) it
 // goes straight to the kernel below autograd: no graph node is allocated.
