@@ -121,3 +121,24 @@ def test_gradcheck_layer():
     assert out["broken_layer_caught"] is True
     assert "with respect to input 1 is wrong: worst entry" in out["broken_message"]
     assert "torchlie.testing.gradcheck (poses along SE3, left):  True" in text
+
+
+def test_trajectory_eval_synthetic():
+    out, text = run_example("trajectory_eval.py", "--frames", 200, "--seed", 2)
+    res = out["results"]
+    assert sorted(res) == ["none", "se3", "sim3"]
+    assert out["n_groundtruth"] == 200 and 0 < out["n_estimate"] < 200      # frames dropped from the estimate
+    for r in res.values():
+        assert r["matched"] == out["n_estimate"]                          # every estimate associated
+        assert _finite(r["ate"]["rmse"], r["ate"]["max"], r["rpe"]["trans_rmse"], r["rpe"]["rot_rmse_deg"])
+        assert r["ate"]["median"] <= r["ate"]["max"] and r["ate"]["mean"] <= r["ate"]["rmse"]
+    # Sim3 recovers the scale the estimate was built with and leaves the noise: 0.01 per axis in the
+    # estimate's units, times the scale, sqrt(3) axes
+    assert abs(res["sim3"]["scale"] - out["true_scale"]) < 0.01 * out["true_scale"]
+    noise = 0.01 * out["true_scale"] * math.sqrt(3)
+    assert 0.5 * noise < res["sim3"]["ate"]["rmse"] < 2 * noise
+    assert res["sim3"]["ate"]["rmse"] < res["se3"]["ate"]["rmse"] < res["none"]["ate"]["rmse"]
+    assert res["se3"]["scale"] == 1.0 and res["none"]["scale"] == 1.0
+    # a rigid alignment leaves the relative errors unchanged
+    assert abs(res["se3"]["rpe"]["rot_rmse_deg"] - res["none"]["rpe"]["rot_rmse_deg"]) < 1e-9
+    assert "| sim3 |" in text
