@@ -1,8 +1,9 @@
 """Conversions (torchlie/_formats.py): quaternions, (R, t), lietorch / PyPose vectors, (x, y, theta),
 complex numbers, the [sR t; 0 1] similarity convention; between / local / plus / tangent_grad.
 
-References are independent of the implementation: scipy.spatial.transform.Rotation, matrix_exp of
-the note's generators (conftest.exp_ref), and the defining point actions."""
+References are independent of the implementation: scipy.spatial.transform.Rotation, kornia's
+quaternion conversions and Se3, matrix_exp of the note's generators (conftest.exp_ref), and the
+defining point actions."""
 from __future__ import annotations
 
 import math
@@ -166,6 +167,43 @@ def test_to_quaternion_gradient_finite_everywhere():
     assert bool(torch.isfinite(g).all())
 
 
+# kornia's conversions (wxyz order). Tolerances: kornia's eps (1e-8) only floors a square root's
+# radicand, and for a rotation matrix the radicand its branch takes is >= 1, so in float64 kornia is
+# accurate to rounding; measured against torchlie: 1.1e-15 for the matrices, 5.6e-16 for the
+# quaternions (up to sign). Compared at 1e-14 (float64) and 2e-6 (float32, measured 6e-7).
+def _kornia_quaternion_batch(dtype):
+    q = torch.randn(500, 4, generator=_gen(40), dtype=F64)
+    special = torch.tensor([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [-1, 0, 0, 0],
+                            [1e-9, 1, 0, 0], [1, 1, 1, 1], [0, 1, -1, 0]], dtype=F64)
+    return torch.cat((q, special)).to(dtype)
+
+
+@pytest.mark.parametrize("dtype,tol", [(F64, 1e-14), (torch.float32, 2e-6)])
+def test_from_quaternion_against_kornia(dtype, tol):
+    from kornia.geometry.conversions import quaternion_to_rotation_matrix
+
+    q = _kornia_quaternion_batch(dtype)                   # (w, x, y, z), not normalised
+    R = SO3.from_quaternion(q, order="wxyz")
+    assert R.dtype == dtype
+    assert (R - quaternion_to_rotation_matrix(q)).abs().max() < tol
+    assert (SO3.from_quaternion(-q, order="wxyz") - R).abs().max() < tol   # q ~ -q
+
+
+@pytest.mark.parametrize("dtype,tol", [(F64, 1e-14), (torch.float32, 2e-6)])
+def test_to_quaternion_against_kornia(dtype, tol):
+    from kornia.geometry.conversions import rotation_matrix_to_quaternion
+
+    # every Shepperd branch: random rotations, angles near and at pi, half turns about the axes
+    R = torch.cat((SO3.random(500, generator=_gen(41), dtype=F64),
+                   torch.stack([_R(t, s) for t in ANGLES for s in range(4)]),
+                   torch.stack([exp_ref("SO3", math.pi * torch.eye(3, dtype=F64)[i]) for i in range(3)]))).to(dtype)
+    ours = SO3.to_quaternion(R, order="wxyz")
+    theirs = rotation_matrix_to_quaternion(R)
+    assert bool((ours[:, 0] >= 0).all())
+    assert bool((theirs[:, 0] < 0).any())                # kornia does not fix the sign: compare up to it
+    assert _close_up_to_sign(ours, theirs, tol)
+
+
 def test_quaternion_errors():
     with pytest.raises(ValueError, match=r"\(\.\.\., 4\)"):
         SO3.from_quaternion(torch.zeros(3))
@@ -216,6 +254,26 @@ def test_se3_vec7_against_scipy_and_action():
     assert _close_up_to_sign(w[:, 3:], v[:, 3:] / v[:, 3:].norm(dim=-1, keepdim=True), 1e-14)
     assert bool((w[:, 6] >= 0).all())
     assert (SE3.from_vec7(w) - X).abs().max() < 1e-14
+
+
+def test_se3_vec7_and_rt_against_kornia_se3():
+    from kornia.geometry.liegroup import Se3, So3
+    from kornia.geometry.quaternion import Quaternion
+
+    # Se3.matrix() builds [R(q) t; 0 1] from kornia's own quaternion_to_rotation_matrix (wxyz)
+    v = torch.randn(40, 7, generator=_gen(42), dtype=F64)          # (t, qx, qy, qz, qw)
+    q_wxyz = torch.cat((v[:, 6:], v[:, 3:6]), -1)
+    X = SE3.from_vec7(v)
+    assert (Se3(Quaternion(q_wxyz), v[:, :3]).matrix().detach() - X).abs().max() < 1e-14
+    assert (Se3.from_qxyz(torch.cat((q_wxyz, v[:, :3]), -1)).matrix().detach() - X).abs().max() < 1e-14
+    R = SO3.random(40, generator=_gen(43), dtype=F64)
+    t = torch.randn(40, 3, generator=_gen(44), dtype=F64)
+    assert (Se3(So3.from_matrix(R), t).matrix().detach() - SE3.from_rt(R, t)).abs().max() < 1e-14
+    # and back: kornia's Se3.from_matrix against to_vec7 (its quaternion up to sign)
+    k = Se3.from_matrix(X)
+    w = SE3.to_vec7(X)
+    assert (k.t.detach() - w[:, :3]).abs().max() < 1e-14
+    assert _close_up_to_sign(torch.cat((w[:, 6:], w[:, 3:6]), -1), k.r.q.data.detach(), 1e-14)
 
 
 def test_se3_formats_gradcheck():
