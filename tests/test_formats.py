@@ -724,3 +724,42 @@ def test_euler_gradients_and_errors():
             SO3.to_euler(R0, bad)
     with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
         SO3.from_euler(torch.zeros(2, dtype=torch.float64), "xyz")
+
+
+# ================================================================================ docs/api.md's table of the peers' calls
+def _peer_table_rows():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text(encoding="utf-8")
+    section = text.split("## Coming from lietorch / PyPose / Theseus / kornia", 1)[1].split("\n## ", 1)[0]
+    return [line.split(" | ") for line in section.splitlines() if line.startswith("| ") and "---" not in line][1:]
+
+
+def test_api_peer_table_names_torchlie_functions_that_exist():
+    import re
+
+    rows = _peer_table_rows()
+    assert len(rows) >= 40
+    assert {r[0].strip("| ") for r in rows} == {"lietorch", "PyPose", "Theseus", "kornia", "scipy"}
+    names = set()
+    for r in rows:
+        names |= set(re.findall(r"\b(SO2|SE2|Sim2|SO3|SE3|Sim3|G)\.(\w+)\(", r[-1]))
+    assert len(names) >= 30
+    for group, fn in names:
+        groups = torchlie.ALL_GROUPS if group == "G" else (getattr(torchlie, group),)
+        for G in groups:
+            assert callable(getattr(G, fn, None)), f"{G.name}.{fn} in docs/api.md does not exist"
+
+
+def test_api_peer_table_reorderings():
+    # the rows that reorder a peer's layout into from_vec7's (t, qx, qy, qz, qw)
+    g = _gen(45)
+    t, q = torch.randn(5, 3, generator=g, dtype=F64), torch.randn(5, 4, generator=g, dtype=F64)  # q in wxyz
+    X = SE3.from_rt(SO3.from_quaternion(q, order="wxyz"), t)
+    v = torch.cat((t, q), -1)                          # Theseus' x_y_z_quaternion layout
+    assert (SE3.from_vec7(torch.cat((v[..., :3], v[..., 4:], v[..., 3:4]), -1)) - X).abs().max() < 1e-15
+    assert (SE3.from_vec7(torch.cat((t, q[..., 1:], q[..., :1]), -1)) - X).abs().max() < 1e-15
+    theta = torch.randn(5, 1, generator=g, dtype=F64)
+    Z = SE2.from_rt(SO2.exp(theta), t[:, :2])
+    assert (SE2.to_xytheta(Z)[:, 2:] - torch.atan2(theta.sin(), theta.cos())).abs().max() < 1e-14
+    assert (SO2.from_complex(torch.view_as_real(SO2.to_complex(SO2.exp(theta)))) - SO2.exp(theta)).abs().max() < 1e-15
