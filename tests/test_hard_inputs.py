@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import API_ARGS, GROUP_NAMES, api_ops, group, method, op_params
+import torchlie
+from conftest import API_ARGS, DIMS, GROUP_NAMES, ROT, SCALE, TRANS, api_ops, expm_mp, group, method, op_params
 
 B = 4          # batch size of the poisoning tests
 BAD_INDEX = 1  # the poisoned batch element
@@ -312,3 +313,55 @@ def test_nonfinite_in_broadcast_operand(name, dtype):
     Xb = X.clone()
     Xb[0, 0, 0] = float("inf")
     assert torch.isnan(G.act(Xb, p)).all()
+
+
+# --------------------------------------------------------------------------------------
+# Sim2 / Sim3 at large dilations: lambda down to -709.7, where e^-lambda ~ 1e308 is still a
+# finite float64 and so is every entry of exp(v) (translation ~ e^-lambda / |lambda|)
+# --------------------------------------------------------------------------------------
+LARGE_DILATIONS = [-690.5, -703.5, -705.0, -708.0, -709.5, -709.7]
+
+
+def _dilation_tangent(name, lam, theta):
+    v = torch.zeros(DIMS[name][0], dtype=torch.float64)
+    v[TRANS[name]] = torch.tensor([1.0, -0.5, 0.25][: len(TRANS[name])], dtype=torch.float64)
+    axis = [0.6, 0.0, 0.8] if len(ROT[name]) == 3 else [1.0]
+    v[ROT[name]] = theta * torch.tensor(axis, dtype=torch.float64)
+    v[SCALE[name]] = lam
+    return v
+
+
+@pytest.mark.parametrize("name", ["Sim2", "Sim3"])
+@pytest.mark.parametrize("theta", [0.5, 1.0, 2.0, 3.0])
+def test_sim_exp_and_log_finite_at_large_dilations(name, theta):
+    """exp of lambda in [-709.7, -690] against the 40-digit mpmath matrix exponential of alg(v):
+    finite and within rounding (the translation column relative to its largest entry, the
+    rotation block absolutely, the corner relatively); log(exp(v)) returns v; the reference
+    path agrees; the gradients are finite."""
+    G = group(name)
+    for lam in LARGE_DILATIONS:
+        v = _dilation_tangent(name, lam, theta)
+        X = G.exp(v)
+        E = expm_mp(name, v)
+        assert torch.isfinite(X).all(), (name, lam, theta)
+        t, te = X[:-1, -1], E[:-1, -1]
+        assert ((t - te).abs().max() / te.abs().max()).item() < 1e-13, (name, lam, theta, t, te)
+        assert (X[:-1, :-1] - E[:-1, :-1]).abs().max().item() < 1e-14
+        assert abs(X[-1, -1].item() / E[-1, -1].item() - 1) < 1e-13
+        assert (X[-1, :-1] == 0).all()
+        Xr = torchlie.reference.exp(G.info, v)
+        assert ((Xr[:-1, -1] - te).abs().max() / te.abs().max()).item() < 1e-13
+        w = G.log(X)
+        assert torch.isfinite(w).all(), (name, lam, theta, w)
+        assert (w - v).abs().max().item() < 1e-12 * max(1.0, abs(lam)), (name, lam, theta, w, v)
+        vg = v.clone().requires_grad_()
+        # weights scaled so the loss itself stays finite: its gradient is then finite too
+        (G.exp(vg)[:-1, -1] * 1e-300).sum().backward()
+        assert torch.isfinite(vg.grad).all(), (name, lam, theta, vg.grad)
+        Xg = X.clone().requires_grad_()
+        G.log(Xg).sum().backward()
+        assert torch.isfinite(Xg.grad).all(), (name, lam, theta, Xg.grad)
+        for jac in (G.jl, G.jr, G.jl_inv, G.jr_inv):
+            assert torch.isfinite(jac(v)).all(), (name, lam, theta, jac)
+        # jl jl^-1 = I with the blocks scaled to comparable size
+        assert (G.jl(v) @ G.jl_inv(v) - torch.eye(v.shape[-1], dtype=v.dtype)).abs().max() < 1e-9

@@ -93,3 +93,57 @@ def test_default_weight_and_errors():
         G.act_normal_equations(X, p[..., :1], t[..., :1], w)
     with pytest.raises(TypeError):
         G.act_normal_equations(X, p.float(), t, w)
+
+
+def _composed(G, X, p, t, w):
+    # the differentiable path: the same function with X requiring a gradient
+    return tuple(a.detach() for a in G.act_normal_equations(X.clone().requires_grad_(), p, t, w))
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_fused_path_accepts_what_the_composed_path_accepts(name):
+    """Unbatched or broadcast X, broadcast points / targets / weights, an extra leading batch
+    dimension and homogeneous points give the composed path's result without a gradient too."""
+    G = group(name)
+    X, p, t, w = _problem(name)
+    n, d = G.matrix_size, G.point_dim
+    hom = lambda a: torch.cat([a, torch.ones(a.shape[:-1] + (1,), dtype=a.dtype)], -1)  # noqa: E731
+    cases = {
+        "unbatched X": (X[0], p, t, w),
+        "broadcast points": (X, p[0], t, w),
+        "broadcast targets": (X, p, t[0], w),
+        "broadcast weights": (X, p, t, w[0]),
+        "one weight per problem": (X, p, t, w[:, :1]),
+        "leading dimension on X": (X[None].expand(2, *X.shape), p, t, w),
+        "unbatched problem": (X[0], p[0], t[0], w[0]),
+    }
+    if d != n:
+        cases["homogeneous points"] = (X, hom(p), hom(t), w)
+    for case, args in cases.items():
+        fused = G.act_normal_equations(*args)
+        composed = _composed(G, *args)
+        for a, b in zip(fused, composed):
+            assert a.shape == b.shape, (case, a.shape, b.shape)
+            # normwise: the two paths sum the same terms in another order
+            assert (a - b).abs().max() <= 1e-12 * b.abs().max(), case
+
+
+@pytest.mark.parametrize("requires_grad", [False, True])
+def test_both_paths_reject_the_same_shapes(requires_grad):
+    G = group("SE3")
+    X, p, t, w = _problem("SE3")
+    X = X.clone().requires_grad_(requires_grad)
+    bad = {
+        r"do not broadcast": (X, p[:, :3], t, w),
+        r"targets of shape \(\.\.\., P, 3\)": (X, p, t[..., :2], w),
+        r"do not broadcast.*weights \(4, 5\)": (X, p, t, w[:, :5]),
+        r"points of shape \(\.\.\., P, 3\) \(Euclidean\) or \(\.\.\., P, 4\)": (X, p[0, 0], t[0, 0], w[0, 0]),
+        r"batch|broadcast": (X[:3], p, t, w),
+    }
+    for pattern, args in bad.items():
+        with pytest.raises(ValueError, match=pattern):
+            G.act_normal_equations(*args)
+    with pytest.raises(TypeError, match="same dtype"):
+        G.act_normal_equations(X, p, t, w.float())
+    with pytest.raises(TypeError, match="floating-point weight"):
+        G.act_normal_equations(X, p, t, (w > 0).long())

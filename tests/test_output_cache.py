@@ -10,7 +10,9 @@ Large outputs (>= 128 KiB) come from a bounded cache of freed blocks. What must 
 * outputs are ordinary tensors: resize_ works, a block freed on another thread returns, a forked
   child can allocate (the lock is not inherited held), the profiler's memory tracking sees the
   allocation and the free of each output, and backward outputs use it too;
-* bad arguments raise TypeError / ValueError; TORCHLIE_OUTPUT_CACHE_MB sets the limit at import.
+* bad arguments raise TypeError / ValueError; TORCHLIE_OUTPUT_CACHE_MB sets the limit at import;
+* copy-on-write clones (torch._lazy_clone) of an output share its block until one is written,
+  and the block returns to the cache when the last of them is freed.
 """
 from __future__ import annotations
 
@@ -265,3 +267,22 @@ def test_environment_variable_sets_the_limit(env, expected):
     code = "import torchlie; print(torchlie.output_cache_info()['limit_bytes'])"
     out = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, check=True)
     assert int(out.stdout.strip()) == expected
+
+
+def test_lazy_clone_of_an_output_is_copy_on_write():
+    X = torchlie.SE3.exp(_v(3))
+    expected = X.clone()
+    ptr = X.data_ptr()
+    Y = torch._lazy_clone(X)
+    assert torch.equal(Y, expected)
+    Y[0, 0, 0] = 7.0  # the write materialises Y's own copy; X keeps its values and block
+    assert X.data_ptr() == ptr and torch.equal(X, expected) and Y[0, 0, 0].item() == 7.0
+    assert torch.equal(Y[1:], expected[1:])
+    Z = torch._lazy_clone(X)
+    X[0, 0, 0] = -1.0  # a write through the original: the clone keeps the old values
+    assert torch.equal(Z, expected) and X[0, 0, 0].item() == -1.0
+    del X, Y, Z
+    info = torchlie.output_cache_info()
+    assert info["cached_blocks"] >= 1 and info["live_bytes"] == 0
+    W = torchlie.SE3.exp(_v(4))
+    assert torch.equal(W, _uncached(lambda: torchlie.SE3.exp(_v(4)).clone()))

@@ -130,16 +130,53 @@ class LieGroup:
         """
         if weight is None:
             weight = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device)
+        batch, points = self._normal_equations_shapes(X, p, target, weight)
         if _checking.enabled and _checking.is_enabled():
             _checking.check_elements(self.info, "act_normal_equations", X)
-        if native(X) and not _needs_grad(X, p, target, weight) and X.dtype in (torch.float32, torch.float64):
-            return self._ops.act_normal_equations(X, p, target, weight)
+        euclidean = p.shape[-1] == self.info.point_dim
+        if (euclidean and native(X) and not _needs_grad(X, p, target, weight)
+                and X.dtype in (torch.float32, torch.float64)):
+            # the fused kernel takes one batch shape: broadcast operands are expanded to it
+            n, d = self.info.matrix_size, self.info.point_dim
+            return self._ops.act_normal_equations(X.expand(batch + (n, n)), p.expand(batch + points + (d,)),
+                                                  target.expand(batch + points + (d,)),
+                                                  weight.expand(batch + points))
         Xb = X.unsqueeze(-3)
         r = self.act(Xb, p) - target
         J = self.act_jacobian(Xb, p)
         wJ = weight[..., None, None] * J
         return (torch.einsum("...pak,...pal->...kl", wJ, J), torch.einsum("...pak,...pa->...k", wJ, r),
                 (weight[..., None] * r * r).sum((-1, -2)))
+
+    def _normal_equations_shapes(self, X, p, target, weight):
+        """act_normal_equations' operand checks (the same for its fused and composed paths):
+        X (..., n, n); p and target (..., P, d) or (..., P, n) of one point size; weight (..., P);
+        one dtype and device; batch shapes that broadcast. Returns the broadcast batch shape and
+        (P,)."""
+        g, op = self.info, "act_normal_equations"
+        _ops.check_matrix(g, op, X)
+        _ops.check_dtype(g, op, p, "point")
+        _ops.check_dtype(g, op, target, "target")
+        d, n = g.point_dim, g.matrix_size
+        if p.dim() < 2 or p.shape[-1] not in (d, n):
+            sizes = f"(..., P, {d})" if d == n else f"(..., P, {d}) (Euclidean) or (..., P, {n}) (homogeneous)"
+            raise ValueError(f"{g.name}.{op}: expected points of shape {sizes}, got {_ops._shape(p)}")
+        pd = p.shape[-1]
+        if target.dim() < 2 or target.shape[-1] != pd:
+            raise ValueError(f"{g.name}.{op}: expected targets of shape (..., P, {pd}) like the points, "
+                             f"got {_ops._shape(target)}")
+        _ops.check_dtype(g, op, weight, "weight")
+        if weight.dim() < 1:
+            raise ValueError(f"{g.name}.{op}: expected weights of shape (..., P), got {_ops._shape(weight)}")
+        for t in (p, target, weight):
+            _ops.check_pair(g, op, X, t)
+        try:
+            per_point = torch.broadcast_shapes(p.shape[:-1], target.shape[:-1], weight.shape)
+            batch = torch.broadcast_shapes(X.shape[:-2], per_point[:-1])
+        except RuntimeError:
+            raise ValueError(f"{g.name}.{op}: shapes do not broadcast: X {_ops._shape(X)}, points "
+                             f"{_ops._shape(p)}, targets {_ops._shape(target)}, weights {_ops._shape(weight)}") from None
+        return tuple(batch), (per_point[-1],)
 
     # ------------------------------------------------------------------ Jacobians of exp
     def jl(self, v):

@@ -27,6 +27,11 @@ namespace torchlie {
 constexpr real kTrigSeriesT2 = 1.0;   // theta^2 < 1
 constexpr real kExpSeriesX = 1.0;     // |lambda| < 1
 constexpr int kSeriesTerms = 12;
+// Below this lambda, e^-lambda exceeds 1e299 and lambda (cos theta - e^-lambda) overflows
+// although (e^{i theta} - e^-lambda) / (lambda + i theta) is finite up to lambda = -709.78 (where
+// e^-lambda itself overflows): the closed forms of sim_coeffs / sim_coeffs_d / sim_g1 divide by
+// the denominator before multiplying there. Above it they keep the unscaled expressions.
+constexpr real kSimScaledLambda = -690.0;
 
 struct InvFactorialTable {
   real v[64];
@@ -114,8 +119,15 @@ inline void sim_coeffs(real t2, real t, real lam, real& W1, real& W2, real& W3) 
   }
   const real el = std::exp(-lam), c = std::cos(t), s = std::sin(t);
   const real den = lam * lam + t2;
-  const real re = (lam * (c - el) + t * s) / den;
-  const real im = (lam * s - t * (c - el)) / den;
+  real re, im;
+  if (lam < kSimScaledLambda) {
+    const real ql = lam / den, qt = t / den;
+    re = ql * (c - el) + qt * s;
+    im = ql * s - qt * (c - el);
+  } else {
+    re = (lam * (c - el) + t * s) / den;
+    im = (lam * s - t * (c - el)) / den;
+  }
   W1 = re;
   W2 = im / t;
   W3 = (expm_rem1(lam) - re) / t2;
@@ -142,6 +154,7 @@ inline real sim_g1(real lam) {  // G_1 = -dF_1/dlambda
     for (int m = 19; m >= 0; --m) acc = (m + 1) * inv_factorial(m + 2) - lam * acc;
     return acc;
   }
+  if (lam < kSimScaledLambda) return 1 / (lam * lam) - std::exp(-lam) * ((1 + lam) / (lam * lam));
   return (1 - std::exp(-lam) * (1 + lam)) / (lam * lam);
 }
 inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
@@ -178,8 +191,13 @@ inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
   }
   const real el = std::exp(-lam), c = std::cos(t), s = std::sin(t);
   const real den = lam * lam + t2;
+  const bool scaled = lam < kSimScaledLambda;
+  const real ql = lam / den, qt = t / den;
   const auto div_z = [&](real a, real b, real& re, real& im) {  // (a + i b) / z
-    re = (a * lam + b * t) / den, im = (b * lam - a * t) / den;
+    if (scaled)
+      re = a * ql + b * qt, im = b * ql - a * qt;
+    else
+      re = (a * lam + b * t) / den, im = (b * lam - a * t) / den;
   };
   real fr, fi, flr, fli, ftr, fti;
   div_z(c - el, s, fr, fi);

@@ -15,6 +15,7 @@
 #endif
 #include <list>
 #include <map>
+#include <unordered_map>
 #include <mutex>
 
 namespace torchlie {
@@ -74,13 +75,13 @@ class OutputCache final : public c10::Allocator {
   c10::DataPtr allocate(std::size_t n) override {
     if (n < kMinCachedBytes) return c10::GetCPUAllocator()->allocate(n);
     const std::size_t cap = (n + kPage - 1) / kPage * kPage;
-    Block* b = nullptr;
+    Block block{nullptr, 0, 0};
     {
       std::lock_guard<std::mutex> lock(mutex_);
       auto it = by_size_.lower_bound(cap);
       if (it != by_size_.end() && it->first - cap <= cap / kSlackDivisor) {
-        b = new Block(*it->second);
-        cached_bytes_ -= b->capacity;
+        block = *it->second;
+        cached_bytes_ -= block.capacity;
         lru_.erase(it->second);
         by_size_.erase(it);
         ++hits_;
@@ -88,7 +89,7 @@ class OutputCache final : public c10::Allocator {
         ++misses_;
       }
     }
-    if (!b) {
+    if (!block.ptr) {
       void* p = nullptr;
       try {
         p = c10::alloc_cpu(cap);
@@ -96,22 +97,25 @@ class OutputCache final : public c10::Allocator {
         empty_cache();  // the cached blocks may be what stands in the way
         p = c10::alloc_cpu(cap);
       }
-      b = new Block{p, cap, 0};
+      block = Block{p, cap, 0};
     }
-    b->nbytes = n;
+    block.nbytes = n;
     std::size_t live, reserved;
     {
       std::lock_guard<std::mutex> lock(mutex_);
-      live_bytes_ += b->capacity;
+      live_bytes_ += block.capacity;
+      live_.emplace(block.ptr, block);
       live = live_bytes_;
       reserved = live_bytes_ + cached_bytes_;
     }
     if (c10::memoryProfilingEnabled())
-      c10::reportMemoryUsageToProfiler(b->ptr, static_cast<int64_t>(n), live, reserved, c10::Device(c10::kCPU));
-    return {b->ptr, b, &OutputCache::release, c10::Device(c10::kCPU)};
+      c10::reportMemoryUsageToProfiler(block.ptr, static_cast<int64_t>(n), live, reserved, c10::Device(c10::kCPU));
+    // the context is the data pointer itself (a "simple" DataPtr, which copy-on-write clones,
+    // torch._lazy_clone, require); release finds the block by it
+    return {block.ptr, block.ptr, &OutputCache::release, c10::Device(c10::kCPU)};
   }
 
-  c10::DeleterFnPtr raw_deleter() const override { return nullptr; }  // needs its context
+  c10::DeleterFnPtr raw_deleter() const override { return nullptr; }
 
   void copy_data(void* dest, const void* src, std::size_t count) const override {
     default_copy_data(dest, src, count);
@@ -147,10 +151,16 @@ class OutputCache final : public c10::Allocator {
   }
 
  private:
-  static void release(void* ctx) {
-    Block* b = static_cast<Block*>(ctx);
-    instance().give_back(*b);
-    delete b;
+  static void release(void* ptr) {
+    OutputCache& cache = instance();
+    Block b{nullptr, 0, 0};
+    {
+      std::lock_guard<std::mutex> lock(cache.mutex_);
+      auto it = cache.live_.find(ptr);
+      b = it->second;
+      cache.live_.erase(it);
+    }
+    cache.give_back(b);
   }
 
   void give_back(const Block& b) {
@@ -200,6 +210,7 @@ class OutputCache final : public c10::Allocator {
   std::size_t cached_bytes_ = 0;
   std::size_t live_bytes_ = 0;
   std::uint64_t hits_ = 0, misses_ = 0;
+  std::unordered_map<void*, Block> live_;                   // blocks held by tensors, by data pointer
   std::list<Block> lru_;                                     // free blocks, least recently freed first
   std::multimap<std::size_t, std::list<Block>::iterator> by_size_;  // the same, by capacity
 };

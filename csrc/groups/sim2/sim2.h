@@ -36,9 +36,14 @@ struct Sim2 {
     const real lam = -std::log(X[8]);
     real a, b;
     v_coeffs(t, lam, a, b);
+    real x = X[2], y = X[5];
+    // a, b ~ e^-lambda / |lambda| for a large dilation: a^2 + b^2 would overflow, so solve with
+    // V / m and t / m (m = max(|a|, |b|)) there
+    const real m = std::max(std::abs(a), std::abs(b));
+    if (m > 1e100) a /= m, b /= m, x /= m, y /= m;
     const real f = 1 / (a * a + b * b);
-    v[0] = f * (a * X[2] + b * X[5]);
-    v[1] = f * (-b * X[2] + a * X[5]);
+    v[0] = f * (a * x + b * y);
+    v[1] = f * (-b * x + a * y);
     v[2] = t, v[3] = lam;
   }
   static void inv(const real* X, real* Y) {  // eq 57: [R^T, -s R^T t; 0, s]
@@ -79,7 +84,15 @@ struct Sim2 {
     }
     const real sh = std::sin(0.5 * th);
     const real er = std::expm1(lam) * std::cos(th) - 2 * sh * sh, ei = std::exp(lam) * std::sin(th);
-    // divide by z: (er + i ei)(lam - i th)/r2
+    // divide by z: (er + i ei)(lam - i th)/r2; for lam > -kSimScaledLambda (e^lam > 1e299) by
+    // (lam - i th)/r2 first, as er lam would overflow while the quotient is finite
+    if (lam > -kSimScaledLambda) {
+      const real ql = lam / r2, qt = th / r2;
+      a1 = er * ql + ei * qt, b1 = ei * ql - er * qt;
+      const real fr = a1 - 1, fi = b1;
+      a2 = fr * ql + fi * qt, b2 = fi * ql - fr * qt;
+      return;
+    }
     a1 = (er * lam + ei * th) / r2, b1 = (ei * lam - er * th) / r2;
     const real fr = a1 - 1, fi = b1;
     a2 = (fr * lam + fi * th) / r2, b2 = (fi * lam - fr * th) / r2;
@@ -100,8 +113,12 @@ struct Sim2 {
   static void jl_inv_closed(const real* v, real* J) {
     real a1, b1, a2, b2;
     phi12(v[3], v[2], a1, b1, a2, b2);
-    const real d = 1 / (a1 * a1 + b1 * b1);
-    const real ia = a1 * d, ib = -b1 * d;                          // 1/phi1
+    // 1/phi1 = conj(phi1) / |phi1|^2, with phi1 scaled by m = max(|a1|, |b1|) where |phi1|^2
+    // would overflow (phi1 ~ e^lam / |z| at a large lambda)
+    const real m = std::max(std::abs(a1), std::abs(b1));
+    const real sc = m > 1e100 ? m : 1, as = a1 / sc, bs = b1 / sc;
+    const real d = 1 / (as * as + bs * bs) / sc;
+    const real ia = as * d, ib = -bs * d;                          // 1/phi1
     const real pa = -(a2 * ia - b2 * ib), pb = -(a2 * ib + b2 * ia);  // -phi2/phi1
     const real x = v[0], y = v[1];
     J[0] = ia, J[1] = -ib, J[2] = pa * y + pb * x, J[3] = -pa * x + pb * y;

@@ -17,6 +17,19 @@ struct Sim3 {
       {0, -1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0},
       {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1}};
 
+  // inv3 of a matrix whose entries may be too large for its determinant (above 1e100: V and
+  // the Jacobian block s V at a large dilation, of order e^|lambda| / |lambda|):
+  // inv(A) = inv(A / m) / m with m its largest entry; otherwise exactly inv3.
+  static void inv3_scaled(const real* A, real* out) {
+    real m = 0;
+    for (int i = 0; i < 9; ++i) m = std::max(m, std::abs(A[i]));
+    if (!(m > 1e100)) return inv3(A, out);
+    real As[9];
+    for (int i = 0; i < 9; ++i) As[i] = A[i] / m;
+    inv3(As, out);
+    for (int i = 0; i < 9; ++i) out[i] /= m;
+  }
+
   // V = X I + Y w_x + Z w_x^2 (eq 146-150)
   static void v_matrix(const real* w, real lam, real* V) {
     const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
@@ -46,7 +59,7 @@ struct Sim3 {
     v[6] = lam;
     real V[9], Vi[9];
     v_matrix(v + 3, lam, V);
-    inv3(V, Vi);
+    inv3_scaled(V, Vi);
     const real tr[3] = {X[3], X[7], X[11]};
     matmul<3, 3, 1>(Vi, tr, v);
   }
@@ -141,7 +154,7 @@ struct Sim3 {
     real A[9], B[9], c[3], Jr[9];
     jl_blocks(v, A, B, c, Jr);
     real Ai[9], Ji[9], T[9], X[9], y[3];
-    inv3(A, Ai);
+    inv3_scaled(A, Ai);
     SO3::jl_inv(v + 3, Ji);
     matmul<3, 3, 3>(Ai, B, T);
     matmul<3, 3, 3>(T, Ji, X);
