@@ -12,6 +12,7 @@ import types
 
 import torch
 
+from . import _autocast
 from ._groups import GroupInfo
 
 _ORDERS = ("xyzw", "wxyz")
@@ -464,4 +465,4 @@ _SPECIFIC = {
 def install(G) -> None:
     """Binds the format functions of G's group (and the common ones) as methods of G."""
     for fn in _COMMON + _SPECIFIC.get(G.name, ()):
-        setattr(G, fn.__name__, types.MethodType(fn, G))
+        setattr(G, fn.__name__, types.MethodType(_autocast.policy(fn), G))

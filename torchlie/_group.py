@@ -7,6 +7,7 @@ from typing import Optional
 import torch
 from torch.autograd import forward_ad
 
+from . import _autocast
 from . import _ops
 from . import _checking
 from . import _formats
@@ -57,11 +58,13 @@ class LieGroup:
         """The note's generators G_1..G_k, shape (k, n, n)."""
         return torch.tensor(self.info.generators, dtype=dtype or torch.get_default_dtype(), device=device)
 
+    @_autocast.policy
     def hat(self, v: torch.Tensor) -> torch.Tensor:
         """alg(v) = sum_i v_i G_i (eq 2): (..., k) -> (..., n, n)."""
         _ops.check_tangent(self.info, "hat", v)
         return ref.hat(self.info, v)
 
+    @_autocast.policy
     def vee(self, M: torch.Tensor) -> torch.Tensor:
         """Coefficients of the least-squares (Frobenius) projection of M onto the algebra."""
         _ops.check_matrix(self.info, "vee", M, "matrix")
@@ -92,6 +95,7 @@ class LieGroup:
         """Group action on points: (..., d) Euclidean (dehomogenised) or (..., n) homogeneous."""
         return self._route["act"](X, p)
 
+    @_autocast.policy
     def act_jacobian(self, X: torch.Tensor, p: torch.Tensor, side: str = "left") -> torch.Tensor:
         """d act(exp(delta) X, p) / d delta at delta = 0 (side="left", eq 35), or
         d act(X exp(delta), p) / d delta (side="right": the left one times Adj_X):
@@ -115,6 +119,7 @@ class LieGroup:
         """Adj_X^T g (moves a gradient/wrench between frames)."""
         return self._route["adjoint_transpose_apply"](X, g)
 
+    @_autocast.policy
     def act_normal_equations(self, X: torch.Tensor, p: torch.Tensor, target: torch.Tensor,
                              weight: Optional[torch.Tensor] = None):
         """Gauss-Newton normal equations of the point action, summed over each problem's points.
@@ -159,6 +164,7 @@ class LieGroup:
         return self._route["jr_inv"](v)
 
     # ------------------------------------------------------------------ derived operations
+    @_autocast.policy
     def retract(self, X: torch.Tensor, d: torch.Tensor, side: str = "left") -> torch.Tensor:
         """exp(d) X (side="left", the convention of act_jacobian's default) or X exp(d)
         (side="right")."""
@@ -168,6 +174,7 @@ class LieGroup:
             return self.compose(X, self.exp(d))
         raise ValueError(f'{self.name}.retract: side must be "left" or "right", got {side!r}')
 
+    @_autocast.policy
     def interpolate(self, X: torch.Tensor, Y: torch.Tensor, t) -> torch.Tensor:
         """exp(t log(Y X^-1)) X (eq 7); t a float or a tensor broadcasting over the batch."""
         d = self.log(self.compose(Y, self.inv(X)))
@@ -188,12 +195,14 @@ class LieGroup:
         tangents (so they have a real principal logarithm)."""
         return _random(self, _batch_tuple(batch), generator, dtype or torch.get_default_dtype(), device)
 
+    @_autocast.policy
     def is_valid(self, X: torch.Tensor, atol: Optional[float] = None) -> torch.Tensor:
         """Bool tensor over the batch: X is on the group within atol (orthogonality and
         det = +1 of the rotation block, det = 1 for SL3, det > 0 for Aff2, structural rows)."""
         _ops.check_matrix(self.info, "is_valid", X)
         return _checking.validity(self.info, X, atol)[0]
 
+    @_autocast.policy
     def project(self, M: torch.Tensor) -> torch.Tensor:
         """Nearest valid element: rotation block by SVD (det +1), structural rows restored,
         SL3 by scaling to det 1 (either sign of det)."""
@@ -206,6 +215,11 @@ _is_functorch_wrapped = torch._C._functorch.is_functorch_wrapped_tensor
 _compiling = torch.compiler.is_compiling
 _is_batched = torch._C._functorch.is_batchedtensor
 _unwrap = torch._C._functorch.get_unwrapped
+_transforms_active = torch._C._are_functorch_transforms_active
+_peek_interpreter = torch._C._functorch.peek_interpreter_stack
+_coerce_interpreter = torch._functorch.pyfunctorch.coerce_cinterpreter
+_VMAP = torch._C._functorch.TransformType.Vmap
+_any_autocast = _autocast.any_enabled
 
 
 def _only_vmapped(t):
@@ -225,12 +239,25 @@ def _transformed(*ts):
     return forward_ad._current_level >= 0 or not all(_only_vmapped(t) for t in ts)
 
 
+def _compiled_differentiating():
+    """Under torch.compile: the innermost torch.func transform being traced differentiates (grad,
+    vjp, jacrev, jacfwd, jvp, ...; anything but vmap). Dynamo folds both calls to constants (the
+    eager wrapper checks of _transformed are not traceable). A vmap over a differentiating
+    transform (jacrev(vmap(f))) is not seen here: the registered op then raises PyTorch's
+    "cannot use C++ torch::autograd::Function with functorch transforms"."""
+    if not _transforms_active():
+        return False
+    return _coerce_interpreter(_peek_interpreter()).key() != _VMAP
+
+
 def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
-    """The one router of every op: check mode's validation of group-element arguments, then the
-    registered op on CPU / meta tensors (C++ kernels and C++ autograd), else the argument checks
-    and the reference path -- an autograd.Function when gradients are needed, the plain torch
-    ops under a torch.func transform or forward-mode AD. kind: the Jacobian kind (jl, jr, jl_inv,
-    jr_inv) of the jacobian op."""
+    """The one router of every op: the autocast policy (torchlie/_autocast.py: inside autocast the
+    floating inputs go to float32, or float64 if one is, and the op runs with autocast off), check
+    mode's validation of group-element arguments, then the registered op on CPU / meta tensors
+    (C++ kernels and C++ autograd), else the argument checks and the reference path -- an
+    autograd.Function when gradients are needed, the plain torch ops under a torch.func transform
+    (eager or being compiled) or forward-mode AD. kind: the Jacobian kind (jl, jr, jl_inv, jr_inv)
+    of the jacobian op."""
     g, op = G.info, OPS[name]
     fwd = getattr(G._ops, name)
     fn = G._fn[kind or name]
@@ -241,39 +268,45 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         index = JACOBIAN_KINDS.index(kind)
 
         def route(v):
+            if _any_autocast() and _autocast.active(v.device.type):
+                return _autocast.call(route, (v,))
             # (the common case first: a plain tensor outside any transform)
-            if v.device.type in _NATIVE and (_compiling() or (not _is_functorch_wrapped(v)
-                                                               and forward_ad._current_level < 0)):
+            if v.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
+                                             not _is_functorch_wrapped(v) and forward_ad._current_level < 0):
                 return fwd(v, index)
-            transformed = _transformed(v)
+            transformed = _compiled_differentiating() if _compiling() else _transformed(v)
             if v.device.type in _NATIVE and not transformed:
                 return fwd(v, index)
             _ops.validate(g, op, (v, index), kind)
             return fn.apply(v) if _needs_grad(v) and not transformed else ref_fwd(g, v)
     elif len(op.args) == 1:
         def route(x):
+            if _any_autocast() and _autocast.active(x.device.type):
+                return _autocast.call(route, (x,))
             if elements and _checking.enabled and _checking.is_enabled():
                 check_elements(g, name, x)
-            if x.device.type in _NATIVE and (_compiling() or (not _is_functorch_wrapped(x)
-                                                               and forward_ad._current_level < 0)):
+            if x.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
+                                             not _is_functorch_wrapped(x) and forward_ad._current_level < 0):
                 return fwd(x)
-            transformed = _transformed(x)
+            transformed = _compiled_differentiating() if _compiling() else _transformed(x)
             if x.device.type in _NATIVE and not transformed:
                 return fwd(x)
             _ops.validate(g, op, (x,))
             return fn.apply(x) if _needs_grad(x) and not transformed else ref_fwd(g, x)
     else:
         def route(X, b):
+            if _any_autocast() and _autocast.active(X.device.type):
+                return _autocast.call(route, (X, b))
             if X.device != b.device:
                 _ops.check_pair(g, name, X, b)
             if _checking.enabled and _checking.is_enabled():
                 for i in elements:
                     check_elements(g, name, (X, b)[i])
-            if X.device.type in _NATIVE and (_compiling() or (not _is_functorch_wrapped(X) and not
-                                                               _is_functorch_wrapped(b)
-                                                               and forward_ad._current_level < 0)):
+            if X.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
+                                             not _is_functorch_wrapped(X) and not _is_functorch_wrapped(b)
+                                             and forward_ad._current_level < 0):
                 return fwd(X, b)
-            transformed = _transformed(X, b)
+            transformed = _compiled_differentiating() if _compiling() else _transformed(X, b)
             if X.device.type in _NATIVE and not transformed:
                 return fwd(X, b)
             _ops.validate(g, op, (X, b))

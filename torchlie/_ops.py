@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 
 from . import _C  # noqa: F401  (runs the TORCH_LIBRARY registrations)
+from . import _autocast
 from . import reference as ref
 from ._groups import GROUPS, GroupInfo
 from ._optable import JACOBIAN_KINDS, OPS, Op
@@ -307,6 +308,12 @@ def _register_vmaps(g: GroupInfo):
 for _g in GROUPS.values():
     _register_fakes(_g)
     _register_vmaps(_g)
+
+# the autocast policy of the registered ops (torchlie/_autocast.py): forward and backward ops
+_AUTOCAST_LIB = torch.library.Library("torchlie", "IMPL")
+_autocast.register_op_kernels(_AUTOCAST_LIB, [f"torchlie::{g.key}_{op.name}{suffix}" for g in GROUPS.values()
+                                              for op in OPS.values()
+                                              for suffix in ("", "_backward") if suffix == "" or op.backward])
 
 _GROUPS_BY_KEY = {g.key: g for g in GROUPS.values()}
 
