@@ -242,8 +242,9 @@ def _transformed(*ts):
 def _compiled_differentiating():
     """Under torch.compile: the innermost torch.func transform being traced differentiates (grad,
     vjp, jacrev, jacfwd, jvp, ...; anything but vmap). Dynamo folds both calls to constants (the
-    eager wrapper checks of _transformed are not traceable). A vmap over a differentiating
-    transform (jacrev(vmap(f))) is not seen here: the registered op then raises PyTorch's
+    eager wrapper checks of _transformed are not traceable). A differentiating transform under a
+    vmap (jacrev(vmap(f))) is not seen here (only the innermost transform is traceable): the
+    registered op's batching rule runs and the C++ autograd then raises PyTorch's RuntimeError
     "cannot use C++ torch::autograd::Function with functorch transforms"."""
     if not _transforms_active():
         return False
