@@ -252,13 +252,14 @@ def _compiled_differentiating():
 
 
 def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
-    """The one router of every op: the autocast policy (torchlie/_autocast.py: inside autocast the
-    floating inputs go to float32, or float64 if one is, and the op runs with autocast off), check
-    mode's validation of group-element arguments, then the registered op on CPU / meta tensors
-    (C++ kernels and C++ autograd), else the argument checks and the reference path -- an
-    autograd.Function when gradients are needed, the plain torch ops under a torch.func transform
-    (eager or being compiled) or forward-mode AD. kind: the Jacobian kind (jl, jr, jl_inv, jr_inv)
-    of the jacobian op."""
+    """The one router of every op: check mode's validation of group-element arguments, then the
+    registered op on CPU / meta tensors (C++ kernels and C++ autograd; the ops' AutocastCPU kernels
+    apply the autocast policy of torchlie/_autocast.py), else the autocast policy (inside autocast
+    the floating inputs go to float32, or float64 if one is, and the rest runs with autocast off),
+    the argument checks and the reference path -- an autograd.Function when gradients are needed,
+    the plain torch ops under a torch.func transform (eager or being compiled) or forward-mode AD.
+    The plain path pays nothing for autocast. kind: the Jacobian kind (jl, jr, jl_inv, jr_inv) of
+    the jacobian op."""
     g, op = G.info, OPS[name]
     fwd = getattr(G._ops, name)
     fn = G._fn[kind or name]
@@ -269,12 +270,12 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         index = JACOBIAN_KINDS.index(kind)
 
         def route(v):
-            if _any_autocast() and _autocast.active(v.device.type):
-                return _autocast.call(route, (v,))
             # (the common case first: a plain tensor outside any transform)
             if v.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
                                              not _is_functorch_wrapped(v) and forward_ad._current_level < 0):
                 return fwd(v, index)
+            if _any_autocast() and _autocast.active(v.device.type):
+                return _autocast.call(route, (v,))
             transformed = _compiled_differentiating() if _compiling() else _transformed(v)
             if v.device.type in _NATIVE and not transformed:
                 return fwd(v, index)
@@ -282,13 +283,13 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             return fn.apply(v) if _needs_grad(v) and not transformed else ref_fwd(g, v)
     elif len(op.args) == 1:
         def route(x):
-            if _any_autocast() and _autocast.active(x.device.type):
-                return _autocast.call(route, (x,))
             if elements and _checking.enabled and _checking.is_enabled():
                 check_elements(g, name, x)
             if x.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
                                              not _is_functorch_wrapped(x) and forward_ad._current_level < 0):
                 return fwd(x)
+            if _any_autocast() and _autocast.active(x.device.type):
+                return _autocast.call(route, (x,))
             transformed = _compiled_differentiating() if _compiling() else _transformed(x)
             if x.device.type in _NATIVE and not transformed:
                 return fwd(x)
@@ -296,8 +297,6 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             return fn.apply(x) if _needs_grad(x) and not transformed else ref_fwd(g, x)
     else:
         def route(X, b):
-            if _any_autocast() and _autocast.active(X.device.type):
-                return _autocast.call(route, (X, b))
             if X.device != b.device:
                 _ops.check_pair(g, name, X, b)
             if _checking.enabled and _checking.is_enabled():
@@ -307,6 +306,8 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
                                              not _is_functorch_wrapped(X) and not _is_functorch_wrapped(b)
                                              and forward_ad._current_level < 0):
                 return fwd(X, b)
+            if _any_autocast() and _autocast.active(X.device.type):
+                return _autocast.call(route, (X, b))
             transformed = _compiled_differentiating() if _compiling() else _transformed(X, b)
             if X.device.type in _NATIVE and not transformed:
                 return fwd(X, b)
