@@ -185,8 +185,6 @@ def test_linear_then_retract_trains_under_autocast():
     loss.backward()
     assert lin.weight.grad.dtype == F32 and torch.isfinite(lin.weight.grad).all()
     # the same with d cast to float32 by hand (autocast's bf16 Linear output is kept)
-    g = lin.weight.grad.clone()
-    lin.zero_grad()
     with _autocast():
         d = lin(x)
     Y2 = SE3.retract(X, d.float())

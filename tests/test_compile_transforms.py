@@ -3,7 +3,7 @@
 Under torch.compile the router sends the calls inside a differentiating transform (jacrev, grad,
 ...) to the reference path's torch ops, as eager does, so the compiled Jacobian is the eager one
 bit for bit (fullgraph=True, backends "eager" and "aot_eager"; inductor compiles the same graph
-but takes minutes here). jacrev(vmap(f)) compiled raises a RuntimeError (the differentiating
+but takes minutes to compile on a CPU). jacrev(vmap(f)) compiled raises a RuntimeError (the differentiating
 transform under the vmap is not visible to the traced router); eager it works.
 """
 from __future__ import annotations
