@@ -1,9 +1,15 @@
 #!/usr/bin/env python
-"""torchlie CPU benchmark against what a user would pick instead.
+r"""torchlie CPU benchmark against what a user would pick instead.
 
-    python benchmarks/bench.py            # full run  -> docs/benchmarks.md + docs/benchmarks.png
-    python benchmarks/bench.py --quick    # < 1 min smoke run (fewer sizes / ops / repeats)
-    python benchmarks/bench.py --quick --out /tmp/b.md   # PNG goes next to the markdown
+    python benchmarks/bench.py                  # full run; report in a fresh folder (printed)
+    python benchmarks/bench.py --quick          # < 1 min smoke run (fewer sizes / ops / repeats)
+    python benchmarks/bench.py --quick --out /tmp/bench     # report into a given folder
+    python benchmarks/bench.py --update-docs    # full run, also writes docs/benchmarks.md + .png
+
+The report folder (--out DIR, default a new temporary folder) receives benchmarks.md,
+benchmarks.png and results.json (every grid row with its times, torchlie / floor, the speed-up
+over the fastest peer and whether it meets the target). Only a full run with --update-docs
+writes docs/benchmarks.md and docs/benchmarks.png.
 
 Everything runs in one process on the same inputs, with torch's default thread count
 (except the explicit thread-scaling section). Each number is the median over repeats of the
@@ -14,11 +20,24 @@ w.r.t. every differentiable input, computed as torch.autograd.grad(output, input
 grad_outputs=W) (the same vector-Jacobian product, without the output-sized temporaries of
 forming the scalar).
 
-Peers (each wrapped: a failing peer shows "n/a" with the reason in a footnote):
-  * Theseus' torchlie (PyPI `torchlie`, which clashes with our import name): install it with
-      pip install --no-deps --target /tmp/theseus_torchlie torchlie
-    It is loaded under the module name `theseus_torchlie` from that directory only (--theseus-path).
-  * kornia.geometry.liegroup (So2, Se2, So3, Se3), PyPose (so3/se3/sim3 Exp, Log, @, Act),
+Every grid row reports torchlie / floor (its time over the row's copy floor) and the speed-up
+over the fastest peer measured in the same run. The rows at the target batch size (262144, or
+the largest size run if smaller) are checked against the target (benchmarks/bench_report.py):
+>= 10x the fastest measured peer, or torchlie / floor <= 2x (fwd), 4x (fwd+bwd), 20x (SL3 and
+Aff2 log); a summary line counts the rows that meet it and lists those that miss.
+
+Peers are found by importing them; one that is not importable shows "not installed" in its
+column (and one that fails otherwise "n/a", with the reason in a footnote):
+  * Theseus' torchlie, imported as `theseus_torchlie`. Its PyPI package is also named
+    `torchlie`, so it is unpacked under that other name into a folder of your choice (not
+    site-packages' `torchlie`), its two absolute `torchlie.` imports renamed:
+      pip download --no-deps --only-binary :all: torchlie==0.1.0 -d /tmp/theseus-whl
+      python -m zipfile -e /tmp/theseus-whl/torchlie-0.1.0-py3-none-any.whl /tmp/theseus-whl/x
+      mkdir -p ~/bench-peers && mv /tmp/theseus-whl/x/torchlie ~/bench-peers/theseus_torchlie
+      sed -i 's/\bfrom torchlie\b/from theseus_torchlie/' ~/bench-peers/theseus_torchlie/functional/*.py
+    then put the folder on the path: PYTHONPATH=~/bench-peers, or --theseus-path ~/bench-peers.
+  * kornia.geometry.liegroup (So2, Se2, So3, Se3), PyPose (so3/se3/sim3 Exp, Log, @, Act):
+    pip install ".[bench]",
   * torch: torch.linalg.matrix_exp(hat(v)) for every exp; X @ Y, R p + t and the hand-written
     [I, -(Xp)^] for compose / act / act_jacobian,
   * scipy.linalg.logm in a Python loop (log, every group) and cv2.Rodrigues in a loop (SO3 exp):
@@ -31,12 +50,15 @@ import contextlib
 import datetime
 import gc
 import importlib
+import json
 import math
 import os
 import pathlib
 import platform
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 import warnings
 from dataclasses import dataclass
@@ -55,13 +77,24 @@ import torch  # noqa: E402
 
 import torchlie  # noqa: E402  (ours, from the repository)
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import bench_report  # noqa: E402  (the target criterion, benchmarks/bench_report.py)
+
+TARGET_B = 262144     # the batch size the target is checked at (the largest run below it if absent)
+
 warnings.filterwarnings("ignore")
 
 # ----------------------------------------------------------------------------------------------
 # peers
 # ----------------------------------------------------------------------------------------------
-PEER_ERR: Dict[str, str] = {}     # column -> import failure reason
+PEER_ERR: Dict[str, str] = {}     # column -> why the peer is unavailable
+PEER_MISSING: set = set()         # columns whose module is not installed
 kornia_lg = pp = theseus = cv2 = scipy_linalg = None
+
+
+def unavailable(col: str, why: str, notes) -> str:
+    """The cell of a peer that could not be run: "not installed" or "n/a", with a footnote."""
+    return ("not installed" if col in PEER_MISSING else "n/a") + notes.ref(f"{col}: {why}")
 
 
 def _short(e: BaseException, n=160) -> str:
@@ -69,40 +102,49 @@ def _short(e: BaseException, n=160) -> str:
     return s if len(s) <= n else s[: n - 3] + "..."
 
 
-def load_theseus(path: str):
-    """Import Theseus' torchlie from `path` as `theseus_torchlie` without touching ours.
+THESEUS_RECIPE = ("the module theseus_torchlie; its install recipe is in `python benchmarks/bench.py --help` "
+                  "and CONTRIBUTING.md, Benchmarks")
+INSTALL_HINT = {"Theseus": THESEUS_RECIPE, "kornia": "pip install kornia", "PyPose": "pip install pypose",
+                "cv2 loop": "pip install opencv-python-headless", "scipy loop": "pip install scipy"}
 
-    Its modules use absolute `torchlie.*` imports at import time, so our torchlie modules are
-    taken out of sys.modules for the duration of the import and put back afterwards; the
-    imported modules are re-registered under `theseus_torchlie.*`.
-    """
-    if not os.path.isdir(os.path.join(path, "torchlie")):
-        raise ImportError(f"not installed at {path} "
-                          f"(pip install --no-deps --target {path} torchlie)")
-    is_ours = lambda k: k == "torchlie" or k.startswith("torchlie.")  # noqa: E731
-    saved = {k: v for k, v in sys.modules.items() if is_ours(k)}
-    for k in saved:
-        del sys.modules[k]
-    sys.path.insert(0, path)
-    loaded = {}
+
+def _import_failure(col: str, top: str, e: BaseException) -> str:
+    """Records why peer `col` (top-level module `top`) is unavailable; "not installed" when the
+    module itself is not importable, "import failed: ..." when it is there but fails."""
+    if isinstance(e, ModuleNotFoundError) and e.name == top:
+        PEER_MISSING.add(col)
+        PEER_ERR[col] = f"not installed ({INSTALL_HINT[col]})."
+    else:
+        PEER_ERR[col] = "import failed: " + _short(e)
+    return PEER_ERR[col]
+
+
+def load_theseus(path: Optional[str] = None):
+    """Theseus' torchlie, imported as `theseus_torchlie` (from `path` first when given).
+
+    Its PyPI package is named `torchlie` like ours; installed under the other name (the recipe
+    in the module docstring) it is an ordinary package beside ours. Checked afterwards: it is
+    Theseus' functional API, and importing it left our `torchlie` in place."""
+    if path:
+        sys.path.insert(0, os.path.abspath(os.path.expanduser(path)))
     try:
-        mod = importlib.import_module("torchlie")
-        importlib.import_module("torchlie.functional")
-        if not os.path.abspath(mod.__file__).startswith(os.path.abspath(path)):
-            raise ImportError(f"imported {mod.__file__}, not the copy under {path}")
-        loaded = {k: v for k, v in sys.modules.items() if is_ours(k)}
+        mod = importlib.import_module("theseus_torchlie")
+        importlib.import_module("theseus_torchlie.functional")
+    except ModuleNotFoundError as e:
+        if e.name and (e.name == "torchlie" or e.name.startswith("torchlie.")):
+            raise ImportError(f"its absolute imports still name torchlie ({_short(e)}); "
+                              "rename them as in the recipe") from e
+        raise
     finally:
-        sys.path.remove(path)
-        for k in [k for k in sys.modules if is_ours(k)]:
-            del sys.modules[k]
-        sys.modules.update(saved)
-    for k, v in loaded.items():
-        sys.modules["theseus_torchlie" + k[len("torchlie"):]] = v
+        if path:
+            sys.path.pop(0)
+    if not all(hasattr(mod.functional, g) for g in ("SE3", "SO3")):
+        raise ImportError(f"{mod.__file__} has no functional.SE3 / functional.SO3: not Theseus' torchlie")
     assert sys.modules["torchlie"] is torchlie
     return mod
 
 
-def load_peers(theseus_path: str):
+def load_peers(theseus_path: Optional[str] = None):
     global kornia_lg, pp, theseus, cv2, scipy_linalg
     try:
         import kornia
@@ -112,28 +154,28 @@ def load_peers(theseus_path: str):
         kl.version = kornia.__version__
         kornia_lg = kl
     except Exception as e:  # pragma: no cover - depends on the environment
-        PEER_ERR["kornia"] = "import failed: " + _short(e)
+        _import_failure("kornia", "kornia", e)
     try:
         import pypose
         pp = pypose
     except Exception as e:
-        PEER_ERR["PyPose"] = "import failed: " + _short(e)
+        _import_failure("PyPose", "pypose", e)
     try:
         theseus = load_theseus(theseus_path)
     except Exception as e:
-        PEER_ERR["Theseus"] = "import failed: " + _short(e)
+        _import_failure("Theseus", "theseus_torchlie", e)
     try:
         import cv2 as _cv2
         cv2 = _cv2
     except Exception as e:
-        PEER_ERR["cv2 loop"] = "import failed: " + _short(e)
+        _import_failure("cv2 loop", "cv2", e)
     try:
         import scipy
         import scipy.linalg as sl
         sl.version = scipy.__version__
         scipy_linalg = sl
     except Exception as e:
-        PEER_ERR["scipy loop"] = "import failed: " + _short(e)
+        _import_failure("scipy loop", "scipy", e)
 
 
 COLUMNS = ["torchlie", "Theseus", "kornia", "PyPose", "torch", "scipy loop", "cv2 loop"]
@@ -636,7 +678,8 @@ def verify(specs: List[Spec], B=8):
         ref = torchlie_impl(spec)
         for col, impl in peer_impls(spec).items():
             if isinstance(impl, str):
-                rows.append((spec.key, col, "n/a", "n/a", impl))
+                na = "not installed" if col in PEER_MISSING else "n/a"
+                rows.append((spec.key, col, na, na, impl))
                 continue
             try:
                 run_r, leaves_r = ref.build(inp, True)
@@ -712,7 +755,7 @@ def run_grid(cfg: Cfg, notes: Notes, log=print):
                     for col, impl in impls.items():
                         lk = (spec.key, col, dname, mode)
                         if isinstance(impl, str):
-                            row[col] = Cell(text="n/a" + notes.ref(f"{col}: {impl}"))
+                            row[col] = Cell(text=unavailable(col, impl, notes))
                             continue
                         if mode == "fwd+bwd" and not impl.grad:
                             row[col] = Cell(text="—" + notes.ref(f"{col}: no autograd (forward only)."))
@@ -768,25 +811,60 @@ def run_grid(cfg: Cfg, notes: Notes, log=print):
     return results
 
 
-def speedup(row):
-    tl = row.get("torchlie")
-    if tl is None or tl.t is None:
-        return ""
+def fastest_peer(row):
+    """(column, seconds) of the fastest peer measured in this row (extrapolated cells are not
+    measurements), or None."""
     best = None
     for c in PEERS:
         r = row.get(c)
         if r is not None and r.t is not None and not r.extrap and (best is None or r.t < best[1]):
             best = (c, r.t)
+    return best
+
+
+def speedup(row):
+    tl = row.get("torchlie")
+    if tl is None or tl.t is None:
+        return ""
+    best = fastest_peer(row)
     if best is None:
         return "— (peers skipped)" if any(row.get(c) is not None and row[c].text.startswith("skip")
                                           for c in PEERS) else "—"
     return f"{best[1] / tl.t:.2g}× vs {best[0]}"
 
 
-def render_grid(results, notes: Notes):
+def floor_ratio(row):
+    tl, fl = row.get("torchlie"), row.get("floor")
+    if tl is None or tl.t is None or fl is None or not fl.t:
+        return ""
+    return f"{tl.t / fl.t:.2g}×"
+
+
+def target_batch(sizes: List[int]) -> int:
+    """The batch size the target is checked at: TARGET_B, or the largest size below it that was
+    run (the smallest one if all are larger)."""
+    below = [b for b in sizes if b <= TARGET_B]
+    return max(below) if below else min(sizes)
+
+
+def report_rows(results, B: int) -> List[bench_report.Row]:
+    """The grid rows at batch size B as bench_report rows, in grid order."""
+    rows = []
+    for (key, mode, dname, b), row in results.items():
+        if b != B:
+            continue
+        op, grp = key.split("/")
+        best = fastest_peer(row)
+        rows.append(bench_report.Row(op, grp, dname, mode, b, row["torchlie"].t, row["floor"].t,
+                                     best[0] if best else None, best[1] if best else None))
+    return rows
+
+
+def render_grid(results, notes: Notes, target_B: Optional[int] = None):
     used = [c for c in COLUMNS if any(c in row for row in results.values())]
-    head = ["op", "group", "mode", "dtype", "B"] + used + ["floor", "speedup vs fastest peer"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 5 + ["---:"] * (len(head) - 5)) + "|"]
+    head = (["op", "group", "mode", "dtype", "B"] + used
+            + ["floor", "torchlie / floor", "speedup vs fastest peer", "target"])
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 5 + ["---:"] * (len(head) - 6) + ["---"]) + "|"]
     ext_text = ("~: extrapolated linearly per element from the largest measured batch "
                 "(Python-loop peers are only run for small batches); not used for the speedup.")
     for (key, mode, dname, B), row in results.items():
@@ -802,9 +880,40 @@ def render_grid(results, notes: Notes):
                 cells.append(f"~{fmt_t(r.t)}{notes.ref(ext_text)}")
             else:
                 cells.append(fmt_t(r.t))
+        target = ""
+        if B == target_B:
+            best = fastest_peer(row)
+            v = bench_report.evaluate(bench_report.Row(
+                op, grp, dname, mode, B, row["torchlie"].t, row["floor"].t,
+                best[0] if best else None, best[1] if best else None))
+            target = "met" if v.meets else "**missed**"
         lines.append("| " + " | ".join([op, grp, mode, dname, str(B)] + cells
-                                       + [fmt_t(row["floor"].t), speedup(row)]) + " |")
+                                       + [fmt_t(row["floor"].t), floor_ratio(row), speedup(row), target]) + " |")
     return "\n".join(lines)
+
+
+def results_json(results, target_B: int):
+    """Every grid row: seconds per column (None where not run; extrapolated cells flagged),
+    torchlie / floor, the fastest measured peer and, at target_B, the target verdict."""
+    out = []
+    for (key, mode, dname, B), row in results.items():
+        op, grp = key.split("/")
+        best = fastest_peer(row)
+        r = bench_report.Row(op, grp, dname, mode, B, row["torchlie"].t, row["floor"].t,
+                             best[0] if best else None, best[1] if best else None)
+        v = bench_report.evaluate(r)
+        out.append({
+            "op": op, "group": grp, "mode": mode, "dtype": dname, "B": B,
+            "seconds": {c: cell.t for c, cell in row.items()},
+            "extrapolated": sorted(c for c, cell in row.items() if cell.extrap),
+            "cell_text": {c: cell.text for c, cell in row.items() if cell.text},
+            "torchlie_over_floor": v.floor_ratio,
+            "fastest_peer": best[0] if best else None,
+            "speedup_vs_fastest_peer": v.speedup,
+            "floor_limit": v.floor_limit,
+            "meets_target": v.meets if B == target_B else None,
+        })
+    return out
 
 
 def plot(results, path, dtype_name):
@@ -882,7 +991,7 @@ def section_overhead(cfg: Cfg, notes: Notes):
     ocfg = Cfg(**{**cfg.__dict__, "min_time": max(cfg.min_time, 0.05), "sample_s": max(cfg.sample_s, 2e-3)})
     for col, impl in impls.items():
         if isinstance(impl, str):
-            lines.append(f"| {col} | n/a{notes.ref(col + ': ' + impl)} | |")
+            lines.append(f"| {col} | {unavailable(col, impl, notes)} | |")
             continue
         cells = []
         for mode in ("fwd", "sum"):
@@ -1163,8 +1272,14 @@ def cpu_name():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="under a minute: fewer sizes / ops / repeats")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"), help="markdown path (PNG next to it)")
-    ap.add_argument("--theseus-path", default="/tmp/theseus_torchlie")
+    ap.add_argument("--out", default=None, metavar="DIR",
+                    help="folder for benchmarks.md, benchmarks.png and results.json "
+                         "(default: a new folder under the system's temporary directory)")
+    ap.add_argument("--update-docs", action="store_true",
+                    help="full run only: also write docs/benchmarks.md and docs/benchmarks.png")
+    ap.add_argument("--theseus-path", default=None, metavar="DIR",
+                    help="a folder searched first for the module theseus_torchlie (Theseus' torchlie, "
+                         "see above); by default it is imported from sys.path / PYTHONPATH")
     ap.add_argument("--sizes", type=lambda s: [int(x) for x in s.split(",")], default=None)
     ap.add_argument("--dtypes", default=None, help="e.g. float32,float64")
     ap.add_argument("--ops", default=None, help="comma list of op/group, e.g. exp/SE3,log/SO3")
@@ -1174,7 +1289,7 @@ def main(argv=None):
                     help="largest batch the Python-loop peers (scipy, cv2) are run at; extrapolated above")
     ap.add_argument("--max-call-s", type=float, default=None,
                     help="skip a peer where its call, extrapolated from the previous size, exceeds this "
-                         "(default 2 s, 0.05 s with --quick)")
+                         "(default 2 s, 0.25 s with --quick)")
     ap.add_argument("--no-extras", action="store_true", help="only the main grid")
     ap.add_argument("--headline-only", action="store_true",
                     help="only the headline section (SE3 exp/log at B=262144, interleaved, default vs "
@@ -1183,6 +1298,13 @@ def main(argv=None):
                     help="torch.set_num_threads for the whole run (default: torch's default); for "
                          "development on a busy machine only")
     args = ap.parse_args(argv)
+    if args.update_docs:
+        partial = [f for f, on in (("--quick", args.quick), ("--sizes", args.sizes), ("--dtypes", args.dtypes),
+                                   ("--ops", args.ops), ("--no-extras", args.no_extras),
+                                   ("--headline-only", args.headline_only)) if on]
+        if partial:
+            ap.error(f"--update-docs writes the committed docs/benchmarks.md and .png from a full run; "
+                     f"it cannot be combined with {', '.join(partial)} (write such a run with --out DIR)")
     t_start = time.perf_counter()
     stamp = lambda: f"[{time.perf_counter() - t_start:5.0f} s] "  # noqa: E731
 
@@ -1196,7 +1318,7 @@ def main(argv=None):
                  + [Spec("log", g) for g in ("SO3", "SE3", "SL3")]
                  + [Spec(o, "SE3") for o in ("compose", "act", "act_jacobian")])
         cfg = Cfg(sizes, dtypes, specs, min_time=0.01, min_reps=3, max_reps=15, sample_s=2e-4,
-                  max_call_s=0.05, loop_max=64, quick=True)
+                  max_call_s=0.25, loop_max=64, quick=True)
     else:
         sizes = [1, 64, 4096, 262144, 4194304]
         dtypes = [torch.float32, torch.float64]
@@ -1213,6 +1335,7 @@ def main(argv=None):
     if args.max_call_s:
         cfg.max_call_s = args.max_call_s
     cfg.mem_limit = args.mem_limit_gb * 1e9 if args.mem_limit_gb else 0.4 * mem_available()
+    tB_target = target_batch(cfg.sizes)
 
     notes = Notes()
     print(f"torchlie benchmark ({'quick' if args.quick else 'full'}); torch {torch.__version__}, "
@@ -1239,13 +1362,15 @@ def main(argv=None):
         print(stamp() + "torch.compile ...", flush=True)
         csz, cdt = ([4096], [torch.float32]) if args.quick else ([4096, 262144], [torch.float32, torch.float64])
         extras["compile"] = section_compile(cfg, notes, csz, cdt)
-        aB = 65536 if args.quick else 262144
+        aB = 16384 if args.quick else 262144
         print(stamp() + f"headline rows, interleaved (B={aB}) ...", flush=True)
-        extras["allocator"] = section_headline(cfg, notes, aB, rounds=5 if args.quick else 15), aB
+        extras["allocator"] = section_headline(cfg, notes, aB, rounds=3 if args.quick else 15), aB
 
-    out = pathlib.Path(args.out)
-    png = out.with_suffix(".png")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out_dir = pathlib.Path(args.out) if args.out else pathlib.Path(tempfile.mkdtemp(prefix="torchlie-bench-"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / "benchmarks.md"
+    png = out_dir / "benchmarks.png"
+    summary, misses = bench_report.summarize(report_rows(results, tB_target))
     dname0 = str(cfg.dtypes[0]).replace("torch.", "")
     try:
         plot(results, png, dname0)
@@ -1261,13 +1386,13 @@ def main(argv=None):
     if pp is not None:
         versions.append(f"pypose {pp.__version__}")
     if theseus is not None:
-        versions.append(f"Theseus torchlie {theseus.__version__} (from {args.theseus_path})")
+        versions.append(f"Theseus torchlie {theseus.__version__} (as theseus_torchlie)")
     if scipy_linalg is not None:
         versions.append(f"scipy {scipy_linalg.version}")
     if cv2 is not None:
         versions.append(f"cv2 {cv2.__version__}")
     for c, e in PEER_ERR.items():
-        versions.append(f"{c}: {e}")
+        versions.append(f"{c}: {e.rstrip('.')}")
 
     md = [f"# torchlie CPU benchmarks{' (--quick)' if args.quick else ''}", "",
           f"Generated by `python benchmarks/bench.py {' '.join(sys.argv[1:] if argv is None else argv)}` on "
@@ -1293,18 +1418,38 @@ def main(argv=None):
           "* **floor**: `clone()` of a tensor of (read + written elements)/2 of the same dtype, i.e. the same "
           "number of bytes moved as the op's compulsory traffic (fwd: inputs + outputs; fwd+bwd: inputs + "
           "outputs + output grads + input grads), measured in the same run.",
+          "* **torchlie / floor** = torchlie time / floor time, the same row (1 = as fast as moving its bytes).",
           "* **speedup** = fastest measured peer time / torchlie time (>1: torchlie faster); extrapolated "
           "cells are not used.",
+          f"* **target** (rows at B = {tB_target}): met when the speedup is ≥ {bench_report.TARGET_SPEEDUP:g}× "
+          f"or torchlie / floor is ≤ {bench_report.FLOOR_LIMITS['fwd']:g}× (fwd), "
+          f"{bench_report.FLOOR_LIMITS['fwd+bwd']:g}× (fwd+bwd), {bench_report.WIDE_FLOOR_LIMIT:g}× (SL3 and "
+          "Aff2 log, both modes); see [Target](#target).",
           f"* Peers are skipped at a size where the call extrapolated from the previous size exceeds "
           f"{cfg.max_call_s:g} s, or its peak memory extrapolated from B=4096 exceeds "
           f"{cfg.mem_limit / 1e9:.1f} GB (cells say `skip`). `—`: not applicable (the peer has no such "
-          "group/op), `n/a`: failed, see the footnote.", "",
+          "group/op), `not installed`: the peer's module is not importable, `n/a`: failed, see the footnote.", "",
           "## Numerical check (B=8, float64, once)", "",
           "Max abs difference between each peer's result (mapped to torchlie's form) and torchlie's, and of "
           "the gradients of the same weighted sum w.r.t. the inputs both consume directly.", "",
           "| op/group | peer | max abs diff (value) | max abs diff (grad) | note |", "|---|---|---:|---|---|"]
     md += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in ver]
-    md += ["", "## Timings (per call)", "", render_grid(results, notes), ""]
+    grid_md = render_grid(results, notes, tB_target)
+    md += ["", "## Timings (per call)", "", grid_md, ""]
+    md += ["## Target", "",
+           f"Every grid row at B = {tB_target} ({', '.join(str(d).replace('torch.', '') for d in cfg.dtypes)}; "
+           f"fwd and fwd+bwd; ops: {', '.join(sp.key for sp in cfg.specs)}) is checked against: "
+           f"{bench_report.criterion_text()}. The fastest peer is the fastest measured (not extrapolated) "
+           "cell of the row.", "", "**" + summary.split("; misses:")[0] + "**", ""]
+    if misses:
+        md += ["| op | group | dtype | mode | torchlie | torchlie / floor | floor limit | speedup vs fastest peer |",
+               "|---|---|---|---|---:|---:|---:|---:|"]
+        for r, v in misses:
+            md.append(f"| {r.op} | {r.group} | {r.dtype} | {r.mode} | {fmt_t(r.t)} | "
+                      + (f"{v.floor_ratio:.3g}×" if v.floor_ratio is not None else "—")
+                      + f" | {v.floor_limit:g}× | "
+                      + (f"{v.speedup:.3g}× vs {r.peer}" if v.speedup is not None else "no measured peer") + " |")
+        md.append("")
     if png_ok:
         md += [f"![time per element vs batch size]({png.name})", "",
                f"Plot: {dname0}, time per element (ns) vs batch size, log-log.", ""]
@@ -1351,15 +1496,29 @@ def main(argv=None):
         md += ["## Notes", "", notes.render(), ""]
     text = "\n".join(md)
     out.write_text(text)
+    (out_dir / "results.json").write_text(json.dumps({
+        "command": ["benchmarks/bench.py"] + list(sys.argv[1:] if argv is None else argv),
+        "quick": bool(args.quick), "versions": versions, "target_batch": tB_target,
+        "summary": summary, "rows": results_json(results, tB_target)}, indent=1))
+    written = [out, out_dir / "results.json"] + ([png] if png_ok else [])
+    if args.update_docs:
+        docs = ROOT / "docs"
+        shutil.copyfile(out, docs / "benchmarks.md")
+        written.append(docs / "benchmarks.md")
+        if png_ok:
+            shutil.copyfile(png, docs / "benchmarks.png")
+            written.append(docs / "benchmarks.png")
     print()
-    print(render_grid(results, notes))
+    print(grid_md)
     print()
     if extras:
         print(extras["overhead"], "", extras["threads"][0], "", extras["memory"][0], "", extras["compile"], "",
               extras["allocator"][0], sep="\n")
     print()
     print(notes.render())
-    print(f"\nwrote {out}" + (f" and {png}" if png_ok else "") + f" in {elapsed:.0f} s")
+    print()
+    print(summary)
+    print(f"\nwrote {', '.join(map(str, written))} in {elapsed:.0f} s")
 
 
 if __name__ == "__main__":
