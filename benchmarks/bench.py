@@ -81,6 +81,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import bench_report  # noqa: E402  (the target criterion, benchmarks/bench_report.py)
 
 TARGET_B = 262144     # the batch size the target is checked at (the largest run below it if absent)
+TARGET_CALL_S = 2.0   # at that size a peer is skipped as slow only above this (also with --quick)
 
 warnings.filterwarnings("ignore")
 
@@ -513,6 +514,7 @@ class Cfg:
     loop_max: int = 64          # python-loop peers measured up to this batch size
     mem_limit: float = 8e9      # skip a peer at a size where its extrapolated peak exceeds this
     quick: bool = False
+    target_B: int = 0           # the batch size the target is checked at (target_batch(sizes))
 
 
 def flat_tensors(out) -> List[torch.Tensor]:
@@ -771,10 +773,12 @@ def run_grid(cfg: Cfg, notes: Notes, log=print):
                             # (small batches are overhead-bound: extrapolate only from B >= 4096)
                             b0, t0 = last[lk]
                             est = t0 * B / b0
-                            if est > cfg.max_call_s:
+                            # the target rows compare with measured peers: the full run's limit there
+                            limit = max(cfg.max_call_s, TARGET_CALL_S) if B == cfg.target_B else cfg.max_call_s
+                            if est > limit:
                                 row[col] = Cell(text="skip" + notes.ref(
                                     f"skip (slow): the call extrapolated from the previous size exceeds "
-                                    f"{cfg.max_call_s:g} s; not run."))
+                                    f"{limit:g} s; not run."))
                                 last[lk] = (B, est)
                                 continue
                         try:
@@ -1289,7 +1293,7 @@ def main(argv=None):
                     help="largest batch the Python-loop peers (scipy, cv2) are run at; extrapolated above")
     ap.add_argument("--max-call-s", type=float, default=None,
                     help="skip a peer where its call, extrapolated from the previous size, exceeds this "
-                         "(default 2 s, 0.25 s with --quick)")
+                         "(default 2 s, 0.05 s with --quick)")
     ap.add_argument("--no-extras", action="store_true", help="only the main grid")
     ap.add_argument("--headline-only", action="store_true",
                     help="only the headline section (SE3 exp/log at B=262144, interleaved, default vs "
@@ -1306,7 +1310,8 @@ def main(argv=None):
             ap.error(f"--update-docs writes the committed docs/benchmarks.md and .png from a full run; "
                      f"it cannot be combined with {', '.join(partial)} (write such a run with --out DIR)")
     t_start = time.perf_counter()
-    stamp = lambda: f"[{time.perf_counter() - t_start:5.0f} s] "  # noqa: E731
+    c_start = time.process_time()
+    stamp = lambda: f"[{time.perf_counter() - t_start:5.0f} s, CPU {time.process_time() - c_start:5.0f} s] "  # noqa: E731
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -1318,7 +1323,7 @@ def main(argv=None):
                  + [Spec("log", g) for g in ("SO3", "SE3", "SL3")]
                  + [Spec(o, "SE3") for o in ("compose", "act", "act_jacobian")])
         cfg = Cfg(sizes, dtypes, specs, min_time=0.01, min_reps=3, max_reps=15, sample_s=2e-4,
-                  max_call_s=0.25, loop_max=64, quick=True)
+                  max_call_s=0.05, loop_max=64, quick=True)
     else:
         sizes = [1, 64, 4096, 262144, 4194304]
         dtypes = [torch.float32, torch.float64]
@@ -1335,7 +1340,7 @@ def main(argv=None):
     if args.max_call_s:
         cfg.max_call_s = args.max_call_s
     cfg.mem_limit = args.mem_limit_gb * 1e9 if args.mem_limit_gb else 0.4 * mem_available()
-    tB_target = target_batch(cfg.sizes)
+    tB_target = cfg.target_B = target_batch(cfg.sizes)
 
     notes = Notes()
     print(f"torchlie benchmark ({'quick' if args.quick else 'full'}); torch {torch.__version__}, "
@@ -1426,7 +1431,7 @@ def main(argv=None):
           f"{bench_report.FLOOR_LIMITS['fwd+bwd']:g}× (fwd+bwd), {bench_report.WIDE_FLOOR_LIMIT:g}× (SL3 and "
           "Aff2 log, both modes); see [Target](#target).",
           f"* Peers are skipped at a size where the call extrapolated from the previous size exceeds "
-          f"{cfg.max_call_s:g} s, or its peak memory extrapolated from B=4096 exceeds "
+          f"{cfg.max_call_s:g} s ({max(cfg.max_call_s, TARGET_CALL_S):g} s at B = {tB_target}), or its peak memory extrapolated from B=4096 exceeds "
           f"{cfg.mem_limit / 1e9:.1f} GB (cells say `skip`). `—`: not applicable (the peer has no such "
           "group/op), `not installed`: the peer's module is not importable, `n/a`: failed, see the footnote.", "",
           "## Numerical check (B=8, float64, once)", "",
@@ -1518,7 +1523,7 @@ def main(argv=None):
     print(notes.render())
     print()
     print(summary)
-    print(f"\nwrote {', '.join(map(str, written))} in {elapsed:.0f} s")
+    print(f"\nwrote {', '.join(map(str, written))} in {elapsed:.0f} s (CPU {time.process_time() - c_start:.0f} s)")
 
 
 if __name__ == "__main__":
