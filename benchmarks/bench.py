@@ -573,6 +573,8 @@ def time_fn(fn, cfg: Cfg) -> float:
         t0 = time.perf_counter()
         fn()
         return statistics.median([t_warm, t1, time.perf_counter() - t0])
+    if cfg.quick and t1 > 0.05:
+        return t1                   # --quick: a slow call (a peer at the target batch) is timed once
     number = max(1, int(cfg.sample_s / max(t1, 1e-8)))
     reps = int(min(cfg.max_reps, max(cfg.min_reps, cfg.min_time / max(t1 * number, 1e-9))))
     samples = []
@@ -1166,7 +1168,8 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
                 key = (spec.key, str(dtype).replace("torch.", ""), mode)
                 out[key] = (time_interleaved(fns, rounds, faults), faults)
                 del fns, src
-                gc.collect()
+                if B >= 65536:
+                    gc.collect()    # (~0.3 s with these modules loaded: large batches only)
         return out
     before = measure()
     # the same with torchlie's output cache disabled: what its outputs cost when every call gets
@@ -1367,7 +1370,7 @@ def main(argv=None):
         print(stamp() + "torch.compile ...", flush=True)
         csz, cdt = ([4096], [torch.float32]) if args.quick else ([4096, 262144], [torch.float32, torch.float64])
         extras["compile"] = section_compile(cfg, notes, csz, cdt)
-        aB = 16384 if args.quick else 262144
+        aB = 4096 if args.quick else 262144
         print(stamp() + f"headline rows, interleaved (B={aB}) ...", flush=True)
         extras["allocator"] = section_headline(cfg, notes, aB, rounds=3 if args.quick else 15), aB
 
