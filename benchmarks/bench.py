@@ -836,14 +836,14 @@ def speedup(row):
     if best is None:
         return "— (peers skipped)" if any(row.get(c) is not None and row[c].text.startswith("skip")
                                           for c in PEERS) else "—"
-    return f"{best[1] / tl.t:.2g}× vs {best[0]}"
+    return f"{bench_report.fmt_ratio(best[1] / tl.t)} vs {best[0]}"
 
 
 def floor_ratio(row):
     tl, fl = row.get("torchlie"), row.get("floor")
     if tl is None or tl.t is None or fl is None or not fl.t:
         return ""
-    return f"{tl.t / fl.t:.2g}×"
+    return bench_report.fmt_ratio(tl.t / fl.t)
 
 
 def target_batch(sizes: List[int]) -> int:
@@ -1434,7 +1434,8 @@ def main(argv=None):
           f"{bench_report.FLOOR_LIMITS['fwd+bwd']:g}× (fwd+bwd), {bench_report.WIDE_FLOOR_LIMIT:g}× (SL3 and "
           "Aff2 log, both modes); see [Target](#target).",
           f"* Peers are skipped at a size where the call extrapolated from the previous size exceeds "
-          f"{cfg.max_call_s:g} s ({max(cfg.max_call_s, TARGET_CALL_S):g} s at B = {tB_target}), or its peak memory extrapolated from B=4096 exceeds "
+          f"{cfg.max_call_s:g} s ({max(cfg.max_call_s, TARGET_CALL_S):g} s at B = {tB_target}), or its peak "
+          f"memory extrapolated from B=4096 exceeds "
           f"{cfg.mem_limit / 1e9:.1f} GB (cells say `skip`). `—`: not applicable (the peer has no such "
           "group/op), `not installed`: the peer's module is not importable, `n/a`: failed, see the footnote.", "",
           "## Numerical check (B=8, float64, once)", "",
@@ -1454,9 +1455,10 @@ def main(argv=None):
                "|---|---|---|---|---:|---:|---:|---:|"]
         for r, v in misses:
             md.append(f"| {r.op} | {r.group} | {r.dtype} | {r.mode} | {fmt_t(r.t)} | "
-                      + (f"{v.floor_ratio:.3g}×" if v.floor_ratio is not None else "—")
+                      + (bench_report.fmt_ratio(v.floor_ratio) if v.floor_ratio is not None else "—")
                       + f" | {v.floor_limit:g}× | "
-                      + (f"{v.speedup:.3g}× vs {r.peer}" if v.speedup is not None else "no measured peer") + " |")
+                      + (f"{bench_report.fmt_ratio(v.speedup)} vs {r.peer}" if v.speedup is not None
+                         else "no measured peer") + " |")
         md.append("")
     if png_ok:
         md += [f"![time per element vs batch size]({png.name})", "",

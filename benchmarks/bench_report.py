@@ -3,8 +3,8 @@
 A row of the grid (op, group, dtype, mode at one batch size) meets the target when torchlie is
 at least TARGET_SPEEDUP times faster than the fastest peer measured in the same run, or when its
 time is within floor_limit(...) of the row's copy floor: 2x for fwd, 4x for fwd+bwd, 20x for the
-SL3 and Aff2 logarithms (both modes). bench.py applies it to the rows at its target batch size; tests/test_bench_report.py
-checks it on synthetic rows.
+SL3 and Aff2 logarithms (both modes). bench.py applies it to the rows at its target batch size;
+tests/test_bench_report.py checks it on synthetic rows.
 """
 from __future__ import annotations
 
@@ -59,17 +59,23 @@ def evaluate(row: Row) -> Verdict:
 
 
 def criterion_text() -> str:
+    wide = " and ".join(f"{g} {o}" for o, g in sorted(WIDE_FLOOR_ROWS, key=lambda k: k[1]))
     return (f"≥ {TARGET_SPEEDUP:g}× the fastest measured peer, or torchlie / floor ≤ "
             f"{FLOOR_LIMITS['fwd']:g}× (fwd), {FLOOR_LIMITS['fwd+bwd']:g}× (fwd+bwd), "
-            f"{WIDE_FLOOR_LIMIT:g}× ({' and '.join(g + ' ' + o for o, g in sorted(WIDE_FLOOR_ROWS, key=lambda k: k[1]))})")
+            f"{WIDE_FLOOR_LIMIT:g}× ({wide})")
+
+
+def fmt_ratio(x: float) -> str:
+    """Two significant digits, without an exponent: 0.11×, 5.5×, 27×, 193×."""
+    return f"{x:.0f}×" if x >= 99.5 else f"{x:.2g}×"
 
 
 def describe_miss(row: Row, v: Verdict) -> str:
     """'exp/SO2 float32 fwd+bwd: 2.8× vs kornia, 8.9× floor (limit 4×)'."""
     if not row.t:
         return f"{row.op}/{row.group} {row.dtype} {row.mode}: no torchlie time"
-    sp = f"{v.speedup:.3g}× vs {row.peer}" if v.speedup is not None else "no measured peer"
-    fl = f"{v.floor_ratio:.3g}× floor" if v.floor_ratio is not None else "no floor"
+    sp = f"{fmt_ratio(v.speedup)} vs {row.peer}" if v.speedup is not None else "no measured peer"
+    fl = f"{fmt_ratio(v.floor_ratio)} floor" if v.floor_ratio is not None else "no floor"
     return f"{row.op}/{row.group} {row.dtype} {row.mode}: {sp}, {fl} (limit {v.floor_limit:g}×)"
 
 

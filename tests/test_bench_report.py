@@ -67,3 +67,8 @@ def test_summary_counts_and_lists_misses():
     assert "log/SO3 float32 fwd+bwd: 2.8× vs PyPose, 10× floor (limit 4×)" in line
     assert "act/SE3 float32 fwd: 1.4× vs Theseus, 5× floor (limit 2×)" in line
     assert rep.summarize([])[0].startswith("target met by 0 of 0 rows")
+
+
+def test_ratio_format():
+    got = [rep.fmt_ratio(x) for x in (0.1123, 5.51, 27.3, 99.7, 193.4, 3100.2)]
+    assert got == ["0.11×", "5.5×", "27×", "100×", "193×", "3100×"]
