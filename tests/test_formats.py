@@ -763,3 +763,31 @@ def test_api_peer_table_reorderings():
     Z = SE2.from_rt(SO2.exp(theta), t[:, :2])
     assert (SE2.to_xytheta(Z)[:, 2:] - torch.atan2(theta.sin(), theta.cos())).abs().max() < 1e-14
     assert (SO2.from_complex(torch.view_as_real(SO2.to_complex(SO2.exp(theta)))) - SO2.exp(theta)).abs().max() < 1e-15
+
+
+@pytest.mark.parametrize("name", ALIGN_GROUPS)
+def test_align_degenerate_point_sets(name):
+    """Collinear points (and, for the rigid groups, coincident ones) leave the rotation about the
+    line undetermined: align returns one of the minimisers, a proper element that maps exact
+    data with zero residual. Sim2 / Sim3 of coincident points have no scale: NaN, not a number."""
+    G = getattr(torchlie, name)
+    d = DIMS[name][2]
+    g = _gen(91)
+    X = G.exp(0.8 * torch.randn(4, DIMS[name][0], generator=g, dtype=F64))
+    direction = torch.randn(4, 1, d, generator=g, dtype=F64)
+    offset = 0 if name in ("SO2", "SO3") else torch.randn(4, 1, d, generator=g, dtype=F64)
+    p = torch.linspace(-1, 2, 9, dtype=F64)[:, None] * direction + offset
+    q = G.act(X[:, None], p)
+    A = G.align(p, q)
+    assert torch.isfinite(A).all()
+    assert (G.act(A[:, None], p) - q).abs().max() < 1e-12
+    R = A[..., :d, :d]
+    scale = torch.linalg.det(R).abs() ** (1 / d)
+    assert torch.allclose(torch.linalg.det(R / scale[..., None, None]), torch.ones(4, dtype=F64), atol=1e-12)
+    coincident = torch.randn(4, 1, d, generator=g, dtype=F64).expand(4, 5, d)
+    Ac = G.align(coincident, G.act(X[:, None], coincident))
+    if name in ("Sim2", "Sim3"):
+        assert not torch.isfinite(Ac).all(dim=(-1, -2)).any()
+    else:
+        assert torch.isfinite(Ac).all()
+        assert (G.act(Ac[:, None], coincident) - G.act(X[:, None], coincident)).abs().max() < 1e-12

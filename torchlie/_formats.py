@@ -410,7 +410,8 @@ def align(G, p, q, weights=None):
     dimensions broadcast. Reflection-safe: the rotation has det +1 (the last singular direction
     is flipped when the optimal orthogonal matrix would be a reflection). Differentiable where the
     cross-covariance's singular values are distinct (the SVD's gradient); degenerate point sets
-    (collinear, coincident) give a non-unique minimiser and, for the scale, division by zero."""
+    (collinear, coincident) give one of the minimisers; Sim2 / Sim3 of coincident points (no
+    spread to fix the scale) give NaN."""
     g = G.info
     d, r = g.point_dim, g.rotation_block
     for name, t in (("p", p), ("q", q)):
@@ -445,6 +446,11 @@ def align(G, p, q, weights=None):
     if g.last_row == "scale":
         var_p = (w * pc * pc).sum((-2, -1)) / W[..., 0, 0]
         s = (S * D).sum(-1) / var_p
+        # coincident points: the spread is the rounding of the centring (or zero), no scale
+        # is determined, and s would be a quotient of rounding errors: NaN instead
+        eps = torch.finfo(p.dtype).eps
+        spread_floor = (4 * eps) ** 2 * (w * p * p).sum((-2, -1)) / W[..., 0, 0]
+        s = torch.where(var_p <= spread_floor, torch.full_like(s, float("nan")), s)
         t = mq[..., 0, :] - s[..., None] * (R @ mp[..., 0, :, None])[..., 0]
         return _rt_matrix(R, t / s[..., None], 1 / s)
     t = mq[..., 0, :] - (R @ mp[..., 0, :, None])[..., 0]
