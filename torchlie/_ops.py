@@ -261,48 +261,108 @@ def build_functions(g: GroupInfo):
 
 
 # ------------------------------------------------------------------ batching rules (torch.vmap)
+# Each forward op has a FuncTorchBatched kernel: the vmapped dimensions become leading batch
+# dimensions of the op's own batch (the ops broadcast their batch dimensions), one call for the
+# whole vmapped batch, so the result is the direct call's bit for bit. The kernel does what
+# torch.library.register_vmap's wrapper does (unwrap the operands batched at the current vmap
+# level, run the rule with FuncTorchBatched excluded, wrap the output with its batch dimension)
+# without its pytree walks over arguments and outputs, which cost more than the rule itself; the
+# op's C++ kernel validates the unwrapped operands as in a direct call.
+_FUNCTORCH = torch._C._functorch
+_unwrap_batched = _FUNCTORCH._unwrap_batched
+_add_batch_dim = _FUNCTORCH._add_batch_dim
+_current_level = _FUNCTORCH.current_level
+_ExcludeKeys = torch._C._ExcludeDispatchKeyGuard
+_BATCHED = torch._C.DispatchKeySet(torch._C.DispatchKey.FuncTorchBatched)
 
 
-def _vmap_rule(op: Op, fwd):
-    """The batching rule of a forward op: the vmapped dimensions become leading batch dimensions
-    of the op's own batch (the ops broadcast their batch dimensions), one call for the whole
-    vmapped batch. Operands of lower batch rank are padded with singleton dimensions after the
-    vmapped one so that broadcasting aligns them; the fused normal equations, which take
-    operands of one batch shape, get the unbatched operands expanded."""
-    tensors = [i for i, kind in enumerate(op.args) if kind in _TRAILING]
-    n_out = 3 if op.out == "normal_equations" else 1
+def _sample(t, d):
+    """An empty tensor of the shape, dtype and device of one sample of t (vmapped along d): what
+    the op's checks see in a direct call on one sample."""
+    return t.new_empty(t.shape[:d] + t.shape[d + 1:])
 
-    def rule(info, in_dims, *args):
-        batched = [i for i in tensors if in_dims[i] is not None]
-        if not batched:
-            out = fwd(*args)
-            return out, (None,) * n_out if n_out > 1 else None
-        args = list(args)
-        size = info.batch_size
-        for i in batched:
-            args[i] = args[i].movedim(in_dims[i], 0)
-        if op.out == "normal_equations":
+
+def _batched_kernel(op: Op, fwd):
+    """The FuncTorchBatched kernel of forward op fwd. Unary ops (and jacobian, whose kind is an
+    int) move the vmapped dimension to the front. Binary ops also pad a batched operand of lower
+    batch rank with singleton dimensions after the vmapped one, so that broadcasting aligns the
+    operands; the fused normal equations, which take operands of one batch shape, get the
+    unbatched operands expanded."""
+    if op.out == "normal_equations":
+        tensors = [i for i, kind in enumerate(op.args) if kind in _TRAILING]
+
+        def kernel(*args):
+            level = _current_level()
+            args = list(args)
+            dims = {}
             for i in tensors:
-                if in_dims[i] is None:
-                    args[i] = args[i].unsqueeze(0).expand((size,) + tuple(args[i].shape))
-        else:
-            ranks = {i: args[i].dim() - _TRAILING[op.args[i]] - (i in batched) for i in tensors}
-            rank = max(ranks.values())
-            for i in batched:
-                pad = rank - ranks[i]
-                if pad:
-                    args[i] = args[i].reshape((size,) + (1,) * pad + tuple(args[i].shape[1:]))
-        out = fwd(*args)
-        return out, (0,) * n_out if n_out > 1 else 0
+                args[i], dims[i] = _unwrap_batched(args[i], level)
+            with _ExcludeKeys(_BATCHED):
+                batched = [i for i in tensors if dims[i] is not None]
+                if not batched:
+                    return fwd(*args)
+                for i in batched:
+                    args[i] = args[i].movedim(dims[i], 0)
+                size = args[batched[0]].shape[0]
+                for i in tensors:
+                    if dims[i] is None:
+                        args[i] = args[i].expand((size,) + tuple(args[i].shape))
+                return tuple(_add_batch_dim(t, 0, level) for t in fwd(*args))
+        return kernel
 
-    return rule
+    if sum(kind in _TRAILING for kind in op.args) == 1:
+        # one tensor operand, first (the jacobian kind, an int, follows it)
+        t = _TRAILING[op.args[0]]
+
+        def kernel(x, *rest):
+            level = _current_level()
+            x, d = _unwrap_batched(x, level)
+            with _ExcludeKeys(_BATCHED):
+                if d is None:
+                    return fwd(x, *rest)
+                if x.dim() <= t:  # a sample of too few dimensions: the direct call's error
+                    return fwd(_sample(x, d), *rest)
+                return _add_batch_dim(fwd(x.movedim(d, 0) if d else x, *rest), 0, level)
+        return kernel
+
+    ta, tb = (_TRAILING[kind] for kind in op.args)  # trailing (per-element) dimensions
+
+    def kernel(a, b):
+        level = _current_level()
+        a, da = _unwrap_batched(a, level)
+        b, db = _unwrap_batched(b, level)
+        with _ExcludeKeys(_BATCHED):
+            if da is None and db is None:
+                return fwd(a, b)
+            # batch ranks without the vmapped dimension
+            ra = a.dim() - ta
+            rb = b.dim() - tb
+            if da is not None:
+                ra -= 1
+                if da:
+                    a = a.movedim(da, 0)
+            if db is not None:
+                rb -= 1
+                if db:
+                    b = b.movedim(db, 0)
+            if ra < 0 or rb < 0:  # a sample of too few dimensions: the direct call's error
+                return fwd(a if da is None else _sample(a, 0), b if db is None else _sample(b, 0))
+            if ra != rb:
+                if ra < rb and da is not None:
+                    a = a.reshape(a.shape[:1] + (1,) * (rb - ra) + a.shape[1:])
+                elif rb < ra and db is not None:
+                    b = b.reshape(b.shape[:1] + (1,) * (ra - rb) + b.shape[1:])
+            return _add_batch_dim(fwd(a, b), 0, level)
+    return kernel
+
+
+_VMAP_LIB = torch.library.Library("torchlie", "IMPL")
 
 
 def _register_vmaps(g: GroupInfo):
     for op in OPS.values():
-        name = f"torchlie::{g.key}_{op.name}"
         fwd = getattr(torch.ops.torchlie, f"{g.key}_{op.name}").default
-        torch.library.register_vmap(name, _vmap_rule(op, fwd))
+        _VMAP_LIB.impl(f"{g.key}_{op.name}", _batched_kernel(op, fwd), "FuncTorchBatched")
 
 
 for _g in GROUPS.values():
