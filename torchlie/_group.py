@@ -307,10 +307,15 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         index = JACOBIAN_KINDS.index(kind)
 
         def route(v):
-            # (the common case first: a plain tensor outside any transform)
-            if v.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
-                                             not _is_functorch_wrapped(v) and forward_ad._current_level < 0):
-                return fwd(v, index)
+            # the common cases first: a plain tensor outside any transform, or one under vmap only
+            # (outside autocast), which the op's batching rule (torchlie/_ops.py) folds
+            if v.device.type in _NATIVE:
+                if _compiling():
+                    if not _compiled_differentiating():
+                        return fwd(v, index)
+                elif forward_ad._current_level < 0 and (not _is_functorch_wrapped(v) or
+                                                        _only_vmapped(v) and not _any_autocast()):
+                    return fwd(v, index)
             if _any_autocast() and _autocast.active(v.device.type):
                 return _autocast.call(route, (v,))
             transformed = _compiled_differentiating() if _compiling() else _transformed(v)
@@ -322,9 +327,13 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         def route(x):
             if elements and _checking.enabled and _checking.is_enabled():
                 check_elements(g, name, x)
-            if x.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
-                                             not _is_functorch_wrapped(x) and forward_ad._current_level < 0):
-                return fwd(x)
+            if x.device.type in _NATIVE:
+                if _compiling():
+                    if not _compiled_differentiating():
+                        return fwd(x)
+                elif forward_ad._current_level < 0 and (not _is_functorch_wrapped(x) or
+                                                        _only_vmapped(x) and not _any_autocast()):
+                    return fwd(x)
             if _any_autocast() and _autocast.active(x.device.type):
                 return _autocast.call(route, (x,))
             transformed = _compiled_differentiating() if _compiling() else _transformed(x)
@@ -339,10 +348,14 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             if _checking.enabled and _checking.is_enabled():
                 for i in elements:
                     check_elements(g, name, (X, b)[i])
-            if X.device.type in _NATIVE and (not _compiled_differentiating() if _compiling() else
-                                             not _is_functorch_wrapped(X) and not _is_functorch_wrapped(b)
-                                             and forward_ad._current_level < 0):
-                return fwd(X, b)
+            if X.device.type in _NATIVE:
+                if _compiling():
+                    if not _compiled_differentiating():
+                        return fwd(X, b)
+                elif forward_ad._current_level < 0 and (
+                        not _is_functorch_wrapped(X) and not _is_functorch_wrapped(b) or
+                        _only_vmapped(X) and _only_vmapped(b) and not _any_autocast()):
+                    return fwd(X, b)
             if _any_autocast() and _autocast.active(X.device.type):
                 return _autocast.call(route, (X, b))
             transformed = _compiled_differentiating() if _compiling() else _transformed(X, b)
