@@ -20,7 +20,7 @@ from torch.autograd import forward_ad
 
 import torchlie
 
-from conftest import DIMS, GROUP_NAMES, exp_ref, random_points, random_tangents
+from conftest import DIMS, GROUP_NAMES, exp_ref, random_elements, random_points, random_tangents
 
 F64 = torch.float64
 
@@ -116,6 +116,77 @@ def test_vmap_is_batched_without_the_fallback(name):
     assert torch.equal(q, G.act(X, p))
     assert torch.equal(J, G.jl(v))
     torch.testing.assert_close(X, torch.linalg.matrix_exp(G.hat(v)), rtol=1e-10, atol=1e-10)
+
+
+_UNARY = {"exp": "tangent", "log": "element", "inv": "element", "adjoint": "element",
+          "jl": "tangent", "jr": "tangent", "jl_inv": "tangent", "jr_inv": "tangent"}
+_BINARY = {"compose": "element", "act": "point", "act_jacobian": "point", "adjoint_apply": "tangent",
+           "adjoint_transpose_apply": "tangent"}
+
+
+def _operand(name, kind, *batch, seed):
+    if kind == "element":
+        return random_elements(name, *batch, scale=0.6, seed=seed)
+    if kind == "point":
+        return random_points(name, *batch, seed=seed)
+    return random_tangents(name, *batch, scale=0.6, seed=seed)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_vmap_of_every_op_is_the_direct_call_bit_for_bit(name):
+    """Every op under vmap (in_dims on either argument or both, a vmapped dimension not first,
+    nested vmaps, operands of different batch ranks, randomness="error") runs its batching rule,
+    without PyTorch's fallback warning, and returns the direct call's result bit for bit."""
+    G = getattr(torchlie, name)
+    vmap = torch.func.vmap
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "There is a performance drop ... batching rule" fails
+        for op, kind in _UNARY.items():
+            f = getattr(G, op)
+            x = _operand(name, kind, 4, 3, seed=20)
+            assert torch.equal(vmap(f, randomness="error")(x), f(x)), op
+            assert torch.equal(vmap(f, in_dims=1, out_dims=1)(x), f(x)), op
+            assert torch.equal(vmap(vmap(f))(x), f(x)), op
+            xt = x.movedim(1, 0)  # (3, 4, ...): the outer vmap along 1, the inner one along 0
+            assert torch.equal(vmap(vmap(f), in_dims=1)(xt), f(x)), op
+        for op, kind in _BINARY.items():
+            f = getattr(G, op)
+            X = _operand(name, "element", 4, 3, seed=21)
+            b = _operand(name, kind, 4, 3, seed=22)
+            X1, b1 = X[:, 0], b[:, 0]  # (4, ...): one rank lower
+            expected = f(X, b)
+            assert torch.equal(vmap(f, randomness="error")(X, b), expected), op
+            assert torch.equal(vmap(f, in_dims=(1, 1), out_dims=1)(X, b), expected), op
+            assert torch.equal(vmap(vmap(f))(X, b), expected), op
+            assert torch.equal(vmap(f, in_dims=(0, None))(X, b[0]), f(X, b[0])), op
+            assert torch.equal(vmap(f, in_dims=(None, 0))(X[0], b), f(X[0], b)), op
+            assert torch.equal(vmap(f, in_dims=(None, 1))(X[0, 0], b), f(X[0, 0], b.movedim(1, 0))), op
+            # batched operands of different batch ranks broadcast as in the direct call
+            assert torch.equal(vmap(f)(X1, b), f(X1[:, None], b)), op
+            assert torch.equal(vmap(f)(X, b1), f(X, b1[:, None])), op
+            assert torch.equal(vmap(f, in_dims=(1, 0))(X, b[0]), f(X.movedim(1, 0), b[0][:, None])), op
+            assert torch.equal(vmap(vmap(f, in_dims=(0, None)), in_dims=(None, 0))(X1, b1),
+                               f(X1, b1[:, None])), op
+        X = random_elements(name, 3, scale=0.6, seed=23)
+        p = random_points(name, 3, 5, seed=24)
+        t = random_points(name, 3, 5, seed=25)
+        w = torch.rand(3, 5, dtype=F64, generator=torch.Generator().manual_seed(26))
+        for out, expected in zip(vmap(G.act_normal_equations)(X, p, t, w), G.act_normal_equations(X, p, t, w)):
+            assert torch.equal(out, expected)
+        for out, expected in zip(vmap(G.act_normal_equations, in_dims=(0, None, 0, None))(X, p[0], t, w[0]),
+                                 G.act_normal_equations(X, p[0], t, w[0])):
+            assert torch.equal(out, expected)
+
+
+def test_vmap_of_a_sample_with_too_few_dimensions_raises_the_direct_error():
+    vmap = torch.func.vmap
+    SE3, SO2 = torchlie.SE3, torchlie.SO2
+    with pytest.raises(ValueError, match=r"SE3.exp: expected a tangent of shape \(..., 6\), got \(\)"):
+        vmap(SE3.exp)(torch.zeros(6, dtype=F64))
+    with pytest.raises(ValueError, match=r"SE3.compose: expected a group element of shape \(..., 4, 4\), got \(4,\)"):
+        vmap(SE3.compose)(torch.zeros(3, 4, 4, dtype=F64), torch.zeros(3, 4, dtype=F64))
+    with pytest.raises(ValueError, match=r"SO2.adjoint_apply: expected a tangent of shape \(..., 1\), got \(\)"):
+        vmap(SO2.adjoint_apply, in_dims=(None, 0))(SO2.identity(dtype=F64), torch.zeros(3, dtype=F64))
 
 
 @pytest.mark.parametrize("name", ["SO3", "SE3", "Sim3", "SE2", "SL3"])
