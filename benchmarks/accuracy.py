@@ -664,7 +664,9 @@ def markdown(records, points, mods, elapsed, failures=None, curves=None) -> str:
         "{0, 1e-15, 1e-12, 1e-9, 1e-6, 1e-4, 1e-2, 0.3, 1, 2, 3, pi-1e-4, pi-1e-8, pi} along "
         "3 directions (SO2: +-theta), translations ~ N(0, 1); Sim2/Sim3 also lambda = +-(same "
         "magnitudes) at theta in {0, 0.3, 2}, and lambda in {0, 0.5, -1.7} on the theta sweep; "
-        "Aff2/SL3: tangent norm over the same magnitudes along 3 random directions.",
+        "Aff2/SL3: tangent norm over the same magnitudes along 3 random directions. "
+        "SL3 and Aff2 log over the whole domain (ill-conditioned, large dilations, near the "
+        "negative axis) against scipy: [accuracy-log-sl3-aff2.md](accuracy-log-sl3-aff2.md).",
         "",
         "References (mpmath, 40 digits): exp = expm(hat(v)) of the exact (dtype-rounded) input; "
         "log of X = expm(hat(v)) rounded to the dtype, reference vee(logm(X)) of that rounded X "

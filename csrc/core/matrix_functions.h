@@ -1,8 +1,10 @@
-// Matrix functions of small real matrices: exp (and phi) by scaling and squaring, the 3 x 3
-// principal logarithm by inverse scaling and squaring, and the test for its existence.
+// Matrix functions of small real matrices: exp (and phi) by scaling and squaring, and the 3 x 3
+// principal logarithm by the complex Schur form (NaN where no real principal logarithm exists).
 #pragma once
 
 #include "core/series.h"
+
+#include <complex>
 
 namespace torchlie {
 
@@ -85,88 +87,201 @@ inline void expm(const real* A, real* E) {
   for (int i = 0; i < N * N; ++i) E[i] = T[i];
 }
 
-// Does the real 3x3 matrix A have an eigenvalue on the closed negative real axis?
-// Then no real principal logarithm exists. Decided from the characteristic cubic
-// x^3 - c2 x^2 + c1 x - c0 (c2 = tr, c1 = sum of principal 2x2 minors, c0 = det):
-// det <= 0 always gives a real root <= 0; otherwise look at the real roots.
-inline bool has_nonpositive_real_eigenvalue3(const real* A) {
-  const real c2 = A[0] + A[4] + A[8];
-  const real c1 = A[0] * A[4] - A[1] * A[3] + A[0] * A[8] - A[2] * A[6] + A[4] * A[8] - A[5] * A[7];
-  const real c0 = det3(A);
-  if (!(c0 > 0)) return true;
-  // depressed cubic x = y + c2/3: y^3 + p y + q
-  const real a = -c2, b = c1, c = -c0;
-  const real p = b - a * a / 3, q = 2 * a * a * a / 27 - a * b / 3 + c;
-  const real disc = q * q / 4 + p * p * p / 27;
-  if (disc > 0) {
-    // one real root (positive: det > 0 and |pair|^2 > 0) and a complex pair
-    // re +- i im. A repeated negative eigenvalue (e.g. a rotation by pi) is split by rounding
-    // into such a pair with |im| ~ sqrt(eps) |re|: treat a pair that close to the negative
-    // real axis as on it (its arg is within 1e-7 of pi; the logarithm would be
-    // ill-conditioned anyway).
-    const real sd = std::sqrt(disc);
-    const real u = std::cbrt(-q / 2 + sd), w = std::cbrt(-q / 2 - sd);
-    const real re = -(u + w) / 2 - a / 3, im = 0.8660254037844386 * std::abs(u - w);
-    return re <= 0 && im <= 1e-7 * std::abs(re);
+// ---------------------------------------------------------------- 3 x 3 principal logarithm
+// log of a real 3 x 3 matrix A by its complex Schur form A = Q T Q^H (T upper triangular, Q
+// unitary: a Givens reduction to Hessenberg form, then shifted QR steps), and the exact formula
+// for a function of a 3 x 3 triangular matrix:
+//   log(T)_ii = log t_ii,  log(T)_i,i+1 = t_i,i+1 f[t_ii, t_i+1,i+1],
+//   log(T)_13 = t13 f[t11, t33] + t12 t23 f[t11, t22, t33],
+// with f[.,.] and f[.,.,.] the divided differences of the principal log computed without
+// cancellation: close arguments by log1p of their ratio (plus the unwinding term 2 pi i U
+// when the two lie on either side of the negative real axis), the second one by the Taylor
+// series about the mean when all three are within 10 % of it and otherwise from the two
+// first-order differences over the most distant pair. Backward stable like the Schur form
+// itself (no square roots of ill-conditioned full matrices): accurate for large dilations
+// (entries 1e+-150), ill-conditioned non-normal matrices and eigenvalue pairs near the
+// negative real axis. Returns false where no real principal logarithm exists: an eigenvalue
+// with real part <= 0 and |imaginary part| <= kLogmRealAxisTol |eigenvalue|. Rounding moves a
+// negative eigenvalue off the axis by about eps |lambda|, and a defective one (a Jordan block)
+// by about sqrt(eps) |lambda| = 1.5e-8 |lambda|: within the tolerance the sign of the computed
+// imaginary part is noise, so no logarithm is returned rather than one of a neighbour.
+constexpr real kLogmRealAxisTol = 1e-7;
+
+namespace logm3_detail {
+using cplx = std::complex<real>;
+constexpr real kEps = std::numeric_limits<real>::epsilon();
+
+// |z| without hypot's cost where the squares cannot overflow or underflow
+inline real modulus(cplx z) {
+  const real m = std::max(std::abs(z.real()), std::abs(z.imag()));
+  return (m < 1e150 && m > 1e-150) ? std::sqrt(z.real() * z.real() + z.imag() * z.imag()) : std::abs(z);
+}
+// |re| + |im|: within a factor sqrt(2) of |z|, enough for the deflation test and the shift choice
+// (LAPACK's cabs1)
+inline real cabs1(cplx z) { return std::abs(z.real()) + std::abs(z.imag()); }
+
+// unitary c = real, s complex with [c s; -conj(s) c] [a; b] = [r; 0]
+inline void givens(cplx a, cplx b, real& c, cplx& s) {
+  if (b == cplx(0)) { c = 1, s = 0; return; }
+  if (a == cplx(0)) { c = 0, s = std::conj(b) / modulus(b); return; }
+  const real na = modulus(a), nb = modulus(b);
+  const real nr = std::max(na, nb) < 1e150 ? std::sqrt(na * na + nb * nb) : std::hypot(na, nb);
+  c = na / nr;
+  s = (a / na) * std::conj(b) / nr;
+}
+inline void rotate_rows(cplx (*H)[3], int i, real c, cplx s) {
+  for (int j = 0; j < 3; ++j) {
+    const cplx x = H[i][j], y = H[i + 1][j];
+    H[i][j] = c * x + s * y;
+    H[i + 1][j] = -std::conj(s) * x + c * y;
   }
-  // three real roots (trigonometric form); det > 0 -> zero or two of them are negative
-  const real r = std::sqrt(std::max(real(0), -p / 3));
-  if (r == 0) return (-a / 3) <= 0;
-  const real arg = std::clamp(3 * q / (2 * p * r), real(-1), real(1));
-  const real phi = std::acos(arg) / 3;
-  real mn = std::numeric_limits<real>::infinity();
-  for (int k = 0; k < 3; ++k) mn = std::min(mn, 2 * r * std::cos(phi - 2 * M_PI * k / 3) - a / 3);
-  return mn <= 0;
+}
+inline void rotate_cols(cplx (*H)[3], int i, real c, cplx s) {  // H <- H G^H
+  for (int k = 0; k < 3; ++k) {
+    const cplx x = H[k][i], y = H[k][i + 1];
+    H[k][i] = c * x + std::conj(s) * y;
+    H[k][i + 1] = -s * x + c * y;
+  }
 }
 
-// Principal logarithm of a real 3x3 matrix by inverse scaling and squaring: Denman-Beavers
-// square roots until ||X - I||_1 <= 0.25, then log(I+A) = 2 atanh(A (2I + A)^-1) (Gregory
-// series), times 2^k. Caller checks has_nonpositive_real_eigenvalue3 first.
-inline void logm3(const real* A, real* L) {
-  real X[9];
-  for (int i = 0; i < 9; ++i) X[i] = A[i];
-  int k = 0;
-  auto dist_to_identity = [](const real* M) {
-    real D[9];
-    for (int i = 0; i < 9; ++i) D[i] = M[i] - (i % 4 == 0 ? 1 : 0);
-    return norm1<3>(D);
+// A - shift I = Q T Q^H, shift 0 or 1: the eigenvalues of A are shift + t_ii (near the identity,
+// with shift 1, they keep their small part exactly; far from it, with shift 0, eigenvalues much
+// smaller than 1 keep their digits); false if the QR steps did not converge (not seen in
+// practice). The deflation test compares a subdiagonal entry with eps times the eigenvalues.
+inline bool schur3_shifted(const real* A, real shift, cplx (*T)[3], cplx (*Q)[3]) {
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) T[i][j] = A[i * 3 + j] - (i == j ? shift : 0), Q[i][j] = (i == j) ? 1 : 0;
+  if (A[6] != 0) {  // Hessenberg form: rotate rows / columns 1, 2 to zero T[2][0]
+    real c;
+    cplx s;
+    givens(T[1][0], T[2][0], c, s);
+    rotate_rows(T, 1, c, s);
+    rotate_cols(T, 1, c, s);
+    rotate_cols(Q, 1, c, s);
+    T[2][0] = 0;
+  }
+  const auto negligible = [&](int i) {  // T[i][i-1] against eps (|lambda_i| + |lambda_i-1|)
+    return cabs1(T[i][i - 1]) <= kEps * (cabs1(shift + T[i][i]) + cabs1(shift + T[i - 1][i - 1]));
   };
-  while (dist_to_identity(X) > 0.25 && k < 64) {
-    // Denman-Beavers (product form would also do): Y -> sqrt(X), Z -> sqrt(X)^-1
-    real Y[9], Z[9], Yi[9], Zi[9];
-    for (int i = 0; i < 9; ++i) Y[i] = X[i];
-    set_identity<3>(Z);
-    for (int it = 0; it < 100; ++it) {
-      inv3(Y, Yi);
-      inv3(Z, Zi);
-      real delta = 0, nrm = 0;
-      for (int i = 0; i < 9; ++i) {
-        const real yn = 0.5 * (Y[i] + Zi[i]);
-        const real zn = 0.5 * (Z[i] + Yi[i]);
-        delta = std::max(delta, std::abs(yn - Y[i]));
-        nrm = std::max(nrm, std::abs(yn));
-        Y[i] = yn, Z[i] = zn;
-      }
-      if (delta <= 1e-15 * nrm) break;
+  int hi = 2;
+  for (int it = 0; hi > 0; ++it) {
+    if (it >= 100) return false;
+    if (negligible(hi)) {
+      T[hi][hi - 1] = 0;
+      --hi;
+      continue;
     }
-    for (int i = 0; i < 9; ++i) X[i] = Y[i];
-    ++k;
+    int lo = 0;
+    if (hi == 2 && negligible(1)) T[1][0] = 0, lo = 1;
+    // Wilkinson shift: the eigenvalue of the trailing 2 x 2 block nearer its last entry
+    const cplx a = T[hi - 1][hi - 1], b = T[hi - 1][hi], c2 = T[hi][hi - 1], d = T[hi][hi];
+    const cplx m = real(0.5) * (a + d), disc = std::sqrt(real(0.25) * (a - d) * (a - d) + b * c2);
+    cplx mu = (cabs1(m + disc - d) < cabs1(m - disc - d)) ? m + disc : m - disc;
+    if (it % 11 == 10) mu = d + cabs1(T[hi][hi - 1]);  // exceptional shift against cycling
+    cplx x = T[lo][lo] - mu, y = T[lo + 1][lo];
+    for (int k = lo; k < hi; ++k) {
+      if (k > lo) x = T[k][k - 1], y = T[k + 1][k - 1];
+      real c;
+      cplx s;
+      givens(x, y, c, s);
+      rotate_rows(T, k, c, s);
+      rotate_cols(T, k, c, s);
+      rotate_cols(Q, k, c, s);
+      if (k > lo) T[k + 1][k - 1] = 0;
+    }
   }
-  real Am[9], B[9], Bi[9], Zm[9], Z2[9], acc[9], tmp[9];
-  for (int i = 0; i < 9; ++i) Am[i] = X[i] - (i % 4 == 0 ? 1 : 0), B[i] = Am[i] + (i % 4 == 0 ? 2 : 0);
-  inv3(B, Bi);
-  matmul<3, 3, 3>(Am, Bi, Zm);  // A and (2I+A)^-1 commute
-  matmul<3, 3, 3>(Zm, Zm, Z2);
-  // atanh(Z) = Z (1 + Z^2/3 + Z^4/5 + ...), ||Z|| <= 0.25/1.75 -> 0.143^(2*12) ~ 1e-20
-  constexpr int kTerms = 13;
-  for (int i = 0; i < 9; ++i) acc[i] = (i % 4 == 0) ? 1.0 / (2 * kTerms - 1) : 0;
-  for (int j = kTerms - 2; j >= 0; --j) {
-    matmul<3, 3, 3>(Z2, acc, tmp);
-    for (int i = 0; i < 9; ++i) acc[i] = tmp[i] + (i % 4 == 0 ? 1.0 / (2 * j + 1) : 0);
+  return true;
+}
+
+inline cplx log1p(cplx w) {  // log(1 + w), accurate for small w
+  const real x = w.real(), y = w.imag();
+  return {real(0.5) * std::log1p(x * (2 + x) + y * y), std::atan2(y, 1 + x)};
+}
+
+// The arguments below are eigenvalues s + d given by the shift s and d (so that differences of
+// eigenvalues are exact) and their logarithms l.
+
+// f[s + da, s + db] of the principal log
+inline cplx divided_difference(real s, cplx da, cplx db, cplx la, cplx lb) {
+  const cplx diff = db - da;
+  if (diff == cplx(0)) return real(1) / (s + da);
+  const cplx w = diff / (s + da);
+  if (modulus(w) < 0.5) {
+    const cplx l = log1p(w);
+    const real U = std::nearbyint(((lb - la).imag() - l.imag()) / (2 * M_PI));
+    return (l + cplx(0, 2 * M_PI * U)) / diff;
   }
-  matmul<3, 3, 3>(Zm, acc, L);
-  const real f = std::ldexp(2.0, k);
-  for (int i = 0; i < 9; ++i) L[i] *= f;
+  return (lb - la) / diff;
+}
+
+// f[s + da, s + db, s + dc] of the principal log
+inline cplx divided_difference(real s, cplx da, cplx db, cplx dc, cplx la, cplx lb, cplx lc) {
+  const cplx dm = (da + db + dc) / real(3), m = s + dm;
+  const real dab = modulus(da - db), dac = modulus(da - dc), dbc = modulus(db - dc);
+  if (std::max(dab, std::max(dac, dbc)) < 0.1 * modulus(m)) {
+    // sum_k (-1)^(k+1) h_k(x, y, z) / ((k + 2) m^2), x = (a - m) / m, ..., h_k the complete
+    // homogeneous symmetric polynomials (h_k(y, z) = y h_(k-1)(y, z) + z^k,
+    // h_k(x, y, z) = h_k(y, z) + x h_(k-1)(x, y, z)): |x|, |y|, |z| < 0.1, so 20 terms leave
+    // < 1e-18 relative
+    constexpr int kTerms = 20;
+    const cplx x = (da - dm) / m, y = (db - dm) / m, z = (dc - dm) / m;
+    cplx hyz = 1, h = 1, zk = 1, sum = real(-0.5);
+    for (int k = 1; k < kTerms; ++k) {
+      zk *= z;
+      hyz = y * hyz + zk;
+      h = hyz + x * h;
+      sum += ((k % 2) ? real(1) : real(-1)) * h / real(k + 2);
+    }
+    return sum / (m * m);
+  }
+  // f[p, q, r] = (f[q, r] - f[p, q]) / (r - p) with the most distant pair (p, r)
+  if (dab >= dac && dab >= dbc)
+    return (divided_difference(s, dc, db, lc, lb) - divided_difference(s, da, dc, la, lc)) / (db - da);
+  if (dac >= dbc)
+    return (divided_difference(s, db, dc, lb, lc) - divided_difference(s, da, db, la, lb)) / (dc - da);
+  return (divided_difference(s, da, dc, la, lc) - divided_difference(s, db, da, lb, la)) / (dc - db);
+}
+}  // namespace logm3_detail
+
+// The principal logarithm L of the real 3 x 3 matrix A (see above); false where none exists.
+inline bool logm3(const real* A, real* L) {
+  using namespace logm3_detail;
+  real dist = 0;  // max |A - I|
+  for (int i = 0; i < 9; ++i) dist = std::max(dist, std::abs(A[i] - (i % 4 == 0 ? 1 : 0)));
+  const real s = dist < 0.5 ? 1 : 0;
+  cplx T[3][3], Q[3][3];
+  if (!schur3_shifted(A, s, T, Q)) return false;
+  cplx d[3], l[3];
+  for (int i = 0; i < 3; ++i) {
+    d[i] = T[i][i];
+    const cplx lambda = s + d[i];
+    const real r = modulus(lambda);
+    if (!(lambda.real() > 0) && std::abs(lambda.imag()) <= kLogmRealAxisTol * r) return false;
+    l[i] = s == 1 ? log1p(d[i]) : cplx(std::log(r), std::atan2(lambda.imag(), lambda.real()));
+  }
+  cplx F[3][3] = {};
+  for (int i = 0; i < 3; ++i) F[i][i] = l[i];
+  F[0][1] = T[0][1] * divided_difference(s, d[0], d[1], l[0], l[1]);
+  F[1][2] = T[1][2] * divided_difference(s, d[1], d[2], l[1], l[2]);
+  F[0][2] = T[0][2] * divided_difference(s, d[0], d[2], l[0], l[2]) +
+            T[0][1] * T[1][2] * divided_difference(s, d[0], d[1], d[2], l[0], l[1], l[2]);
+  // L = Re(Q F Q^H), F upper triangular
+  cplx QF[3][3];
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      cplx acc = 0;
+      for (int k = 0; k <= j; ++k) acc += Q[i][k] * F[k][j];
+      QF[i][j] = acc;
+    }
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      cplx acc = 0;
+      for (int k = 0; k < 3; ++k) acc += QF[i][k] * std::conj(Q[j][k]);
+      L[i * 3 + j] = acc.real();
+    }
+  for (int i = 0; i < 9; ++i)
+    if (!std::isfinite(L[i])) return false;
+  return true;
 }
 
 }  // namespace torchlie

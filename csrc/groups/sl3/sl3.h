@@ -42,12 +42,11 @@ struct SL3 {
     sl3_exp_backward_block(v, X, g, gv, n);
   }
   static void log(const real* X, real* v) {
-    if (has_nonpositive_real_eigenvalue3(X)) {
+    real L[9];
+    if (!logm3(X, L)) {  // no real principal logarithm
       for (int i = 0; i < K; ++i) v[i] = std::numeric_limits<real>::quiet_NaN();
       return;
     }
-    real L[9];
-    logm3(X, L);
     Generic<SL3>::vee(L, v);
   }
   static void inv(const real* X, real* Y) { inv3(X, Y); }  // adjugate / det (det = 1 on the group)

@@ -1,0 +1,141 @@
+"""SL3 and Aff2 log over the whole domain where a real principal logarithm exists: large
+dilations (entries 1e+-150), ill-conditioned non-normal matrices, complex eigenvalue pairs near
+the negative real axis, against a 80-digit mpmath reference (the eigendecomposition of the
+float64 input, logged in mpmath) and scipy.linalg.logm on the same inputs; NaN within the
+documented tolerance of the negative real axis (csrc/core/matrix_functions.h, docs/api.md)."""
+from __future__ import annotations
+
+import math
+
+import mpmath
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+import torchlie
+
+F64 = torch.float64
+# scipy reports its own error estimate on the ill-conditioned inputs: expected here
+pytestmark = pytest.mark.filterwarnings("ignore:logm result may be inaccurate", "ignore:.*may be nearly singular")
+
+
+def _mp_log(A):
+    """log of the float64 matrix A in 80-digit arithmetic (A diagonalisable)."""
+    with mpmath.workdps(80):
+        E, V = mpmath.eig(mpmath.matrix(A.tolist()))
+        R = V * mpmath.diag([mpmath.log(e) for e in E]) * mpmath.inverse(V)
+        return np.array([[float(mpmath.re(R[i, j])) for j in range(3)] for i in range(3)])
+
+
+def _rel(L, ref):
+    return float(np.abs(L - ref).max() / np.abs(ref).max())
+
+
+def _log_matrix(G, X):
+    return G.hat(G.log(torch.as_tensor(X, dtype=F64))).numpy()
+
+
+def _scipy_log(X):
+    return scipy.linalg.logm(X).real
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+@pytest.mark.parametrize("a", [40.0, 345.0])
+def test_large_dilation_is_exact(name, a):
+    """diag(e^a, e^-a, 1): log diag(a, -a, 0) (a = 345: entries 1e+-150)."""
+    G = getattr(torchlie, name)
+    X = torch.diag(torch.tensor([math.exp(a), math.exp(-a), 1.0], dtype=F64))
+    L = G.hat(G.log(X))
+    exact = torch.diag(torch.tensor([math.log(math.exp(a)), math.log(math.exp(-a)), 0.0], dtype=F64))
+    assert torch.isfinite(L).all()
+    assert (L - exact).abs().max() <= 4e-16 * a
+
+
+def _ill_conditioned(c, seed, affine=False):
+    """exp of a non-normal trace-free (or, affine, last-row-zero) L with off-diagonal entries of
+    size c, in 60-digit mpmath, rounded: cond(X) from 1e3 (c = 10) to 1e8 (c = 300)."""
+    rng = np.random.default_rng(seed)
+    a, b = 0.5 * rng.standard_normal(2)
+    if affine:
+        U = np.array([[a, c * rng.standard_normal(), rng.standard_normal()], [0, b, rng.standard_normal()], [0, 0, 0]])
+        Q = np.eye(3)
+        Q[:2, :2] = np.linalg.qr(rng.standard_normal((2, 2)))[0]
+    else:
+        U = np.array([[a, c * rng.standard_normal(), rng.standard_normal()], [0, b, c * rng.standard_normal()],
+                      [0, 0, -a - b]])
+        Q = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    with mpmath.workdps(60):
+        E = mpmath.expm(mpmath.matrix((Q @ U @ Q.T).tolist()))
+        X = np.array([[float(E[i, j]) for j in range(3)] for i in range(3)])
+    if affine:
+        X[2] = [0.0, 0.0, 1.0]
+    else:
+        X /= np.cbrt(np.linalg.det(X))
+    return X
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+@pytest.mark.parametrize("c", [10.0, 100.0, 300.0])
+def test_ill_conditioned_close_to_scipy(name, c):
+    """Every element within a small factor of scipy's error on it, or of the rounding level
+    eps cond(X) where both are below it (the two round differently; neither is uniformly ahead:
+    docs/accuracy-log-sl3-aff2.md)."""
+    G = getattr(torchlie, name)
+    eps = np.finfo(np.float64).eps
+    for seed in range(8):
+        X = _ill_conditioned(c, seed, affine=name == "Aff2")
+        ref = _mp_log(X)
+        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_scipy_log(X), ref)
+        assert ours <= 16 * max(theirs, eps * np.linalg.cond(X)), (seed, ours, theirs)
+
+
+def _near_axis(delta, seed):
+    """A complex eigenvalue pair 2 e^(+-i (pi - delta)) and 1/4, conjugated by a random
+    well-conditioned matrix (non-normal)."""
+    rng = np.random.default_rng(seed)
+    th = math.pi - delta
+    B = np.array([[2 * math.cos(th), -2 * math.sin(th), 0], [2 * math.sin(th), 2 * math.cos(th), 0], [0, 0, 0.25]])
+    M = np.eye(3) + 0.3 * rng.standard_normal((3, 3))
+    X = M @ B @ np.linalg.inv(M)
+    return X / np.cbrt(np.linalg.det(X))
+
+
+@pytest.mark.parametrize("delta", [1e-2, 1e-4, 1e-6])
+def test_pair_near_the_negative_axis(delta):
+    G = torchlie.SL3
+    for seed in range(4):
+        X = _near_axis(delta, seed)
+        ref = _mp_log(X)
+        ours = _rel(_log_matrix(G, X), ref)
+        assert ours <= max(16 * _rel(_scipy_log(X), ref), 1e-13), (seed, ours)
+
+
+def test_within_the_axis_tolerance_is_nan():
+    """|arg - pi| below 1e-7: the sign of the computed imaginary part is rounding noise
+    (a defective negative eigenvalue splits by ~1.5e-8), so no logarithm is returned."""
+    v = torchlie.SL3.log(torch.as_tensor(_near_axis(1e-9, 0)))
+    assert torch.isnan(v).all()
+
+
+def test_random_elements_match_scipy_and_are_never_spuriously_nan():
+    """SL3.exp(3 randn) elements (scipy's expm, float64): NaN only where numpy finds an eigenvalue
+    within 1e-6 of the negative real axis; otherwise the worst error over the set, against mpmath,
+    is at most scipy's worst."""
+    g = torch.Generator().manual_seed(3)
+    G = torchlie.SL3
+    V = 3 * torch.randn(120, 8, generator=g, dtype=F64)
+    X = np.stack([scipy.linalg.expm(G.hat(v).numpy()) for v in V])
+    L = G.hat(G.log(torch.as_tensor(X))).numpy()
+    worst_ours = worst_scipy = 0.0
+    for i in range(len(X)):
+        ev = np.linalg.eigvals(X[i])
+        near_axis = np.any((ev.real <= 0) & (np.abs(ev.imag) <= 1e-6 * np.abs(ev)))
+        if np.isnan(L[i]).any():
+            assert near_axis, ev
+            continue
+        assert not np.any((ev.real <= 0) & (np.abs(ev.imag) <= 1e-12 * np.abs(ev))), ev
+        ref = _mp_log(X[i])
+        worst_ours = max(worst_ours, _rel(L[i], ref))
+        worst_scipy = max(worst_scipy, _rel(_scipy_log(X[i]), ref))
+    assert worst_ours <= worst_scipy * 1.5, (worst_ours, worst_scipy)
