@@ -1,9 +1,11 @@
 """PyTorch's transforms and AD modes through the namespace objects: exact, or a loud error.
 
-torch.func transforms (vmap, jacfwd, jacrev, grad, hessian, jvp) and forward-mode AD
-(torch.autograd.forward_ad, jacobian(strategy="forward-mode")) run the reference path's torch ops
-(torchlie/_group.py routes them there); each is compared with Richardson-extrapolated central
-differences in float64 and with the reverse-mode Jacobian of the C++ backward. The registered
+The differentiating torch.func transforms (jacfwd, jacrev, grad, hessian, jvp) and forward-mode
+AD (torch.autograd.forward_ad, jacobian(strategy="forward-mode")) run the reference path's torch
+ops (torchlie/_group.py routes them there); each is compared with Richardson-extrapolated central
+differences in float64 and with the reverse-mode Jacobian of the C++ backward. vmap alone runs
+the registered C++ ops through their batching kernels and is compared with the direct call bit
+for bit. The registered
 C++ ops themselves raise NotImplementedError under forward-mode AD instead of dropping the tangent.
 The group objects pickle as the module-level names.
 """
