@@ -365,3 +365,22 @@ def test_sim_exp_and_log_finite_at_large_dilations(name, theta):
             assert torch.isfinite(jac(v)).all(), (name, lam, theta, jac)
         # jl jl^-1 = I with the blocks scaled to comparable size
         assert (G.jl(v) @ G.jl_inv(v) - torch.eye(v.shape[-1], dtype=v.dtype)).abs().max() < 1e-9
+
+
+@pytest.mark.parametrize("name", ["SO3", "SE3", "SE2"])
+@pytest.mark.parametrize("op", ["jl_inv", "jr_inv"])
+def test_jacobian_inverse_at_the_pole_two_pi(name, op):
+    """At rotation angle float(2 pi) (one rounding away from the pole of jl^-1): the value of the
+    rounded input, the same on the CPU and reference paths, with a finite gradient."""
+    G = group(name)
+    v = torch.zeros(G.dof, dtype=torch.float64)
+    v[ROT[name][0]] = 2 * math.pi
+    if name in TRANS:
+        v[TRANS[name][0]] = 0.3
+    vg = v.clone().requires_grad_()
+    J = _fn(G, op)(vg)
+    Jref = getattr(torchlie.reference, op)(G.info, v)
+    assert torch.isfinite(J).all() and J.abs().max() > 1e15
+    assert ((J.detach() - Jref).abs().max() / Jref.abs().max()).item() < 1e-12
+    J.sum().backward()
+    assert torch.isfinite(vg.grad).all()

@@ -309,7 +309,9 @@ struct Generic {
   // kind: 0 jl, 1 jr, 2 jl_inv, 3 jr_inv. J = phi(s ad_v) (s = +1 for jl, -1 for jr), so
   // dL/dv_i = s <L_phi(s ad_v^T, Gamma'), ad_{e_i}> with the adjoint Frechet derivative of
   // phi taken from the top-right block of phi([[B, Gamma'],[0, B]]), B = s ad_v^T;
-  // for the inverses Gamma' = -J^-T Gamma J^-T.
+  // for the inverses Gamma' = -J^-T Gamma J^-T, with J^-1 = G::jl_inv (the group's closed form
+  // where it has one: finite up to the poles of jl^-1 at rotation angles 2 pi k, where inverting
+  // the computed jl would divide by an exactly zero determinant).
   static void jacobian_backward(const real* v, const real* gJ, int kind, real* gv) {
     constexpr int K2 = 2 * K;
     const real s = (kind == 1 || kind == 3) ? -1 : 1;
@@ -317,10 +319,9 @@ struct Generic {
     ad(v, A);
     for (int i = 0; i < K * K; ++i) Gm[i] = gJ[i];
     if (kind >= 2) {
-      real sv[K], J[K * K], Ji[K * K], t[K * K];
+      real sv[K], Ji[K * K], t[K * K];
       for (int i = 0; i < K; ++i) sv[i] = s * v[i];
-      G::jl(sv, J);
-      invert<K>(J, Ji);
+      G::jl_inv(sv, Ji);
       matmul_tn<K, K, K>(Ji, gJ, t);     // J^-T Gamma
       matmul_nt<K, K, K>(t, Ji, Gm);     // J^-T Gamma J^-T
       for (int i = 0; i < K * K; ++i) Gm[i] = -Gm[i];
