@@ -188,7 +188,7 @@ def test_linear_then_retract_trains_under_autocast():
     with _autocast():
         d = lin(x)
     Y2 = SE3.retract(X, d.float())
-    torch.testing.assert_close(Y2, Y.detach(), rtol=0, atol=0)
+    torch.testing.assert_close(Y2, Y.detach(), rtol=0, atol=0)  # bitwise: the same float32 call
 
 
 def test_vo_layer_trains_under_autocast():

@@ -40,7 +40,8 @@ def test_compiled_jacrev_equals_eager_jacrev(backend):
         out = torch.compile(fn, backend=backend, fullgraph=True)(x)
         assert out.dtype == F64 and out.shape == expected.shape
         assert torch.equal(out, expected)
-    # and the eager Jacobian is the C++ backward's
+    # and the eager Jacobian (reference path) is the C++ backward's: measured 5.6e-16 apart
+    # (largest entry 0.99), the tolerance leaves room for other platforms' libm
     torch.testing.assert_close(torch.func.jacrev(f)(v), torch.autograd.functional.jacobian(f, v),
                                rtol=1e-10, atol=1e-12)
 

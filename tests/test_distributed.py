@@ -120,6 +120,8 @@ def test_ddp_training_equals_single_process_training():
                 pytest.fail(f"the DDP workers did not finish in {deadline} s")
         results = [torch.load(os.path.join(out_dir, f"rank{r}.pt")) for r in range(WORLD)]
     assert len(expected_params) == len(list(model.parameters())) > 0
+    # all-reduce sums the two halves' gradients in another order than one backward over the whole
+    # batch: measured 1.7e-17 apart on gradients of size 8.7e-2 (parameters 3.5e-18)
     for res in results:
         for got, want in zip(res["grads"], expected_grads):
             torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)

@@ -267,6 +267,26 @@ def _only_vmapped(t):
     return True
 
 
+def _registered_op_serves(*ts):
+    """The registered op serves this call on CPU / meta tensors: plain tensors outside any
+    transform, tensors under vmap only (the op's batching kernel, torchlie/_ops.py, folds the
+    vmapped dimensions; outside autocast), and under torch.compile unless a differentiating
+    transform is being traced."""
+    if _compiling():
+        return not _compiled_differentiating()
+    if forward_ad._current_level >= 0:
+        return False
+    for t in ts:
+        if _is_functorch_wrapped(t):
+            return all(_only_vmapped(u) for u in ts) and not _any_autocast()
+    return True
+
+
+def _differentiating(*ts):
+    """A differentiating transform or forward-mode AD is active (eager or being compiled)."""
+    return _compiled_differentiating() if _compiling() else _transformed(*ts)
+
+
 def _transformed(*ts):
     """Inside a differentiating torch.func transform (grad, vjp, jacrev, jacfwd, jvp, hessian,
     ...) or a forward-mode AD dual level: the reference path's torch ops serve these (every
@@ -307,18 +327,12 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         index = JACOBIAN_KINDS.index(kind)
 
         def route(v):
-            # the common cases first: a plain tensor outside any transform, or one under vmap only
-            # (outside autocast), which the op's batching rule (torchlie/_ops.py) folds
-            if v.device.type in _NATIVE:
-                if _compiling():
-                    if not _compiled_differentiating():
-                        return fwd(v, index)
-                elif forward_ad._current_level < 0 and (not _is_functorch_wrapped(v) or
-                                                        _only_vmapped(v) and not _any_autocast()):
-                    return fwd(v, index)
+            # the common cases first (_registered_op_serves)
+            if v.device.type in _NATIVE and _registered_op_serves(v):
+                return fwd(v, index)
             if _any_autocast() and _autocast.active(v.device.type):
                 return _autocast.call(route, (v,))
-            transformed = _compiled_differentiating() if _compiling() else _transformed(v)
+            transformed = _differentiating(v)
             if v.device.type in _NATIVE and not transformed:
                 return fwd(v, index)
             _ops.validate(g, op, (v, index), kind)
@@ -327,16 +341,11 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
         def route(x):
             if elements and _checking.enabled and _checking.is_enabled():
                 check_elements(g, name, x)
-            if x.device.type in _NATIVE:
-                if _compiling():
-                    if not _compiled_differentiating():
-                        return fwd(x)
-                elif forward_ad._current_level < 0 and (not _is_functorch_wrapped(x) or
-                                                        _only_vmapped(x) and not _any_autocast()):
-                    return fwd(x)
+            if x.device.type in _NATIVE and _registered_op_serves(x):
+                return fwd(x)
             if _any_autocast() and _autocast.active(x.device.type):
                 return _autocast.call(route, (x,))
-            transformed = _compiled_differentiating() if _compiling() else _transformed(x)
+            transformed = _differentiating(x)
             if x.device.type in _NATIVE and not transformed:
                 return fwd(x)
             _ops.validate(g, op, (x,))
@@ -348,17 +357,11 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             if _checking.enabled and _checking.is_enabled():
                 for i in elements:
                     check_elements(g, name, (X, b)[i])
-            if X.device.type in _NATIVE:
-                if _compiling():
-                    if not _compiled_differentiating():
-                        return fwd(X, b)
-                elif forward_ad._current_level < 0 and (
-                        not _is_functorch_wrapped(X) and not _is_functorch_wrapped(b) or
-                        _only_vmapped(X) and _only_vmapped(b) and not _any_autocast()):
-                    return fwd(X, b)
+            if X.device.type in _NATIVE and _registered_op_serves(X, b):
+                return fwd(X, b)
             if _any_autocast() and _autocast.active(X.device.type):
                 return _autocast.call(route, (X, b))
-            transformed = _compiled_differentiating() if _compiling() else _transformed(X, b)
+            transformed = _differentiating(X, b)
             if X.device.type in _NATIVE and not transformed:
                 return fwd(X, b)
             _ops.validate(g, op, (X, b))

@@ -124,8 +124,7 @@ inline real cabs1(cplx z) { return std::abs(z.real()) + std::abs(z.imag()); }
 inline void givens(cplx a, cplx b, real& c, cplx& s) {
   if (b == cplx(0)) { c = 1, s = 0; return; }
   if (a == cplx(0)) { c = 0, s = std::conj(b) / modulus(b); return; }
-  const real na = modulus(a), nb = modulus(b);
-  const real nr = std::max(na, nb) < 1e150 ? std::sqrt(na * na + nb * nb) : std::hypot(na, nb);
+  const real na = modulus(a), nr = modulus(cplx(na, modulus(b)));
   c = na / nr;
   s = (a / na) * std::conj(b) / nr;
 }

@@ -192,7 +192,7 @@ inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
   const real el = std::exp(-lam), c = std::cos(t), s = std::sin(t);
   const real den = lam * lam + t2;
   const bool scaled = lam < kSimScaledLambda;
-  const real ql = lam / den, qt = t / den;
+  const real ql = scaled ? lam / den : 0, qt = scaled ? t / den : 0;  // only the scaled form uses them
   const auto div_z = [&](real a, real b, real& re, real& im) {  // (a + i b) / z
     if (scaled)
       re = a * ql + b * qt, im = b * ql - a * qt;
