@@ -358,6 +358,40 @@ def expm_mp(name, v, dps=40):
                             dtype=torch.float64)
 
 
+def jl_inv_mp(name, v, dps=60):
+    """jl(v)^-1 in mpmath from the definitions: ad_v a = vee([hat v, hat a]) (vee the least-squares
+    coordinates in the note's generators), jl = phi(ad_v) = sum_n ad_v^n / (n+1)! summed until the
+    terms vanish at the working precision, inverted by LU; rounded once to float64. At dps = 60 it
+    is exact to float64 for cond(jl) up to ~1e40 (near the pole at rotation angle 2 pi k)."""
+    import mpmath
+
+    G = gens(name)
+    k, n, _ = DIMS[name]
+    with mpmath.workdps(dps):
+        Gm = [mpmath.matrix(g.tolist()) for g in G]
+        gram = mpmath.matrix([[mpmath.fsum(Gm[i][a, b] * Gm[j][a, b] for a in range(n) for b in range(n))
+                               for j in range(k)] for i in range(k)])
+        Vh = mpmath.zeros(n, n)
+        for i, x in enumerate(v.tolist()):
+            Vh += mpmath.mpf(float(x)) * Gm[i]
+        ad = mpmath.zeros(k, k)
+        for j in range(k):
+            C = Vh * Gm[j] - Gm[j] * Vh
+            col = mpmath.lu_solve(gram, mpmath.matrix([mpmath.fsum(Gm[i][a, b] * C[a, b] for a in range(n)
+                                                                   for b in range(n)) for i in range(k)]))
+            for i in range(k):
+                ad[i, j] = col[i]
+        J, term, m = mpmath.eye(k), mpmath.eye(k), 1
+        while True:
+            term = term * ad / (m + 1)
+            J += term
+            m += 1
+            if mpmath.mnorm(term, 1) < mpmath.mpf(10) ** (-dps):
+                break
+        Ji = J ** -1
+        return torch.tensor([[float(Ji[r, c]) for c in range(k)] for r in range(k)], dtype=torch.float64)
+
+
 def inverse_adjoint_mp(name, X, dps=40):
     """Adj(X)^-1 = Adj(X^-1) of each (n, n) element of X (..., n, n), in mpmath: the adjoint by
     its definition (eq 17, conjugation X^-1 G_j X and the least-squares vee) of the exact inverse,

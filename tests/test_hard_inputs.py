@@ -17,7 +17,8 @@ import pytest
 import torch
 
 import torchlie
-from conftest import API_ARGS, DIMS, GROUP_NAMES, ROT, SCALE, TRANS, api_ops, expm_mp, group, method, op_params
+from conftest import (API_ARGS, DIMS, GROUP_NAMES, ROT, SCALE, TRANS, api_ops, expm_mp, group, jl_inv_mp, method,
+                      op_params)
 
 B = 4          # batch size of the poisoning tests
 BAD_INDEX = 1  # the poisoned batch element
@@ -367,20 +368,36 @@ def test_sim_exp_and_log_finite_at_large_dilations(name, theta):
         assert (G.jl(v) @ G.jl_inv(v) - torch.eye(v.shape[-1], dtype=v.dtype)).abs().max() < 1e-9
 
 
-@pytest.mark.parametrize("name", ["SO3", "SE3", "SE2"])
+POLE_CASES = [(name, lam) for name in ("SE2", "Sim2", "SO3", "SE3", "Sim3")
+              for lam in ((0.0, 0.3) if name in SCALE else (0.0,))]
+
+
+@pytest.mark.parametrize("name,lam", POLE_CASES)
 @pytest.mark.parametrize("op", ["jl_inv", "jr_inv"])
-def test_jacobian_inverse_at_the_pole_two_pi(name, op):
-    """At rotation angle float(2 pi) (one rounding away from the pole of jl^-1): the value of the
-    rounded input, the same on the CPU and reference paths, with a finite gradient."""
+def test_jacobian_inverse_at_the_pole_two_pi(name, op, lam):
+    """At rotation angle float(2 pi) (one rounding away from the pole of jl^-1), for every group
+    with a rotation, with and without a dilation: the exact inverse of the Jacobian at the rounded
+    input (60-digit mpmath), finite (and large on the pole), with a finite gradient. The closed forms (SE2, SO3,
+    SE3) are also the reference path's formulas, so the two paths agree there; Sim2's and Sim3's
+    reference path inverts phi(ad_v) numerically and agrees only to the conditioning (~1e16)."""
     G = group(name)
     v = torch.zeros(G.dof, dtype=torch.float64)
     v[ROT[name][0]] = 2 * math.pi
     if name in TRANS:
         v[TRANS[name][0]] = 0.3
+    if lam:
+        v[SCALE[name]] = lam
     vg = v.clone().requires_grad_()
     J = _fn(G, op)(vg)
-    Jref = getattr(torchlie.reference, op)(G.info, v)
-    assert torch.isfinite(J).all() and J.abs().max() > 1e15
-    assert ((J.detach() - Jref).abs().max() / Jref.abs().max()).item() < 1e-12
+    Jmp = jl_inv_mp(name, v if op == "jl_inv" else -v)
+    assert torch.isfinite(J).all()
+    if lam == 0:  # on the pole (with a dilation Sim2 has none; Sim3 keeps its rotation block's)
+        assert J.abs().max() > 1e15
+    # measured: <= 5.7e-16 relative to the largest entry (the closed forms evaluate the pole's
+    # small factor, sin(theta), to its rounding)
+    assert ((J.detach() - Jmp).abs().max() / Jmp.abs().max()).item() < 1e-13
+    if name in ("SE2", "SO3", "SE3"):
+        Jref = getattr(torchlie.reference, op)(G.info, v)
+        assert ((J.detach() - Jref).abs().max() / Jref.abs().max()).item() < 1e-12
     J.sum().backward()
     assert torch.isfinite(vg.grad).all()

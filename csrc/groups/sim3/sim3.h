@@ -38,6 +38,25 @@ struct Sim3 {
     poly_skew(expm_rem1(lam), W2, W3, w, V);
   }
 
+  // V^-1 in closed form. V acts on the eigenvectors of w_x (eigenvalues 0, +-i theta) by F_1
+  // and mu = F_1 + i theta W_2 - theta^2 W_3 = W_1 + i theta W_2 (sim_coeffs' W_1 is Re mu,
+  // computed without cancellation), so V^-1 = p I + q w_x + r w_x^2 with p = 1/F_1 and
+  // p + i theta q - theta^2 r = 1/mu:
+  //   q = -W_2 / |mu|^2,   r = (W_2^2 - W_1 W_3) / (F_1 |mu|^2),
+  // free of cancellation at small theta; evaluated with mu scaled by its largest part, so it
+  // neither overflows at large dilations nor loses the tiny |mu| near the pole theta = 2 pi k,
+  // lambda = 0 (where V is singular: at the rounded float(2 pi) it is the large finite value
+  // of the rounded input, as SO3's closed-form jl^-1 is).
+  static void v_matrix_inv(const real* w, real lam, real* Vi) {
+    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2);
+    real W1, W2, W3;
+    sim_coeffs(t2, t, lam, W1, W2, W3);
+    const real F1 = expm_rem1(lam);
+    const real m = std::max(std::abs(W1), t * std::abs(W2));
+    const real re = W1 / m, w2 = W2 / m, w3 = W3 / m, n2 = re * re + t2 * w2 * w2;
+    poly_skew(1 / F1, -w2 / (n2 * m), (w2 * w2 - re * w3) / (F1 * n2), w, Vi);
+  }
+
   static void exp(const real* v, real* X) {  // eq 136-151
     const real* u = v;
     const real* w = v + 3;
@@ -149,12 +168,15 @@ struct Sim3 {
     J[48] = 1;
   }
 
-  // jl^-1 = [[A^-1, -A^-1 B Jr^-1, -A^-1 c], [0, Jr^-1, 0], [0, 0, 1]]
+  // jl^-1 = [[A^-1, -A^-1 B Jr^-1, -A^-1 c], [0, Jr^-1, 0], [0, 0, 1]], A^-1 = V^-1 / s
+  // (v_matrix_inv): finite up to the pole of V^-1 and Jr^-1.
   static void jl_inv_closed(const real* v, real* J) {
     real A[9], B[9], c[3], Jr[9];
     jl_blocks(v, A, B, c, Jr);
     real Ai[9], Ji[9], T[9], X[9], y[3];
-    inv3_scaled(A, Ai);
+    v_matrix_inv(v + 3, v[6], Ai);
+    const real s_inv = std::exp(-v[6]);
+    for (int i = 0; i < 9; ++i) Ai[i] *= s_inv;
     SO3::jl_inv(v + 3, Ji);
     matmul<3, 3, 3>(Ai, B, T);
     matmul<3, 3, 3>(T, Ji, X);
