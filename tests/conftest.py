@@ -425,7 +425,8 @@ def inverse_adjoint_mp(name, X, dps=40):
 # those kinds against the C++ schemas of csrc/library/ops.def)
 # --------------------------------------------------------------------------------------
 # argument kinds: element (..., n, n), tangent (..., k), point (..., d) Euclidean, hpoint (..., n)
-# homogeneous, matrix (..., n, n) any matrix, and points / weights of act_normal_equations
+# homogeneous, matrix (..., n, n) any matrix, and points / weights / image_points / intrinsics of
+# the normal equations
 HOMOGENEOUS = {"act": "act_h", "act_jacobian": "act_jacobian_h"}
 DERIVED_OPS = {"interpolate": ("element", "element"), "retract": ("element", "tangent")}
 PYTHON_OPS = {"hat": ("tangent",), "vee": ("matrix",), "project": ("matrix",), "is_valid": ("element",)}
@@ -466,20 +467,24 @@ def _api_table():
 # points; jl, jr, jl_inv, jr_inv: the jacobian op's kinds; interpolate (at t = 0.3) and retract:
 # compositions; hat, vee, project, is_valid: pure PyTorch
 API_ARGS: Dict[str, Tuple[str, ...]] = _api_table()
-# the ops that dispatch one registered C++ op (act_normal_equations aside: forward only, other args)
-KERNEL_OPS = [o for o in API_ARGS if o not in DERIVED_OPS and o not in PYTHON_OPS and o != "act_normal_equations"]
+# the fused normal equations: forward-only ops of the table (a solver's inner loop) whose
+# arguments are per-problem point sets
+NORMAL_EQUATIONS_OPS = [name for name, op in OPTABLE.OPS.items()
+                        if op.out in ("normal_equations", "projected_normal_equations")]
+# the ops that dispatch one registered C++ op of one element's arguments (the normal equations aside)
+KERNEL_OPS = [o for o in API_ARGS if o not in DERIVED_OPS and o not in PYTHON_OPS and o not in NORMAL_EQUATIONS_OPS]
 
 
 def api_ops(homogeneous=True, derived=True, python=(), normal_equations=False, only=None):
     """Public op names in table order: the kernel ops (with the homogeneous-point variants unless
     homogeneous=False), interpolate and retract (derived=True), the named pure-PyTorch ops, and
-    act_normal_equations; ``only`` restricts to a subset."""
+    the normal equations; ``only`` restricts to a subset."""
     ops = [o for o in KERNEL_OPS if homogeneous or not o.endswith("_h")]
     if derived:
         ops += list(DERIVED_OPS)
     ops += [o for o in PYTHON_OPS if o in python]
     if normal_equations:
-        ops.append("act_normal_equations")
+        ops += NORMAL_EQUATIONS_OPS
     if only is not None:
         ops = [o for o in ops if o in only]
     return ops
@@ -547,12 +552,29 @@ def normal_equation_inputs(name, X, points=5):
     return (X, p, t, w)
 
 
+def projection_inputs(name, X, points=5):
+    """(X, p, uv, K, weight) of project_normal_equations: (B, P, d) points with the last coordinate
+    in [2, 5] (mostly in front of the camera), their projections through K plus noise, (B, d, d)
+    intrinsics, (B, P) weights."""
+    k, n, d = DIMS[name]
+    gen = torch.Generator().manual_seed(6)
+    B = X.shape[0]
+    p = torch.rand(B, points, d, generator=gen, dtype=torch.float64) * 2 - 1
+    p[..., -1] = 2 + 3 * torch.rand(B, points, generator=gen, dtype=torch.float64)
+    K = torch.eye(d, dtype=torch.float64).expand(B, d, d).clone()
+    K[:, :-1, :-1] *= 300.0
+    K[:, :-1, -1] = 100.0
+    uv = 100.0 + 300.0 * p[..., :-1] / p[..., -1:] + torch.randn(B, points, d - 1, generator=gen, dtype=torch.float64)
+    w = torch.linspace(0.5, 1.5, B * points, dtype=torch.float64).reshape(B, points)
+    return (X,) + tuple(a.to(X.dtype) for a in (p, uv, K, w))
+
+
 def standard_inputs(name, op, batch=(3,), dtype=torch.float64, scale=0.6, seed=standard_seed):
     """Ordinary arguments of op for group name (float64 by default): make_input of each kind with
     seed(kind, position)."""
-    if op == "act_normal_equations":
+    if op in NORMAL_EQUATIONS_OPS:
         X = make_input(name, "element", batch, dtype, scale, seed("element", 0))
-        return normal_equation_inputs(name, X)
+        return normal_equation_inputs(name, X) if op == "act_normal_equations" else projection_inputs(name, X)
     return build_inputs(op, lambda kind, i: make_input(name, kind, batch, dtype, scale, seed(kind, i)))
 
 

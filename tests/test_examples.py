@@ -142,3 +142,16 @@ def test_trajectory_eval_synthetic():
     # a rigid alignment leaves the relative errors unchanged
     assert abs(res["se3"]["rpe"]["rot_rmse_deg"] - res["none"]["rpe"]["rot_rmse_deg"]) < 1e-9
     assert "| sim3 |" in text
+
+
+def test_pnp_refinement_parity_with_opencv():
+    out, text = run_example("pnp_refinement.py", "--n-problems", 128, "--points", 24, "--repeat", 1)
+    assert out["n_problems"] == 128 and out["points"] == 24
+    # both reach the least-squares minimum from the same start: the final costs agree problem by
+    # problem (measured 1.1e-9 at 16 points, 3.7e-10 at 64) and are at the noise level
+    assert out["cost_rel_diff_max"] < 1e-7 and out["torchlie_higher_cost"] == 0
+    assert out["rmse_start_median"] > 10 * out["rmse_torchlie_median"]
+    assert 0.3 < out["rmse_torchlie_median"] < 1.0  # 0.5 px noise per axis: ~0.7 px RMSE
+    assert out["rot_error_deg_median"] < 0.5
+    assert _finite(out["torchlie_s"], out["torchlie_1thread_s"], out["opencv_s"], out["speedup"])
+    assert "| cv2.solvePnPRefineLM loop | 1 |" in text

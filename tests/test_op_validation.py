@@ -15,7 +15,8 @@ import torch
 import torchlie
 from torchlie._optable import JACOBIAN_KINDS, OPS
 
-from conftest import DIMS, GROUP_NAMES, exp_ref, random_points, random_tangents
+from conftest import (DIMS, GROUP_NAMES, exp_ref, normal_equation_inputs, projection_inputs, random_points,
+                      random_tangents)
 
 F64 = torch.float64
 B = 8
@@ -27,6 +28,10 @@ def _forward_args(name, op_name):
     Y = exp_ref(name, random_tangents(name, B, scale=0.5, seed=2))
     v = random_tangents(name, B, scale=0.5, seed=3)
     p = random_points(name, B)
+    if op_name == "act_normal_equations":
+        return normal_equation_inputs(name, X)
+    if op_name == "project_normal_equations":
+        return projection_inputs(name, X)
     return {
         "exp": (v,), "log": (X,), "inv": (X,), "compose": (X, Y), "act": (X, p),
         "act_jacobian": (X, p), "adjoint": (X,), "adjoint_apply": (X, v),
@@ -71,8 +76,6 @@ _GRADIENT_INDEX = {"saves_output": 2, "inv": 1, "unary": 1, "binary": 2, "jacobi
 def _cases():
     for name in GROUP_NAMES:
         for op_name, op in OPS.items():
-            if op_name == "act_normal_equations":
-                continue
             yield pytest.param(name, op_name, False, id=f"{name}-{op_name}")
             if op.backward is not None:
                 yield pytest.param(name, op_name, True, id=f"{name}-{op_name}_backward")

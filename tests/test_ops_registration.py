@@ -10,14 +10,14 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from conftest import API_ARGS, GROUP_NAMES, OPTABLE, api_ops, applies, call, group, op_params, random_points, \
-    random_tangents, standard_inputs
+from conftest import (API_ARGS, GROUP_NAMES, NORMAL_EQUATIONS_OPS, OPTABLE, api_ops, applies, call, group, op_params,
+                      random_points, random_tangents, standard_inputs)
 
 F64 = torch.float64
 OPCHECK_UTILS = ("test_schema", "test_faketensor", "test_aot_dispatch_dynamic")
 
 # every public op that dispatches a registered op (conftest's table): the kernel ops (with the
-# homogeneous-point variants), interpolate, retract and act_normal_equations
+# homogeneous-point variants), interpolate, retract and the normal equations
 # (hat, vee, project, is_valid are pure PyTorch compositions: they dispatch no torchlie op)
 API_OPS = api_ops(normal_equations=True)
 
@@ -47,9 +47,9 @@ class _Recorder(TorchDispatchMode):
 def record(name, op):
     """Run op forward and first-order backward; return {op_name: (overload, args, kwargs)}."""
     G = group(name)
-    # act_normal_equations is a forward-only fused op (a solver's inner loop): without autograd
-    # it dispatches torchlie::<key>_act_normal_equations, with autograd it composes act/act_jacobian
-    fused = op == "act_normal_equations"
+    # the normal equations are forward-only fused ops (a solver's inner loop): without autograd
+    # they dispatch torchlie::<key>_<op>, with autograd they compose act/act_jacobian
+    fused = op in NORMAL_EQUATIONS_OPS
     args = [a.clone() if fused else a.clone().requires_grad_() for a in standard_inputs(name, op)]
     rec = _Recorder()
     with rec:
@@ -92,7 +92,7 @@ def test_opcheck(name, op):
 
 
 def _differentiable_forward(key):
-    return not key.endswith("_backward") and not key.endswith("_act_normal_equations")
+    return not key.endswith("_backward") and not any(key.endswith("_" + op) for op in NORMAL_EQUATIONS_OPS)
 
 
 # torchlie::reference_backward has no CPU kernel to opcheck: its one kernel is
@@ -244,13 +244,14 @@ _KIND_OF_FUNCTION = {"SavesOutputFn": "saves_output", "InvFn": "inv", "UnaryFn":
 
 # the argument names of the C++ schemas and the kinds of the op table
 _KIND_OF_SCHEMA_ARGUMENT = {"X": "element", "Y": "element", "v": "tangent", "a": "tangent", "w": "tangent",
-                            "p": "point", "kind": "jacobian_kind", "target": "points", "weight": "weights"}
+                            "p": "point", "kind": "jacobian_kind", "target": "points", "weight": "weights",
+                            "uv": "image_points", "K": "intrinsics"}
 
 
 def _schema_kinds(name, schema):
     args = re.findall(r"(Tensor|int) (\w+)", schema.split("->")[0])
     kinds = [_KIND_OF_SCHEMA_ARGUMENT[a] for _, a in args]
-    if name == "act_normal_equations":  # p is the (..., P, d) points there
+    if name in NORMAL_EQUATIONS_OPS:  # p is the (..., P, d) points there
         kinds[1] = "points"
     return tuple(kinds)
 

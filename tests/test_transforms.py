@@ -22,7 +22,7 @@ from torch.autograd import forward_ad
 
 import torchlie
 
-from conftest import DIMS, GROUP_NAMES, exp_ref, random_elements, random_points, random_tangents
+from conftest import DIMS, GROUP_NAMES, exp_ref, projection_inputs, random_elements, random_points, random_tangents
 
 F64 = torch.float64
 
@@ -177,6 +177,13 @@ def test_vmap_of_every_op_is_the_direct_call_bit_for_bit(name):
             assert torch.equal(out, expected)
         for out, expected in zip(vmap(G.act_normal_equations, in_dims=(0, None, 0, None))(X, p[0], t, w[0]),
                                  G.act_normal_equations(X, p[0], t, w[0])):
+            assert torch.equal(out, expected)
+        # the projected normal equations: one K for all problems, the count included
+        _, p, uv, K, w = projection_inputs(name, X)
+        f = lambda *a: G.project_normal_equations(*a, return_count=True)  # noqa: E731
+        for out, expected in zip(vmap(f)(X, p, uv, K, w), f(X, p, uv, K, w)):
+            assert torch.equal(out, expected)
+        for out, expected in zip(vmap(f, in_dims=(0, 0, 0, None, None))(X, p, uv, K[0], w[0]), f(X, p, uv, K[0], w[0])):
             assert torch.equal(out, expected)
 
 

@@ -183,6 +183,89 @@ class LieGroup:
                              f"{_ops._shape(p)}, targets {_ops._shape(target)}, weights {_ops._shape(weight)}") from None
         return tuple(batch), (per_point[-1],)
 
+    @_autocast.policy
+    def project_normal_equations(self, X: torch.Tensor, p: torch.Tensor, uv: torch.Tensor, K: torch.Tensor,
+                                 weight: Optional[torch.Tensor] = None, return_count: bool = False):
+        """Gauss-Newton normal equations of the pinhole reprojection error, summed over each
+        problem's points (PnP refinement, bundle-adjustment layers).
+
+        X (..., n, n) the camera pose (world to camera), p (..., P, d) points, uv (..., P, d - 1)
+        their observed image points, K (..., d, d) the intrinsics, weight (..., P) (default 1).
+        With h_i = K act(X, p_i), r_i = h_i[:-1] / h_i[-1] - uv_i and J_i = d r_i / d delta under
+        X <- exp(delta) X, returns (sum w_i J_i^T J_i (..., k, k), sum w_i J_i^T r_i (..., k),
+        sum w_i |r_i|^2 (...)) over the points in front of the camera (h_i[-1] > 0; the others
+        get weight 0), and with ``return_count=True`` also the number of those points (...,)
+        (int64). A NaN or Inf in any operand of a problem makes its sums NaN. The step
+        delta = -solve(JtWJ, JtWr) is applied as retract(X, delta).
+
+        On CPU without autograd this is one fused C++ pass; when gradients are required it is
+        composed of act / act_jacobian, so it is differentiable like every other op.
+        """
+        if weight is None:
+            weight = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device)
+        batch, points = self._projection_shapes(X, p, uv, K, weight)
+        if _checking.enabled and _checking.is_enabled():
+            _checking.check_elements(self.info, "project_normal_equations", X)
+        d, n = self.info.point_dim, self.info.matrix_size
+        if native(X) and not _needs_grad(X, p, uv, K, weight) and X.dtype in (torch.float32, torch.float64):
+            # the fused kernel takes one batch shape: broadcast operands are expanded to it
+            out = self._ops.project_normal_equations(
+                X.expand(batch + (n, n)), p.expand(batch + points + (d,)), uv.expand(batch + points + (d - 1,)),
+                K.expand(batch + (d, d)), weight.expand(batch + points))
+        else:
+            out = self._project_normal_equations_composed(X, p, uv, K, weight)
+        return out if return_count else out[:3]
+
+    def _project_normal_equations_composed(self, X, p, uv, K, weight):
+        """project_normal_equations from differentiable ops (autograd, other devices)."""
+        Xb, Kb = X.unsqueeze(-3), K.unsqueeze(-3)
+        h = (Kb @ self.act(Xb, p).unsqueeze(-1)).squeeze(-1)
+        z = h[..., -1]
+        front = z > 0
+        zs = torch.where(front, z, torch.ones_like(z))  # no 1/0 (nor its NaN gradient) behind the camera
+        proj = h[..., :-1] / zs[..., None]
+        r = proj - uv
+        dproj = (Kb[..., :-1, :] - proj[..., :, None] * Kb[..., -1:, :]) / zs[..., None, None]
+        J = dproj @ self.act_jacobian(Xb, p)
+        w = torch.where(front, weight, torch.zeros_like(weight))
+        wJ = w[..., None, None] * J
+        H = torch.einsum("...pak,...pal->...kl", wJ, J)
+        g = torch.einsum("...pak,...pa->...k", wJ, r)
+        cost = (w[..., None] * r * r).sum((-1, -2))
+        finite = (X.isfinite().all(-1).all(-1) & K.isfinite().all(-1).all(-1) & p.isfinite().all(-1).all(-1)
+                  & uv.isfinite().all(-1).all(-1) & weight.isfinite().all(-1))
+        nan = torch.full((), float("nan"), dtype=H.dtype, device=H.device)
+        return (torch.where(finite[..., None, None], H, nan), torch.where(finite[..., None], g, nan),
+                torch.where(finite, cost, nan), front.sum(-1))
+
+    def _projection_shapes(self, X, p, uv, K, weight):
+        """project_normal_equations' operand checks (the same for its fused and composed paths):
+        X (..., n, n); p (..., P, d); uv (..., P, d - 1); K (..., d, d); weight (..., P); one dtype
+        and device; batch shapes that broadcast. Returns the broadcast batch shape and (P,)."""
+        g, op = self.info, "project_normal_equations"
+        d = g.point_dim
+        _ops.check_matrix(g, op, X)
+        for t, what, trailing in ((p, "points", f"(..., P, {d})"), (uv, "image points", f"(..., P, {d - 1})"),
+                                  (K, "intrinsics", f"(..., {d}, {d})"), (weight, "weights", "(..., P)")):
+            _ops.check_dtype(g, op, t, what)
+            _ops.check_pair(g, op, X, t)
+        if p.dim() < 2 or p.shape[-1] != d:
+            raise ValueError(f"{g.name}.{op}: expected points of shape (..., P, {d}), got {_ops._shape(p)}")
+        if uv.dim() < 2 or uv.shape[-1] != d - 1:
+            raise ValueError(f"{g.name}.{op}: expected image points of shape (..., P, {d - 1}), got {_ops._shape(uv)}")
+        if K.dim() < 2 or K.shape[-2:] != (d, d):
+            raise ValueError(f"{g.name}.{op}: expected intrinsics of shape (..., {d}, {d}), got {_ops._shape(K)}")
+        if weight.dim() < 1:
+            raise ValueError(f"{g.name}.{op}: expected weights of shape (..., P), got {_ops._shape(weight)}")
+        try:
+            per_point = torch.broadcast_shapes(p.shape[:-1], uv.shape[:-1], weight.shape)
+            batch = torch.broadcast_shapes(X.shape[:-2], K.shape[:-2], per_point[:-1])
+        except RuntimeError:
+            raise ValueError(f"{g.name}.{op}: shapes do not broadcast: X {_ops._shape(X)}, points {_ops._shape(p)}, "
+                             f"image points {_ops._shape(uv)}, intrinsics {_ops._shape(K)}, weights "
+                             f"{_ops._shape(weight)}") from None
+        return tuple(batch), (per_point[-1],)
+
     # ------------------------------------------------------------------ Jacobians of exp
     def jl(self, v):
         """Left Jacobian: exp(v + d) ~ exp(jl(v) d) exp(v)."""

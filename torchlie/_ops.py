@@ -80,7 +80,9 @@ def broadcast_batch(g: GroupInfo, op, a, ta, b, tb):
 
 
 # the trailing (per-element) dimensions of each argument kind of the op table
-_TRAILING = {"element": 2, "tangent": 1, "point": 1, "points": 2, "weights": 1}
+_TRAILING = {"element": 2, "tangent": 1, "point": 1, "points": 2, "weights": 1, "image_points": 2,
+             "intrinsics": 2}
+_NORMAL_EQUATIONS = ("normal_equations", "projected_normal_equations")
 
 
 def validate(g: GroupInfo, op: Op, args, name=None):
@@ -160,18 +162,47 @@ def validate_backward(g: GroupInfo, op: Op, args):
         check_gradient(g, name, fwd_args[0], grad, output_shape(g, op, batch, pd))
 
 
+def validate_normal_equations(g: GroupInfo, op: Op, args):
+    """The checks of a fused normal-equations op's arguments (the same as its C++ kernel's): X a
+    float32 / float64 group element, every operand of X's dtype and device, points (..., P, d) with
+    X's batch shape, targets of the points' shape, image points (..., P, d - 1), intrinsics
+    (..., d, d) and weights (..., P) exactly."""
+    name, d = op.name, g.point_dim
+    X, p = args[0], args[1]
+    check_matrix(g, name, X)
+    if X.dtype not in (torch.float32, torch.float64):
+        raise TypeError(f"{g.name}.{name}: expected float32 or float64, got {X.dtype}")
+    for t in args[1:]:
+        check_pair(g, name, X, t)
+    batch = tuple(X.shape[:-2])
+    if p.dim() != X.dim() or p.shape[-1] != d or tuple(p.shape[:-2]) != batch:
+        raise ValueError(f"{g.name}.{name}: expected points of shape (..., P, {d}) with the batch shape of X "
+                         f"{_shape(X)}, got {_shape(p)}")
+    per_point = tuple(p.shape[:-1])
+    expected = {"points": tuple(p.shape), "image_points": per_point + (d - 1,), "intrinsics": batch + (d, d),
+                "weights": per_point}
+    what = {"points": "targets", "image_points": "image points", "intrinsics": "intrinsics", "weights": "weights"}
+    for t, kind in zip(args[2:], op.args[2:]):
+        if tuple(t.shape) != expected[kind]:
+            raise ValueError(f"{g.name}.{name}: expected {what[kind]} of shape {_shape_of(expected[kind])}, "
+                             f"got {_shape(t)}")
+
+
 # ------------------------------------------------------------------ fake kernels
 def _register_fakes(g: GroupInfo):
     lib = f"torchlie::{g.key}_"
 
     def forward_fake(op):
         def fake(*args):
-            if op.out == "normal_equations":
+            if op.out in _NORMAL_EQUATIONS:
+                validate_normal_equations(g, op, args)
                 X = args[0]
-                check_matrix(g, op.name, X)
                 batch = X.shape[:-2]
                 k = g.dof
-                return X.new_empty(batch + (k, k)), X.new_empty(batch + (k,)), X.new_empty(batch)
+                out = X.new_empty(batch + (k, k)), X.new_empty(batch + (k,)), X.new_empty(batch)
+                if op.out == "projected_normal_equations":
+                    out += (X.new_empty(batch, dtype=torch.int64),)
+                return out
             name = op.name
             if op.backward == "jacobian":
                 kind = args[1]
@@ -288,7 +319,7 @@ def _batched_kernel(op: Op, fwd):
     batch rank with singleton dimensions after the vmapped one, so that broadcasting aligns the
     operands; the fused normal equations, which take operands of one batch shape, get the
     unbatched operands expanded."""
-    if op.out == "normal_equations":
+    if op.out in _NORMAL_EQUATIONS:
         tensors = [i for i, kind in enumerate(op.args) if kind in _TRAILING]
 
         def kernel(*args):

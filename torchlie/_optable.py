@@ -6,11 +6,13 @@ the routing of the namespace objects (torchlie/_group.py) and the tests' argumen
 
 Argument kinds: ``element`` (..., n, n) group element; ``tangent`` (..., k); ``point`` (..., d)
 Euclidean or (..., n) homogeneous; ``jacobian_kind`` an int (JACOBIAN_KINDS); ``points`` /
-``weights`` (..., P, d) / (..., P) of the normal equations.
+``weights`` (..., P, d) / (..., P) of the normal equations; ``image_points`` (..., P, d - 1) and
+``intrinsics`` (..., d, d) of the projected normal equations.
 
 Output kinds (shapes after the broadcast batch): ``element`` (n, n), ``tangent`` (k,),
 ``point`` (pd,), ``point_jacobian`` (pd, k), ``tangent_matrix`` (k, k), ``normal_equations``
-((k, k), (k,), ()).
+((k, k), (k,), ()), ``projected_normal_equations`` ((k, k), (k,), (), () int64: the points in
+front of the camera).
 
 Backward kinds (csrc/library/autograd.cpp's Function kinds): ``saves_output`` backward(input,
 output, grad) -> grad of input; ``inv`` backward(output, grad); ``unary`` backward(input, grad);
@@ -50,6 +52,8 @@ OPS = {op.name: op for op in (
     Op("adjoint_transpose_apply", ("element", "tangent"), "tangent", "binary"),
     Op("jacobian", ("tangent", "jacobian_kind"), "tangent_matrix", "jacobian"),
     Op("act_normal_equations", ("element", "points", "points", "weights"), "normal_equations", None),
+    Op("project_normal_equations", ("element", "points", "image_points", "intrinsics", "weights"),
+       "projected_normal_equations", None),
 )}
 
 DIFFERENTIABLE = tuple(name for name, op in OPS.items() if op.backward is not None)

@@ -9,6 +9,7 @@
 #include "batch/checks.h"
 #include "core/generic.h"
 #include "memory/output_cache.h"
+#include "simd/nonfinite.h"
 
 namespace torchlie {
 
@@ -175,6 +176,154 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
     });
   });
   return {A, g, c};
+}
+
+// One point's term of project_normal_equations, added to the upper triangle of H, to g and to the
+// cost; returns whether the point is in front of the camera. With q = X p~, x = q_{0..d-1} / q_d
+// (x = q for d = n), h = C x, z = h_{d-1}, pi = h_{0..d-2} / z:
+//   J_ak = sum_m Mq_am (G_k q)_m,  Mq = (1/z) (C_{0..d-2,:} - pi C_{d-1,:}) Dh(q),
+//   Dh(q) = [I, -x] / q_d (the dehomogenisation; I for d = n),
+// so the generators enter only through G_k q, whose zero entries fold away at compile time (the
+// loops over the constexpr generator table are unrolled).
+template <class G>
+struct ProjectedPoint {
+  static constexpr int K = G::K, N = G::N, D = G::D;
+  static constexpr bool row_used(int k, int m) {
+    for (int j = 0; j < N; ++j)
+      if (G::gens[k][m * N + j] != 0) return true;
+    return false;
+  }
+  static inline bool add(const real* X, const real* C, const real* p, const real* target, real w, real (*H)[K],
+                         real* g, real& cost) {
+    real ph[N], q[N];
+    for (int a = 0; a < D; ++a) ph[a] = p[a];
+    if constexpr (D < N) ph[D] = 1;
+    matmul<N, N, 1>(X, ph, q);
+    const real iw = D < N ? 1 / q[N - 1] : real(1);
+    real x[D], h[D];
+    for (int a = 0; a < D; ++a) x[a] = q[a] * iw;
+    matmul<D, D, 1>(C, x, h);
+    const real z = h[D - 1];
+    if (!(z > 0)) return false;  // behind the camera or on its plane (a NaN z: the caller's non-finite test)
+    const real iz = 1 / z;
+    real r[D - 1], Mq[D - 1][N];
+    for (int a = 0; a < D - 1; ++a) {
+      const real pa = h[a] * iz;
+      r[a] = pa - target[a];
+      real xm = 0;
+      for (int m = 0; m < D; ++m) {
+        const real M = (C[a * D + m] - pa * C[(D - 1) * D + m]) * iz;
+        Mq[a][m] = M * iw;
+        xm += M * x[m];
+      }
+      if constexpr (D < N) Mq[a][D] = -xm * iw;
+    }
+    real J[D - 1][K];
+#pragma GCC unroll 16
+    for (int k = 0; k < K; ++k) {
+      real Gq[N] = {};
+#pragma GCC unroll 16
+      for (int e = 0; e < N * N; ++e)
+        if (G::gens[k][e] != 0) Gq[e / N] += G::gens[k][e] * q[e % N];  // the test folds at compile time
+      for (int a = 0; a < D - 1; ++a) {
+        real s = 0;
+#pragma GCC unroll 16
+        for (int m = 0; m < N; ++m)
+          if (row_used(k, m)) s += Mq[a][m] * Gq[m];  // only the rows where G_k has an entry
+        J[a][k] = s;
+      }
+    }
+    for (int a = 0; a < D - 1; ++a) {
+      cost += w * r[a] * r[a];
+#pragma GCC unroll 16
+      for (int k = 0; k < K; ++k) {
+        const real wJ = w * J[a][k];
+        g[k] += wJ * r[a];
+#pragma GCC unroll 16
+        for (int l = k; l < K; ++l) H[k][l] += wJ * J[a][l];
+      }
+    }
+    return true;
+  }
+};
+
+// Fused Gauss-Newton normal equations of the projected point action (a pinhole camera of
+// intrinsics C, (d x d), at pose X): per point x_i = act(X, p_i), h_i = C x_i,
+//   r_i = pi(h_i) - uv_i,  pi(h) = h_{0..d-2} / h_{d-1},
+//   J_i = d r_i / d delta under X <- exp(delta) X = (1/h_{d-1}) [I, -pi(h_i)] C act_jacobian(X, p_i),
+// summed over the points in front of the camera (h_{d-1} > 0; the others get weight 0):
+//   JtWJ = sum w_i J_i^T J_i,  JtWr = sum w_i J_i^T r_i,  wrss = sum w_i |r_i|^2,
+// and the number of points in front. A NaN or Inf in any operand of a problem makes its three
+// sums NaN, so a non-finite input is never hidden by the in-front test.
+// X (..., n, n), p (..., P, d), uv (..., P, d-1), C (..., d, d), weight (..., P), one batch shape.
+template <class G>
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations(
+    const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_, const at::Tensor& C_, const at::Tensor& w_) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  const char* op = "project_normal_equations";
+  check_matrix<G>(op, X_);
+  TORCH_CHECK_TYPE(X_.scalar_type() == at::kFloat || X_.scalar_type() == at::kDouble, G::name, ".", op,
+                   ": expected float32 or float64, got ", X_.scalar_type());
+  for (const at::Tensor* t : {&p_, &uv_, &C_, &w_}) check_same_dtype(G::name, op, X_, *t);
+  const auto batch = batch_of(X_, 2);
+  TORCH_CHECK_VALUE(p_.dim() == X_.dim() && p_.size(-1) == D && batch_of(p_, 2).equals(batch), G::name, ".", op,
+                    ": expected points of shape (..., P, ", D, ") with the batch shape of X ", shape_str(X_.sizes()),
+                    ", got ", shape_str(p_.sizes()));
+  const auto per_point = p_.sizes().slice(0, p_.dim() - 1);
+  TORCH_CHECK_VALUE(uv_.dim() == p_.dim() && uv_.size(-1) == D - 1 && batch_of(uv_, 1).equals(per_point), G::name,
+                    ".", op, ": expected image points of shape ", shape_str(concat(per_point, {D - 1})), ", got ",
+                    shape_str(uv_.sizes()));
+  TORCH_CHECK_VALUE(C_.sizes().equals(concat(batch, {D, D})), G::name, ".", op, ": expected intrinsics of shape ",
+                    shape_str(concat(batch, {D, D})), ", got ", shape_str(C_.sizes()));
+  TORCH_CHECK_VALUE(w_.sizes().equals(per_point), G::name, ".", op, ": weights must have shape ",
+                    shape_str(per_point), ", got ", shape_str(w_.sizes()));
+  const auto X = X_.contiguous(), p = p_.contiguous(), uv = uv_.contiguous(), C = C_.contiguous(),
+             w = w_.contiguous();
+  const int64_t B = numel_of(batch), P = p.size(-2);
+  auto A = new_output(concat(batch, {K, K}), X.options());
+  auto g = new_output(concat(batch, {K}), X.options());
+  auto c = new_output(batch, X.options());
+  auto count = new_output(batch, X.options().dtype(at::kLong));
+  if (B == 0) return {A, g, c, count};
+  AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "project_normal_equations", [&] {
+    const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *pp = p.const_data_ptr<scalar_t>(),
+                   *up = uv.const_data_ptr<scalar_t>(), *Cp = C.const_data_ptr<scalar_t>(),
+                   *wp = w.const_data_ptr<scalar_t>();
+    scalar_t *Ap = A.mutable_data_ptr<scalar_t>(), *gp = g.mutable_data_ptr<scalar_t>(),
+             *cp = c.mutable_data_ptr<scalar_t>();
+    int64_t* np = count.mutable_data_ptr<int64_t>();
+    at::parallel_for(0, B, std::max<int64_t>(1, 8192 / std::max<int64_t>(P, 1)), [&](int64_t b0, int64_t b1) {
+      for (int64_t b = b0; b < b1; ++b) {
+        real Xe[N * N], Ce[D * D];
+        uint64_t bad = 0;
+        for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e], bad |= nonfinite_bits(Xe[e]);
+        for (int e = 0; e < D * D; ++e) Ce[e] = Cp[b * D * D + e], bad |= nonfinite_bits(Ce[e]);
+        real H[K][K] = {}, gv[K] = {}, cost = 0;
+        int64_t in_front = 0;
+        for (int64_t i = 0; i < P; ++i) {
+          const int64_t pi = b * P + i;
+          real pe[D], target[D - 1];
+          for (int a = 0; a < D; ++a) pe[a] = pp[pi * D + a], bad |= nonfinite_bits(pe[a]);
+          for (int a = 0; a < D - 1; ++a) target[a] = up[pi * (D - 1) + a], bad |= nonfinite_bits(target[a]);
+          const real wi = wp[pi];
+          bad |= nonfinite_bits(wi);
+          in_front += ProjectedPoint<G>::add(Xe, Ce, pe, target, wi, H, gv, cost);
+        }
+        const bool nonfinite = (bad >> 63) != 0;
+        const real nan = std::numeric_limits<real>::quiet_NaN();
+        for (int k = 0; k < K; ++k) {
+          gp[b * K + k] = static_cast<scalar_t>(nonfinite ? nan : gv[k]);
+          for (int l = k; l < K; ++l) {
+            const scalar_t v = static_cast<scalar_t>(nonfinite ? nan : H[k][l]);
+            Ap[b * K * K + k * K + l] = v, Ap[b * K * K + l * K + k] = v;
+          }
+        }
+        cp[b] = static_cast<scalar_t>(nonfinite ? nan : cost);
+        np[b] = in_front;
+      }
+    });
+  });
+  return {A, g, c, count};
 }
 
 }  // namespace torchlie

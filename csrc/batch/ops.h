@@ -441,6 +441,11 @@ struct Ops {
                                                                             const at::Tensor& weight) {
     return torchlie::act_normal_equations<G>(X, p, target, weight);
   }
+
+  static std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations(
+      const at::Tensor& X, const at::Tensor& p, const at::Tensor& uv, const at::Tensor& K, const at::Tensor& weight) {
+    return torchlie::project_normal_equations<G>(X, p, uv, K, weight);
+  }
 };
 
 }  // namespace torchlie
