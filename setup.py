@@ -4,7 +4,8 @@
 
 TORCHLIE_SANITIZE=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer (see README).
 
-Object files are kept in build/temp.<platform>-<python>[-sanitize]/ under this folder, also
+Object files are kept in build/temp.<platform>-<python>[-sanitize]/ (the linked module in
+build/lib.<platform>-<python>[-sanitize]/) under this folder, also
 for editable installs (whose build otherwise runs in a fresh temporary folder), so a rebuild
 recompiles only the sources whose inputs changed (torch's ninja build).
 """
@@ -26,7 +27,9 @@ sanitize = os.environ.get("TORCHLIE_SANITIZE", "0") == "1"
 cxx = ["-O3", "-g0", "-fopenmp", "-fno-math-errno", "-Wno-unused-parameter"]
 link = ["-fopenmp"]
 if sanitize:
-    cxx = ["-O1", "-g", "-fopenmp", "-fsanitize=address,undefined", "-fno-omit-frame-pointer"]
+    # -O0: the unrolled lane kernels take minutes per file to instrument and optimise at -O1, a
+    # few seconds at -O0; -g1: line tables for the reports' stack traces.
+    cxx = ["-O0", "-g1", "-fopenmp", "-fsanitize=address,undefined", "-fno-omit-frame-pointer"]
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
 
@@ -35,10 +38,11 @@ class PersistentBuildExtension(BuildExtension):
 
     def finalize_options(self):
         super().finalize_options()
-        tag = f"temp.{sysconfig.get_platform()}-{sys.implementation.cache_tag}"
-        if sanitize:
-            tag += "-sanitize"
-        self.build_temp = os.path.join(ROOT, "build", tag)
+        tag = f"{sysconfig.get_platform()}-{sys.implementation.cache_tag}" + ("-sanitize" if sanitize else "")
+        self.build_temp = os.path.join(ROOT, "build", "temp." + tag)
+        # the linked module too: a sanitizer build never leaves its module where a later plain
+        # build would find it up to date and copy it into the package
+        self.build_lib = os.path.join(ROOT, "build", "lib." + tag)
 
 
 # Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
