@@ -209,12 +209,17 @@ class Spec:
                 "act": (n * n + d, d), "act_jacobian": (n * n + d, d * k)}[self.op]
 
 
-def floor_source(spec: "Spec", mode: str, B: int, dtype) -> torch.Tensor:
-    """The copy floor's source: cloning it reads and writes as many elements as the op moves
-    (its reads + writes, twice for fwd+bwd), i.e. half of those, rounded up."""
+def floor_copy(spec: "Spec", mode: str, B: int, dtype):
+    """The copy floor: a callable that copies a tensor into a resident buffer of its size, reading
+    and writing as many elements as the op moves (its reads + writes, twice for fwd+bwd), i.e.
+    half of those each, rounded up. ``copy_`` into a buffer allocated once, not ``clone()``: a
+    fresh 32 MiB+ allocation page-faults on every call and would inflate the floor."""
     R, W = spec.traffic()
     moved = (R + W) * (2 if mode == "fwd+bwd" else 1) * B
-    return torch.empty(max(1, (moved + 1) // 2), dtype=dtype).normal_()
+    src = torch.empty(max(1, (moved + 1) // 2), dtype=dtype).normal_()
+    dst = torch.empty_like(src)
+    dst.copy_(src)  # resident: its pages are touched before timing
+    return lambda: dst.copy_(src)
 
 
 ALL_GROUP_NAMES = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3"]
@@ -804,9 +809,9 @@ def run_grid(cfg: Cfg, notes: Notes, log=print):
                             row[col] = Cell(text="n/a" + notes.ref(f"{col} ({spec.key}, {mode}): {_short(e)}"))
                         if B >= (1 << 20):
                             gc.collect()    # (~0.1 s with these modules loaded: huge batches only)
-                    src = floor_source(spec, mode, B, dtype)
-                    row["floor"] = Cell(t=time_fn(lambda: src.clone(), cfg))
-                    del src
+                    floor = floor_copy(spec, mode, B, dtype)
+                    row["floor"] = Cell(t=time_fn(floor, cfg))
+                    del floor
                     results[(spec.key, mode, dname, B)] = row
                     tl = row["torchlie"].t
                     log(f"  {spec.key:18s} {mode:8s} {dname:8s} B={B:<8d} torchlie {fmt_t(tl):>10s}  " + "  ".join(
@@ -1037,8 +1042,7 @@ def section_threads(cfg: Cfg, notes: Notes, B):
             times = []
             try:
                 if col == "floor":
-                    src = floor_source(spec, mode, B, torch.float32)
-                    f = lambda: src.clone()  # noqa: E731
+                    f = floor_copy(spec, mode, B, torch.float32)
                 else:
                     f = make_callable(impls[col], inp, mode)
                 torch.set_num_threads(counts[0])
@@ -1160,14 +1164,14 @@ def section_headline(cfg: Cfg, notes: Notes, B, rounds=15):
         for spec, dtype, impls, inp in cases:
             for mode in ("fwd", "fwd+bwd"):
                 fns = {c: make_callable(i, inp, mode) for c, i in impls.items()}
-                # the copy floor of the grid (a clone of (read + written elements) / 2), in the
-                # same round-robin: what moving the op's bytes costs with the caches the others leave
-                src = floor_source(spec, mode, B, dtype)
-                fns["floor"] = src.clone
+                # the copy floor of the grid (a copy of (read + written elements) / 2 into a resident
+                # buffer), in the same round-robin: what moving the op's bytes costs with the caches
+                # the others leave
+                fns["floor"] = floor_copy(spec, mode, B, dtype)
                 faults: Dict[str, float] = {}
                 key = (spec.key, str(dtype).replace("torch.", ""), mode)
                 out[key] = (time_interleaved(fns, rounds, faults), faults)
-                del fns, src
+                del fns
                 if B >= 65536:
                     gc.collect()    # (~0.3 s with these modules loaded: large batches only)
         return out
@@ -1423,7 +1427,8 @@ def main(argv=None):
           "* exp outputs matrices for every library (kornia/PyPose: `.matrix()` of the result); log reads each "
           "library's native storage (kornia/PyPose start from a quaternion, which favours them); compose/act "
           "outputs are native.",
-          "* **floor**: `clone()` of a tensor of (read + written elements)/2 of the same dtype, i.e. the same "
+          "* **floor**: `copy_` of a tensor of (read + written elements)/2 of the same dtype into a buffer "
+          "allocated once (no page faults), i.e. the same "
           "number of bytes moved as the op's compulsory traffic (fwd: inputs + outputs; fwd+bwd: inputs + "
           "outputs + output grads + input grads), measured in the same run.",
           "* **torchlie / floor** = torchlie time / floor time, the same row (1 = as fast as moving its bytes).",
