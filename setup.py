@@ -4,8 +4,8 @@
 
 TORCHLIE_SANITIZE=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer (see README).
 
-Object files are kept in build/temp.<platform>-<python>[-sanitize]/ (the linked module in
-build/lib.<platform>-<python>[-sanitize]/) under this folder, also
+Object files are kept in build/temp.<platform>-<python>[-sanitize]/ (a sanitizer build's module
+in build/lib.<platform>-<python>-sanitize/) under this folder, also
 for editable installs (whose build otherwise runs in a fresh temporary folder), so a rebuild
 recompiles only the sources whose inputs changed (torch's ninja build).
 """
@@ -40,9 +40,10 @@ class PersistentBuildExtension(BuildExtension):
         super().finalize_options()
         tag = f"{sysconfig.get_platform()}-{sys.implementation.cache_tag}" + ("-sanitize" if sanitize else "")
         self.build_temp = os.path.join(ROOT, "build", "temp." + tag)
-        # the linked module too: a sanitizer build never leaves its module where a later plain
-        # build would find it up to date and copy it into the package
-        self.build_lib = os.path.join(ROOT, "build", "lib." + tag)
+        if sanitize:
+            # the linked module too: a sanitizer build never leaves its module where a later
+            # plain build would find it up to date and copy it into the package
+            self.build_lib = os.path.join(ROOT, "build", "lib." + tag)
 
 
 # Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.

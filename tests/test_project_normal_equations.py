@@ -167,6 +167,19 @@ def test_a_non_finite_point_behind_the_camera_is_not_hidden():
     assert A[0].isnan().all() and c[0].isnan() and not c[1:].isnan().any()
 
 
+def test_a_depth_that_overflows_poisons_its_problem():
+    """Finite operands whose depth h_z overflows to inf - inf = NaN: the problem's sums are NaN on
+    both paths (the in-front test would otherwise drop the point silently)."""
+    X, p, uv, K, w = _problem("SE3", B=2)
+    X, p, K = X.clone(), p.clone(), K.clone()
+    X[0, 0, :2], X[0, 1, :2] = 1e308, -1e308  # q_x = +inf, q_y = -inf for p with x = y = 1
+    p[0, 0, :2] = 1.0
+    K[0, 2] = torch.tensor([1.0, 1.0, 1.0])  # h_z = q_x + q_y + q_z = NaN
+    for out in (torchlie.SE3.project_normal_equations(X, p, uv, K, w),
+                torchlie.SE3._project_normal_equations_composed(X, p, uv, K, w)[:3]):
+        assert all(t[0].isnan().all() for t in out) and not any(t[1].isnan().any() for t in out)
+
+
 def test_broadcasting_and_default_weight():
     G = torchlie.SE3
     X, p, uv, K, w = _problem("SE3", B=3)

@@ -195,7 +195,8 @@ class LieGroup:
         X <- exp(delta) X, returns (sum w_i J_i^T J_i (..., k, k), sum w_i J_i^T r_i (..., k),
         sum w_i |r_i|^2 (...)) over the points in front of the camera (h_i[-1] > 0; the others
         get weight 0), and with ``return_count=True`` also the number of those points (...,)
-        (int64). A NaN or Inf in any operand of a problem makes its sums NaN. The step
+        (int64). A NaN or Inf in any operand of a problem, or a depth h_i[-1] that overflows to
+        one, makes its sums NaN. The step
         delta = -solve(JtWJ, JtWr) is applied as retract(X, delta).
 
         On CPU without autograd this is one fused C++ pass; when gradients are required it is
@@ -233,7 +234,7 @@ class LieGroup:
         g = torch.einsum("...pak,...pa->...k", wJ, r)
         cost = (w[..., None] * r * r).sum((-1, -2))
         finite = (X.isfinite().all(-1).all(-1) & K.isfinite().all(-1).all(-1) & p.isfinite().all(-1).all(-1)
-                  & uv.isfinite().all(-1).all(-1) & weight.isfinite().all(-1))
+                  & uv.isfinite().all(-1).all(-1) & weight.isfinite().all(-1) & z.isfinite().all(-1))
         nan = torch.full((), float("nan"), dtype=H.dtype, device=H.device)
         return (torch.where(finite[..., None, None], H, nan), torch.where(finite[..., None], g, nan),
                 torch.where(finite, cost, nan), front.sum(-1))

@@ -179,7 +179,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
 }
 
 // One point's term of project_normal_equations, added to the upper triangle of H, to g and to the
-// cost; returns whether the point is in front of the camera. With q = X p~, x = q_{0..d-1} / q_d
+// cost; returns whether the point is in front of the camera, and ORs the non-finite bits of its
+// depth into `bad` (a depth that overflowed to Inf or NaN poisons the problem instead of passing
+// or failing the in-front test). With q = X p~, x = q_{0..d-1} / q_d
 // (x = q for d = n), h = C x, z = h_{d-1}, pi = h_{0..d-2} / z:
 //   J_ak = sum_m Mq_am (G_k q)_m,  Mq = (1/z) (C_{0..d-2,:} - pi C_{d-1,:}) Dh(q),
 //   Dh(q) = [I, -x] / q_d (the dehomogenisation; I for d = n),
@@ -194,7 +196,7 @@ struct ProjectedPoint {
     return false;
   }
   static inline bool add(const real* X, const real* C, const real* p, const real* target, real w, real (*H)[K],
-                         real* g, real& cost) {
+                         real* g, real& cost, uint64_t& bad) {
     real ph[N], q[N];
     for (int a = 0; a < D; ++a) ph[a] = p[a];
     if constexpr (D < N) ph[D] = 1;
@@ -204,7 +206,8 @@ struct ProjectedPoint {
     for (int a = 0; a < D; ++a) x[a] = q[a] * iw;
     matmul<D, D, 1>(C, x, h);
     const real z = h[D - 1];
-    if (!(z > 0)) return false;  // behind the camera or on its plane (a NaN z: the caller's non-finite test)
+    bad |= nonfinite_bits(z);
+    if (!(z > 0)) return false;  // behind the camera or on its plane
     const real iz = 1 / z;
     real r[D - 1], Mq[D - 1][N];
     for (int a = 0; a < D - 1; ++a) {
@@ -253,8 +256,8 @@ struct ProjectedPoint {
 //   J_i = d r_i / d delta under X <- exp(delta) X = (1/h_{d-1}) [I, -pi(h_i)] C act_jacobian(X, p_i),
 // summed over the points in front of the camera (h_{d-1} > 0; the others get weight 0):
 //   JtWJ = sum w_i J_i^T J_i,  JtWr = sum w_i J_i^T r_i,  wrss = sum w_i |r_i|^2,
-// and the number of points in front. A NaN or Inf in any operand of a problem makes its three
-// sums NaN, so a non-finite input is never hidden by the in-front test.
+// and the number of points in front. A NaN or Inf in any operand of a problem, or a depth h_{d-1}
+// that is not finite, makes its three sums NaN: nothing non-finite is hidden by the in-front test.
 // X (..., n, n), p (..., P, d), uv (..., P, d-1), C (..., d, d), weight (..., P), one batch shape.
 template <class G>
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations(
@@ -307,7 +310,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equati
           for (int a = 0; a < D - 1; ++a) target[a] = up[pi * (D - 1) + a], bad |= nonfinite_bits(target[a]);
           const real wi = wp[pi];
           bad |= nonfinite_bits(wi);
-          in_front += ProjectedPoint<G>::add(Xe, Ce, pe, target, wi, H, gv, cost);
+          in_front += ProjectedPoint<G>::add(Xe, Ce, pe, target, wi, H, gv, cost, bad);
         }
         const bool nonfinite = (bad >> 63) != 0;
         const real nan = std::numeric_limits<real>::quiet_NaN();
