@@ -79,16 +79,11 @@ def refine(X, pw, uv, K, iters=10, mu0=1e-4, tol=1e-10):
     return X, cost
 
 
-def rotvec_of(R):
-    """The rotation vectors of a batch of rotation matrices (log of SO3), as OpenCV's rvec."""
-    return torchlie.SO3.log(R)
-
-
 def opencv_loop(pw, uv, K, X0):
     import cv2
 
     Kn, dist = K.numpy(), np.zeros(5)
-    rv0, tv0 = rotvec_of(X0[:, :3, :3]).numpy(), X0[:, :3, 3].numpy()
+    rv0, tv0 = torchlie.SO3.log(X0[:, :3, :3]).numpy(), X0[:, :3, 3].numpy()  # OpenCV's rvec, tvec
     pwn, uvn = pw.numpy(), uv.numpy()
     out = np.empty((len(pwn), 6))
     for b in range(len(pwn)):
@@ -111,13 +106,11 @@ def costs(X, pw, uv, K):
     return ((h[..., :2] / h[..., 2:] - uv) ** 2).sum((-1, -2))
 
 
-def best_of(fn, repeat):
-    best, out = math.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return out, best
+def timed(fn):
+    """(fn(), wall seconds)."""
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
 
 
 def main(argv=None):
@@ -142,14 +135,14 @@ def main(argv=None):
     refine(X0[:8], pw[:8], uv[:8], K, 2)  # warm-up (first-call initialisation) outside the timing
     t_lie = t_lie1 = t_cv = math.inf
     for _ in range(args.repeat):  # interleaved: torchlie (all threads), torchlie (1 thread), OpenCV
-        (X, cost), t = best_of(lambda: refine(X0, pw, uv, K, args.iters), 1)
+        (X, cost), t = timed(lambda: refine(X0, pw, uv, K, args.iters))
         t_lie = min(t_lie, t)
         torch.set_num_threads(1)
-        _, t = best_of(lambda: refine(X0, pw, uv, K, args.iters), 1)
+        _, t = timed(lambda: refine(X0, pw, uv, K, args.iters))
         torch.set_num_threads(threads)
         t_lie1 = min(t_lie1, t)
         if not args.no_opencv:
-            rt, t = best_of(lambda: opencv_loop(pw, uv, K, X0), 1)
+            rt, t = timed(lambda: opencv_loop(pw, uv, K, X0))
             t_cv = min(t_cv, t)
     c_lie = costs(X, pw, uv, K)
     rmse = lambda c: (c / args.points).sqrt()  # noqa: E731

@@ -4,7 +4,6 @@ torch.linalg.matrix_exp), the points behind the camera, non-finite inputs, broad
 gradients of its differentiable (composed) path, and PnP refinement against OpenCV."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -221,19 +220,17 @@ def test_errors():
 
 
 def _pnp_problems(B, P, seed=0):
-    """Random cameras looking at points 4..8 units ahead, pixel noise 0.5, and a start perturbed
-    by about 3 degrees and 5 cm."""
-    gen = torch.Generator().manual_seed(seed)
-    K = torch.tensor([[520.0, 0.0, 320.0], [0.0, 520.0, 240.0], [0.0, 0.0, 1.0]], dtype=F64)
-    pc = torch.rand(B, P, 3, generator=gen, dtype=F64) * 2 - 1
-    pc[..., 2] = 4 + 4 * torch.rand(B, P, generator=gen, dtype=F64)
-    X_true = torchlie.SE3.exp(0.5 * torch.randn(B, 6, generator=gen, dtype=F64))
-    pw = torchlie.SE3.act(torchlie.SE3.inv(X_true)[:, None], pc)
-    h = pc @ K.T
-    uv = h[..., :2] / h[..., 2:] + 0.5 * torch.randn(B, P, 2, generator=gen, dtype=F64)
-    dv = torch.cat([0.05 * torch.randn(B, 3, generator=gen, dtype=F64),
-                    math.radians(3) * torch.randn(B, 3, generator=gen, dtype=F64)], -1)
-    return K, pw, uv, torchlie.SE3.retract(X_true, dv)
+    """examples/pnp_refinement.py's problems: random cameras looking at points 4..8 units ahead,
+    pixel noise 0.5, a start perturbed by about 3 degrees and 5 cm. Returns (K, pw, uv, start)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "pnp_refinement.py"
+    spec = importlib.util.spec_from_file_location("pnp_refinement_example", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    K, pw, uv, _, X0 = example.make_problems(B, P, 0.5, 3.0, 0.05, torch.Generator().manual_seed(seed))
+    return K, pw, uv, X0
 
 
 def test_pnp_refinement_reaches_opencvs_reprojection_error():
