@@ -1,9 +1,10 @@
 """torch.compile of torch.func transforms over the group functions.
 
 Under torch.compile the router sends the calls inside a differentiating transform (jacrev, grad,
-...) to the reference path's torch ops, as eager does, so the compiled Jacobian is the eager one
-bit for bit (fullgraph=True, backends "eager" and "aot_eager"; inductor compiles the same graph
-but takes minutes to compile on a CPU). jacrev(vmap(f)) compiled raises a RuntimeError (the differentiating
+...) to the reference path's torch ops (Dynamo does not trace an autograd.Function with a custom
+jvp, which eager transforms run on the C++ kernels, torchlie/_transforms.py), so the compiled
+Jacobian is the eager one to rounding (fullgraph=True, backends "eager" and "aot_eager"; inductor
+compiles the same graph but takes minutes to compile on a CPU). jacrev(vmap(f)) compiled raises a RuntimeError (the differentiating
 transform under the vmap is not visible to the traced router); eager it works.
 """
 from __future__ import annotations
@@ -39,9 +40,11 @@ def test_compiled_jacrev_equals_eager_jacrev(backend):
         expected = fn(x)
         out = torch.compile(fn, backend=backend, fullgraph=True)(x)
         assert out.dtype == F64 and out.shape == expected.shape
-        assert torch.equal(out, expected)
-    # and the eager Jacobian (reference path) is the C++ backward's: measured 5.6e-16 apart
-    # (largest entry 0.99), the tolerance leaves room for other platforms' libm
+        # reference path (compiled) vs C++ kernels (eager): measured 1.1e-15 apart (largest entry
+        # 1.04); the bound leaves room for other platforms' libm
+        torch.testing.assert_close(out, expected, rtol=0, atol=1e-13)
+    # and the eager transform's Jacobian is the C++ backward's (plain autograd): measured 5.6e-16
+    # apart (largest entry 0.99)
     torch.testing.assert_close(torch.func.jacrev(f)(v), torch.autograd.functional.jacobian(f, v),
                                rtol=1e-10, atol=1e-12)
 

@@ -11,6 +11,8 @@ from . import _autocast
 from . import _ops
 from . import _checking
 from . import _formats
+from . import _transforms
+from ._transforms import only_vmapped as _only_vmapped
 from . import reference as ref
 from ._groups import GroupInfo
 from ._ops import _NATIVE_DEVICES as _NATIVE, native
@@ -38,6 +40,7 @@ class LieGroup:
         self.point_dim = info.point_dim
         self._ops = _ops.OpTable(info)
         self._fn = _ops.build_functions(info)
+        self._transform_fn = _transforms.build_transform_functions(info, self._ops)
         # one router per differentiable op (and per Jacobian kind), built once
         self._route = {name: _router(self, name) for name in DIFFERENTIABLE if name != "jacobian"}
         for kind in JACOBIAN_KINDS:
@@ -334,21 +337,11 @@ class LieGroup:
 _is_functorch_wrapped = torch._C._functorch.is_functorch_wrapped_tensor
 # torch.compile traces the registered ops (their fake kernels); the functorch checks are for eager
 _compiling = torch.compiler.is_compiling
-_is_batched = torch._C._functorch.is_batchedtensor
-_unwrap = torch._C._functorch.get_unwrapped
 _transforms_active = torch._C._are_functorch_transforms_active
 _peek_interpreter = torch._C._functorch.peek_interpreter_stack
 _coerce_interpreter = torch._functorch.pyfunctorch.coerce_cinterpreter
 _VMAP = torch._C._functorch.TransformType.Vmap
 _any_autocast = _autocast.any_enabled
-
-
-def _only_vmapped(t):
-    while _is_functorch_wrapped(t):
-        if not _is_batched(t):
-            return False
-        t = _unwrap(t)
-    return True
 
 
 def _registered_op_serves(*ts):
@@ -404,6 +397,7 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
     g, op = G.info, OPS[name]
     fwd = getattr(G._ops, name)
     fn = G._fn[kind or name]
+    tfn = G._transform_fn[kind or name]
     ref_fwd = getattr(ref, kind or name)
     check_elements = _checking.check_elements
     elements = op.elements
@@ -417,8 +411,11 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             if _any_autocast() and _autocast.active(v.device.type):
                 return _autocast.call(route, (v,))
             transformed = _differentiating(v)
-            if v.device.type in _NATIVE and not transformed:
-                return fwd(v, index)
+            if v.device.type in _NATIVE:
+                if not transformed:
+                    return fwd(v, index)
+                if not _compiling() and _transforms.serves():
+                    return tfn.apply(v)
             _ops.validate(g, op, (v, index), kind)
             return fn.apply(v) if _needs_grad(v) and not transformed else ref_fwd(g, v)
     elif len(op.args) == 1:
@@ -430,8 +427,11 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             if _any_autocast() and _autocast.active(x.device.type):
                 return _autocast.call(route, (x,))
             transformed = _differentiating(x)
-            if x.device.type in _NATIVE and not transformed:
-                return fwd(x)
+            if x.device.type in _NATIVE:
+                if not transformed:
+                    return fwd(x)
+                if not _compiling() and _transforms.serves():
+                    return tfn.apply(x)
             _ops.validate(g, op, (x,))
             return fn.apply(x) if _needs_grad(x) and not transformed else ref_fwd(g, x)
     else:
@@ -446,8 +446,11 @@ def _router(G: "LieGroup", name: str, kind: Optional[str] = None):
             if _any_autocast() and _autocast.active(X.device.type):
                 return _autocast.call(route, (X, b))
             transformed = _differentiating(X, b)
-            if X.device.type in _NATIVE and not transformed:
-                return fwd(X, b)
+            if X.device.type in _NATIVE:
+                if not transformed:
+                    return fwd(X, b)
+                if not _compiling() and _transforms.serves():
+                    return tfn.apply(X, b)
             _ops.validate(g, op, (X, b))
             return fn.apply(X, b) if _needs_grad(X, b) and not transformed else ref_fwd(g, X, b)
     route.__name__ = route.__qualname__ = f"{g.name}.{kind or name}"

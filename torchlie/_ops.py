@@ -83,6 +83,8 @@ def broadcast_batch(g: GroupInfo, op, a, ta, b, tb):
 _TRAILING = {"element": 2, "tangent": 1, "point": 1, "points": 2, "weights": 1, "image_points": 2,
              "intrinsics": 2}
 _NORMAL_EQUATIONS = ("normal_equations", "projected_normal_equations")
+# the trailing dimensions of each output kind of the differentiable ops
+_OUT_TRAILING = {"element": 2, "tangent": 1, "point": 1, "point_jacobian": 2, "tangent_matrix": 2}
 
 
 def validate(g: GroupInfo, op: Op, args, name=None):
@@ -387,6 +389,51 @@ def _batched_kernel(op: Op, fwd):
     return kernel
 
 
+def _batched_backward_kernel(op: Op, bwd):
+    """The FuncTorchBatched kernel of backward op bwd (the transform path's backward under vmap,
+    torchlie/_transforms.py). Every tensor operand gets the vmapped dimension in front, expanded
+    where it is not batched (a gradient per sample, never summed over the vmapped dimension), and
+    the operands of a binary op are padded with singleton dimensions after it to one batch rank,
+    as the forward kernel does; the gradients lose the padding again."""
+    # the kinds of the saved operands, then the gradient's (the forward output's)
+    saved = {"saves_output": (op.args[0], op.out), "inv": (op.out,), "unary": (op.args[0],),
+             "binary": op.args, "jacobian": (op.args[0],)}[op.backward]
+    trailing = [_TRAILING[kind] for kind in saved] + [_OUT_TRAILING[op.out]]
+    n_tensors = len(trailing)
+    binary = op.backward == "binary"
+
+    def kernel(*args):
+        level = _current_level()
+        args = list(args)
+        dims = []
+        for i in range(n_tensors):
+            args[i], d = _unwrap_batched(args[i], level)
+            dims.append(d)
+        with _ExcludeKeys(_BATCHED):
+            batched = [i for i in range(n_tensors) if dims[i] is not None]
+            if not batched:
+                return bwd(*args)
+            for i in batched:
+                args[i] = args[i].movedim(dims[i], 0)
+            size = args[batched[0]].shape[0]
+            for i in range(n_tensors):
+                if dims[i] is None:
+                    args[i] = args[i].expand((size,) + tuple(args[i].shape))
+            ranks = [args[i].dim() - 1 - trailing[i] for i in range(n_tensors)]
+            if min(ranks) < 0:  # a sample of too few dimensions: the direct call's error
+                return bwd(*[_sample(a, 0) if i < n_tensors else a for i, a in enumerate(args)])
+            top = max(ranks)
+            shapes = [tuple(args[i].shape) for i in range(n_tensors)]
+            for i in range(n_tensors):
+                if ranks[i] < top:
+                    args[i] = args[i].reshape(shapes[i][:1] + (1,) * (top - ranks[i]) + shapes[i][1:])
+            out = bwd(*args)
+            if binary:
+                return tuple(_add_batch_dim(o.reshape(shapes[i]), 0, level) for i, o in enumerate(out))
+            return _add_batch_dim(out.reshape(shapes[0]), 0, level)
+    return kernel
+
+
 _VMAP_LIB = torch.library.Library("torchlie", "IMPL")
 
 
@@ -394,6 +441,9 @@ def _register_vmaps(g: GroupInfo):
     for op in OPS.values():
         fwd = getattr(torch.ops.torchlie, f"{g.key}_{op.name}").default
         _VMAP_LIB.impl(f"{g.key}_{op.name}", _batched_kernel(op, fwd), "FuncTorchBatched")
+        if op.backward is not None:
+            bwd = getattr(torch.ops.torchlie, f"{g.key}_{op.name}_backward").default
+            _VMAP_LIB.impl(f"{g.key}_{op.name}_backward", _batched_backward_kernel(op, bwd), "FuncTorchBatched")
 
 
 for _g in GROUPS.values():

@@ -12,11 +12,14 @@ def consts(g, dtype, device):
     key = (g.key, dtype, str(device))
     c = _CACHE.get(key)
     if c is None:
-        G = torch.tensor(g.generators, dtype=torch.float64)
-        nrm = (G * G).sum((-1, -2))
-        comm = G[:, None] @ G[None] - G[None] @ G[:, None]
-        C = torch.einsum("ijab,mab->ijm", comm, G) / nrm
-        c = tuple(t.to(dtype=dtype, device=device) for t in (G, nrm, C))
+        # built outside any torch.func transform: a tensor made at a transform's level is wrapped
+        # for that level and, cached, would outlive it
+        with torch._C._DisableFuncTorch(), torch.no_grad():
+            G = torch.tensor(g.generators, dtype=torch.float64)
+            nrm = (G * G).sum((-1, -2))
+            comm = G[:, None] @ G[None] - G[None] @ G[:, None]
+            C = torch.einsum("ijab,mab->ijm", comm, G) / nrm
+            c = tuple(t.to(dtype=dtype, device=device) for t in (G, nrm, C))
         _CACHE[key] = c
     return c
 
