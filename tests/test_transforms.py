@@ -317,9 +317,9 @@ def _no_reference_backward(*args):
 
 
 @pytest.mark.parametrize("name", GROUP_NAMES)
-def test_grad_and_vmap_of_grad_run_the_cpp_backward(name, monkeypatch):
-    """torch.func.grad (one level, under vmap too) runs the C++ backward ops (through their
-    batching kernels under vmap, without PyTorch's fallback) and gives the eager gradient."""
+def test_first_order_reverse_transforms_run_the_cpp_backward(name, monkeypatch):
+    """torch.func.grad, jacrev, vjp and their vmap run the C++ backward ops (through their
+    batching kernels under vmap, without PyTorch's fallback) and give the eager gradient."""
     G = getattr(torchlie, name)
     Y = exp_ref(name, random_tangents(name, scale=0.6, seed=30))
     p = random_points(name, 3, seed=31)
@@ -335,14 +335,18 @@ def test_grad_and_vmap_of_grad_run_the_cpp_backward(name, monkeypatch):
     V = random_tangents(name, 4, scale=0.6, seed=33)
     expected = torch.stack([torch.autograd.functional.jacobian(loss, v) for v in V])
     monkeypatch.setattr(torchlie._transforms, "_reference_backward", _no_reference_backward)
+    one = torch.ones((), dtype=F64)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # "There is a performance drop ... batching rule" fails
-        batched = torch.func.vmap(torch.func.grad(loss))(V)
-    single = torch.stack([torch.func.grad(loss)(v) for v in V])
+        results = [torch.func.vmap(torch.func.grad(loss))(V),
+                   torch.stack([torch.func.grad(loss)(v) for v in V]),
+                   torch.stack([torch.func.jacrev(loss)(v) for v in V]),
+                   torch.func.vmap(torch.func.jacrev(loss))(V),
+                   torch.stack([torch.func.vjp(loss, v)[1](one)[0] for v in V])]
     # the same C++ backward ops as eager autograd: equal to rounding (order of the sums)
     scale = float(expected.abs().max())
-    assert (batched - expected).abs().max() <= 1e-13 * scale
-    assert (single - expected).abs().max() <= 1e-13 * scale
+    for r in results:
+        assert (r - expected).abs().max() <= 1e-13 * scale
 
 
 @pytest.mark.parametrize("name", GROUP_NAMES)

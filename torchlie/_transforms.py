@@ -35,6 +35,7 @@ _unwrap = torch._C._functorch.get_unwrapped
 _BelowAutograd = torch._C._AutoDispatchBelowAutograd
 _transforms_active = torch._C._are_functorch_transforms_active
 _unwrap_for_grad = torch._C._functorch._unwrap_for_grad
+_maybe_get_level = torch._C._functorch.maybe_get_level
 
 
 def only_vmapped(t):
@@ -60,16 +61,27 @@ def serves():
 
 
 def _below_current_level(ts):
-    """Under torch.func.jvp / jacfwd (grad / vjp) the jvp (backward) runs at the transform's level
-    with its operands wrapped for that level: the formulas take them unwrapped (the level's
-    wrapping of their results is functorch's, as for any op run at that level)."""
-    if not _transforms_active():
-        return ts
-    top = _interpreters()[-1]
-    if top.key() not in (_JVP_TRANSFORM, _GRAD_TRANSFORM):
-        return ts
-    level = top.level()
-    return tuple(t if t is None else _unwrap_for_grad(t, level) for t in ts)
+    """The operands of a jvp or backward as its formulas take them: unwrapped from the current
+    torch.func.jvp / grad level (the jvp or backward runs at that level with its operands wrapped
+    for it; the level's wrapping of the formulas' results is functorch's, as for any op run at
+    that level) and from the levels that have closed (vjp and jacrev call the backward after
+    their grad level has closed: its wrappers are inert)."""
+    stack = _interpreters() if _transforms_active() else []
+    live = {i.level() for i in stack}
+    current = stack[-1].level() if stack and stack[-1].key() in (_JVP_TRANSFORM, _GRAD_TRANSFORM) else None
+    return tuple(t if t is None else _strip(t, live, current) for t in ts)
+
+
+def _strip(t, live, current):
+    while _is_wrapped(t) and not _is_batched(t):
+        level = _maybe_get_level(t)
+        if level == current:
+            t = _unwrap_for_grad(t, level)
+        elif level not in live:
+            t = _unwrap(t)
+        else:
+            break
+    return t
 
 
 def _plain(ts):
@@ -302,16 +314,13 @@ _JVP.update({kind: _jacobian_jvp(kind) for kind in JACOBIAN_KINDS})
 
 
 def _first_order(operands):
-    """No gradient of the backward's result is needed: the C++ backward op serves. Under a
-    torch.func transform the backward runs at the transform's level, which records its result
-    (grad mode is on there); the operands unwrapped from that level carrying no other transform
-    and not requiring grad mean nothing differentiates the result further. Outside transforms,
-    grad mode on (create_graph=True) asks for a differentiable backward."""
+    """No gradient of the backward's result is needed, so the C++ backward op serves: the
+    operands (as _below_current_level gives them) carry no other transform's wrapper and, where
+    grad mode is on (create_graph=True, or the level of a torch.func transform), none requires
+    grad."""
     if not _plain(operands):
         return False
-    if _transforms_active():
-        return not any(t.requires_grad for t in operands)
-    return not torch.is_grad_enabled()
+    return not (torch.is_grad_enabled() and any(t.requires_grad for t in operands))
 
 
 def _missing_jvp(g, name):
