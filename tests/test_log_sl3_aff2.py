@@ -40,6 +40,27 @@ def _scipy_log(X):
     return scipy.linalg.logm(X).real
 
 
+def _algebra(G, M):
+    """The least-squares projection of the 3 x 3 M onto G's algebra (hat(vee(M))): a float64 input
+    is on the group only to rounding (det 1 + O(eps)), and the trace log(det X) of its exact
+    logarithm has no tangent coordinate; errors are compared on the algebra part."""
+    return G.hat(G.vee(torch.as_tensor(M, dtype=F64))).numpy()
+
+
+_EPS = np.finfo(np.float64).eps
+# the C++ logarithm works in x87 extended precision where long double has a 64-bit significand
+# (csrc/core/matrix_functions.h, LogmWorking): there every element is at least as accurate as
+# scipy's logm, or within the rounding of the float64 result (4 eps relative to its largest
+# entry); in double (other platforms) within a small factor of scipy or of eps cond(X)
+EXTENDED = np.finfo(np.longdouble).nmant == 63
+
+
+def _at_least_as_accurate(ours, theirs, X):
+    if EXTENDED:
+        return ours <= max(theirs, 4 * _EPS)
+    return ours <= 16 * max(theirs, _EPS * np.linalg.cond(X))
+
+
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
 @pytest.mark.parametrize("a", [40.0, 345.0])
 def test_large_dilation_is_exact(name, a):
@@ -76,18 +97,15 @@ def _ill_conditioned(c, seed, affine=False):
 
 
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
-@pytest.mark.parametrize("c", [10.0, 100.0, 300.0])
-def test_ill_conditioned_close_to_scipy(name, c):
-    """Every element within a small factor of scipy's error on it, or of the rounding level
-    eps cond(X) where both are below it (the two round differently; neither is uniformly ahead:
-    docs/accuracy-log-sl3-aff2.md)."""
+@pytest.mark.parametrize("c", [10.0, 100.0, 300.0, 1000.0])
+def test_ill_conditioned_at_least_as_accurate_as_scipy(name, c):
+    """Every element at least as accurate as scipy's logm on it (docs/accuracy-log-sl3-aff2.md)."""
     G = getattr(torchlie, name)
-    eps = np.finfo(np.float64).eps
     for seed in range(8):
         X = _ill_conditioned(c, seed, affine=name == "Aff2")
-        ref = _mp_log(X)
-        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_scipy_log(X), ref)
-        assert ours <= 16 * max(theirs, eps * np.linalg.cond(X)), (seed, ours, theirs)
+        ref = _algebra(G, _mp_log(X))
+        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
+        assert _at_least_as_accurate(ours, theirs, X), (seed, ours, theirs)
 
 
 def _near_axis(delta, seed):
@@ -104,11 +122,11 @@ def _near_axis(delta, seed):
 @pytest.mark.parametrize("delta", [1e-2, 1e-4, 1e-6])
 def test_pair_near_the_negative_axis(delta):
     G = torchlie.SL3
-    for seed in range(4):
+    for seed in range(8):
         X = _near_axis(delta, seed)
-        ref = _mp_log(X)
-        ours = _rel(_log_matrix(G, X), ref)
-        assert ours <= max(16 * _rel(_scipy_log(X), ref), 1e-13), (seed, ours)
+        ref = _algebra(G, _mp_log(X))
+        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
+        assert _at_least_as_accurate(ours, theirs, X) if EXTENDED else ours <= max(16 * theirs, 1e-13), (seed, ours)
 
 
 def test_within_the_axis_tolerance_is_nan():
@@ -120,8 +138,8 @@ def test_within_the_axis_tolerance_is_nan():
 
 def test_random_elements_match_scipy_and_are_never_spuriously_nan():
     """SL3.exp(3 randn) elements (scipy's expm, float64): NaN only where numpy finds an eigenvalue
-    within 1e-6 of the negative real axis; otherwise the worst error over the set, against mpmath,
-    is at most scipy's worst."""
+    within 1e-6 of the negative real axis; otherwise every element at least as accurate as scipy's
+    logm (in double arithmetic: the worst error over the set at most scipy's worst)."""
     g = torch.Generator().manual_seed(3)
     G = torchlie.SL3
     V = 3 * torch.randn(120, 8, generator=g, dtype=F64)
@@ -135,7 +153,9 @@ def test_random_elements_match_scipy_and_are_never_spuriously_nan():
             assert near_axis, ev
             continue
         assert not np.any((ev.real <= 0) & (np.abs(ev.imag) <= 1e-12 * np.abs(ev))), ev
-        ref = _mp_log(X[i])
-        worst_ours = max(worst_ours, _rel(L[i], ref))
-        worst_scipy = max(worst_scipy, _rel(_scipy_log(X[i]), ref))
+        ref = _algebra(G, _mp_log(X[i]))
+        ours, theirs = _rel(L[i], ref), _rel(_algebra(G, _scipy_log(X[i])), ref)
+        if EXTENDED:
+            assert ours <= max(theirs, 4 * _EPS), (i, ours, theirs)
+        worst_ours, worst_scipy = max(worst_ours, ours), max(worst_scipy, theirs)
     assert worst_ours <= worst_scipy * 1.5, (worst_ours, worst_scipy)

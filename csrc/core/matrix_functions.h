@@ -5,6 +5,8 @@
 #include "core/series.h"
 
 #include <complex>
+#include <limits>
+#include <type_traits>
 
 namespace torchlie {
 
@@ -107,179 +109,200 @@ inline void expm(const real* A, real* E) {
 // imaginary part is noise, so no logarithm is returned rather than one of a neighbour.
 constexpr real kLogmRealAxisTol = 1e-7;
 
-namespace logm3_detail {
-using cplx = std::complex<real>;
-constexpr real kEps = std::numeric_limits<real>::epsilon();
+// The steps below in the working type R (logm3 picks it).
+template <class R>
+struct Logm3 {
+  using cplx = std::complex<R>;
+  static constexpr R kEps = std::numeric_limits<R>::epsilon();
+  static constexpr R kPi = R(3.141592653589793238462643383279502884L);
 
-// |z| without hypot's cost where the squares cannot overflow or underflow
-inline real modulus(cplx z) {
-  const real m = std::max(std::abs(z.real()), std::abs(z.imag()));
-  return (m < 1e150 && m > 1e-150) ? std::sqrt(z.real() * z.real() + z.imag() * z.imag()) : std::abs(z);
-}
-// |re| + |im|: within a factor sqrt(2) of |z|, enough for the deflation test and the shift choice
-// (LAPACK's cabs1)
-inline real cabs1(cplx z) { return std::abs(z.real()) + std::abs(z.imag()); }
+  // |z| without hypot's cost where the squares cannot overflow or underflow
+  static R modulus(cplx z) {
+    const R m = std::max(std::abs(z.real()), std::abs(z.imag()));
+    return (m < 1e150 && m > 1e-150) ? std::sqrt(z.real() * z.real() + z.imag() * z.imag()) : std::abs(z);
+  }
+  // |re| + |im|: within a factor sqrt(2) of |z|, enough for the deflation test and the shift choice
+  // (LAPACK's cabs1)
+  static R cabs1(cplx z) { return std::abs(z.real()) + std::abs(z.imag()); }
 
-// unitary c = real, s complex with [c s; -conj(s) c] [a; b] = [r; 0]
-inline void givens(cplx a, cplx b, real& c, cplx& s) {
-  if (b == cplx(0)) { c = 1, s = 0; return; }
-  if (a == cplx(0)) { c = 0, s = std::conj(b) / modulus(b); return; }
-  const real na = modulus(a), nr = modulus(cplx(na, modulus(b)));
-  c = na / nr;
-  s = (a / na) * std::conj(b) / nr;
-}
-inline void rotate_rows(cplx (*H)[3], int i, real c, cplx s) {
-  for (int j = 0; j < 3; ++j) {
-    const cplx x = H[i][j], y = H[i + 1][j];
-    H[i][j] = c * x + s * y;
-    H[i + 1][j] = -std::conj(s) * x + c * y;
+  // unitary c real, s complex with [c s; -conj(s) c] [a; b] = [r; 0]
+  static void givens(cplx a, cplx b, R& c, cplx& s) {
+    if (b == cplx(0)) { c = 1, s = 0; return; }
+    if (a == cplx(0)) { c = 0, s = std::conj(b) / modulus(b); return; }
+    const R na = modulus(a), nr = modulus(cplx(na, modulus(b)));
+    c = na / nr;
+    s = (a / na) * std::conj(b) / nr;
   }
-}
-inline void rotate_cols(cplx (*H)[3], int i, real c, cplx s) {  // H <- H G^H
-  for (int k = 0; k < 3; ++k) {
-    const cplx x = H[k][i], y = H[k][i + 1];
-    H[k][i] = c * x + std::conj(s) * y;
-    H[k][i + 1] = -s * x + c * y;
-  }
-}
-
-// A - shift I = Q T Q^H, shift 0 or 1: the eigenvalues of A are shift + t_ii (near the identity,
-// with shift 1, they keep their small part exactly; far from it, with shift 0, eigenvalues much
-// smaller than 1 keep their digits); false if the QR steps did not converge (not seen in
-// practice). The deflation test compares a subdiagonal entry with eps times the eigenvalues.
-inline bool schur3_shifted(const real* A, real shift, cplx (*T)[3], cplx (*Q)[3]) {
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) T[i][j] = A[i * 3 + j] - (i == j ? shift : 0), Q[i][j] = (i == j) ? 1 : 0;
-  if (A[6] != 0) {  // Hessenberg form: rotate rows / columns 1, 2 to zero T[2][0]
-    real c;
-    cplx s;
-    givens(T[1][0], T[2][0], c, s);
-    rotate_rows(T, 1, c, s);
-    rotate_cols(T, 1, c, s);
-    rotate_cols(Q, 1, c, s);
-    T[2][0] = 0;
-  }
-  const auto negligible = [&](int i) {  // T[i][i-1] against eps (|lambda_i| + |lambda_i-1|)
-    return cabs1(T[i][i - 1]) <= kEps * (cabs1(shift + T[i][i]) + cabs1(shift + T[i - 1][i - 1]));
-  };
-  int hi = 2;
-  for (int it = 0; hi > 0; ++it) {
-    if (it >= 100) return false;
-    if (negligible(hi)) {
-      T[hi][hi - 1] = 0;
-      --hi;
-      continue;
+  static void rotate_rows(cplx (*H)[3], int i, R c, cplx s) {
+    for (int j = 0; j < 3; ++j) {
+      const cplx x = H[i][j], y = H[i + 1][j];
+      H[i][j] = c * x + s * y;
+      H[i + 1][j] = -std::conj(s) * x + c * y;
     }
-    int lo = 0;
-    if (hi == 2 && negligible(1)) T[1][0] = 0, lo = 1;
-    // Wilkinson shift: the eigenvalue of the trailing 2 x 2 block nearer its last entry
-    const cplx a = T[hi - 1][hi - 1], b = T[hi - 1][hi], c2 = T[hi][hi - 1], d = T[hi][hi];
-    const cplx m = real(0.5) * (a + d), disc = std::sqrt(real(0.25) * (a - d) * (a - d) + b * c2);
-    cplx mu = (cabs1(m + disc - d) < cabs1(m - disc - d)) ? m + disc : m - disc;
-    if (it % 11 == 10) mu = d + cabs1(T[hi][hi - 1]);  // exceptional shift against cycling
-    cplx x = T[lo][lo] - mu, y = T[lo + 1][lo];
-    for (int k = lo; k < hi; ++k) {
-      if (k > lo) x = T[k][k - 1], y = T[k + 1][k - 1];
-      real c;
+  }
+  static void rotate_cols(cplx (*H)[3], int i, R c, cplx s) {  // H <- H G^H
+    for (int k = 0; k < 3; ++k) {
+      const cplx x = H[k][i], y = H[k][i + 1];
+      H[k][i] = c * x + std::conj(s) * y;
+      H[k][i + 1] = -s * x + c * y;
+    }
+  }
+
+  // A - shift I = Q T Q^H, shift 0 or 1: the eigenvalues of A are shift + t_ii (near the identity,
+  // with shift 1, they keep their small part exactly; far from it, with shift 0, eigenvalues much
+  // smaller than 1 keep their digits); false if the QR steps did not converge (not seen in
+  // practice). The deflation test compares a subdiagonal entry with eps times the eigenvalues.
+  static bool schur3_shifted(const R* A, R shift, cplx (*T)[3], cplx (*Q)[3]) {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) T[i][j] = A[i * 3 + j] - (i == j ? shift : 0), Q[i][j] = (i == j) ? 1 : 0;
+    if (A[6] != 0) {  // Hessenberg form: rotate rows / columns 1, 2 to zero T[2][0]
+      R c;
       cplx s;
-      givens(x, y, c, s);
-      rotate_rows(T, k, c, s);
-      rotate_cols(T, k, c, s);
-      rotate_cols(Q, k, c, s);
-      if (k > lo) T[k + 1][k - 1] = 0;
+      givens(T[1][0], T[2][0], c, s);
+      rotate_rows(T, 1, c, s);
+      rotate_cols(T, 1, c, s);
+      rotate_cols(Q, 1, c, s);
+      T[2][0] = 0;
     }
-  }
-  return true;
-}
-
-inline cplx log1p(cplx w) {  // log(1 + w), accurate for small w
-  const real x = w.real(), y = w.imag();
-  return {real(0.5) * std::log1p(x * (2 + x) + y * y), std::atan2(y, 1 + x)};
-}
-
-// The arguments below are eigenvalues s + d given by the shift s and d (so that differences of
-// eigenvalues are exact) and their logarithms l.
-
-// f[s + da, s + db] of the principal log
-inline cplx divided_difference(real s, cplx da, cplx db, cplx la, cplx lb) {
-  const cplx diff = db - da;
-  if (diff == cplx(0)) return real(1) / (s + da);
-  const cplx w = diff / (s + da);
-  if (modulus(w) < 0.5) {
-    const cplx l = log1p(w);
-    const real U = std::nearbyint(((lb - la).imag() - l.imag()) / (2 * M_PI));
-    return (l + cplx(0, 2 * M_PI * U)) / diff;
-  }
-  return (lb - la) / diff;
-}
-
-// f[s + da, s + db, s + dc] of the principal log
-inline cplx divided_difference(real s, cplx da, cplx db, cplx dc, cplx la, cplx lb, cplx lc) {
-  const cplx dm = (da + db + dc) / real(3), m = s + dm;
-  const real dab = modulus(da - db), dac = modulus(da - dc), dbc = modulus(db - dc);
-  if (std::max(dab, std::max(dac, dbc)) < 0.1 * modulus(m)) {
-    // sum_k (-1)^(k+1) h_k(x, y, z) / ((k + 2) m^2), x = (a - m) / m, ..., h_k the complete
-    // homogeneous symmetric polynomials (h_k(y, z) = y h_(k-1)(y, z) + z^k,
-    // h_k(x, y, z) = h_k(y, z) + x h_(k-1)(x, y, z)): |x|, |y|, |z| < 0.1, so 20 terms leave
-    // < 1e-18 relative
-    constexpr int kTerms = 20;
-    const cplx x = (da - dm) / m, y = (db - dm) / m, z = (dc - dm) / m;
-    cplx hyz = 1, h = 1, zk = 1, sum = real(-0.5);
-    for (int k = 1; k < kTerms; ++k) {
-      zk *= z;
-      hyz = y * hyz + zk;
-      h = hyz + x * h;
-      sum += ((k % 2) ? real(1) : real(-1)) * h / real(k + 2);
+    const auto negligible = [&](int i) {  // T[i][i-1] against eps (|lambda_i| + |lambda_i-1|)
+      return cabs1(T[i][i - 1]) <= kEps * (cabs1(shift + T[i][i]) + cabs1(shift + T[i - 1][i - 1]));
+    };
+    int hi = 2;
+    for (int it = 0; hi > 0; ++it) {
+      if (it >= 100) return false;
+      if (negligible(hi)) {
+        T[hi][hi - 1] = 0;
+        --hi;
+        continue;
+      }
+      int lo = 0;
+      if (hi == 2 && negligible(1)) T[1][0] = 0, lo = 1;
+      // Wilkinson shift: the eigenvalue of the trailing 2 x 2 block nearer its last entry
+      const cplx a = T[hi - 1][hi - 1], b = T[hi - 1][hi], c2 = T[hi][hi - 1], d = T[hi][hi];
+      const cplx m = R(0.5) * (a + d), disc = std::sqrt(R(0.25) * (a - d) * (a - d) + b * c2);
+      cplx mu = (cabs1(m + disc - d) < cabs1(m - disc - d)) ? m + disc : m - disc;
+      if (it % 11 == 10) mu = d + cabs1(T[hi][hi - 1]);  // exceptional shift against cycling
+      cplx x = T[lo][lo] - mu, y = T[lo + 1][lo];
+      for (int k = lo; k < hi; ++k) {
+        if (k > lo) x = T[k][k - 1], y = T[k + 1][k - 1];
+        R c;
+        cplx s;
+        givens(x, y, c, s);
+        rotate_rows(T, k, c, s);
+        rotate_cols(T, k, c, s);
+        rotate_cols(Q, k, c, s);
+        if (k > lo) T[k + 1][k - 1] = 0;
+      }
     }
-    return sum / (m * m);
+    return true;
   }
-  // f[p, q, r] = (f[q, r] - f[p, q]) / (r - p) with the most distant pair (p, r)
-  if (dab >= dac && dab >= dbc)
-    return (divided_difference(s, dc, db, lc, lb) - divided_difference(s, da, dc, la, lc)) / (db - da);
-  if (dac >= dbc)
-    return (divided_difference(s, db, dc, lb, lc) - divided_difference(s, da, db, la, lb)) / (dc - da);
-  return (divided_difference(s, da, dc, la, lc) - divided_difference(s, db, da, lb, la)) / (dc - db);
-}
-}  // namespace logm3_detail
+
+  static cplx log1p(cplx w) {  // log(1 + w), accurate for small w
+    const R x = w.real(), y = w.imag();
+    return {R(0.5) * std::log1p(x * (2 + x) + y * y), std::atan2(y, 1 + x)};
+  }
+
+  // The arguments below are eigenvalues s + d given by the shift s and d (so that differences of
+  // eigenvalues are exact) and their logarithms l.
+
+  // f[s + da, s + db] of the principal log
+  static cplx divided_difference(R s, cplx da, cplx db, cplx la, cplx lb) {
+    const cplx diff = db - da;
+    if (diff == cplx(0)) return R(1) / (s + da);
+    const cplx w = diff / (s + da);
+    if (modulus(w) < 0.5) {
+      const cplx l = log1p(w);
+      const R U = std::nearbyint(((lb - la).imag() - l.imag()) / (2 * kPi));
+      return (l + cplx(0, 2 * kPi * U)) / diff;
+    }
+    return (lb - la) / diff;
+  }
+
+  // f[s + da, s + db, s + dc] of the principal log
+  static cplx divided_difference(R s, cplx da, cplx db, cplx dc, cplx la, cplx lb, cplx lc) {
+    const cplx dm = (da + db + dc) / R(3), m = s + dm;
+    const R dab = modulus(da - db), dac = modulus(da - dc), dbc = modulus(db - dc);
+    if (std::max(dab, std::max(dac, dbc)) < 0.1 * modulus(m)) {
+      // sum_k (-1)^(k+1) h_k(x, y, z) / ((k + 2) m^2), x = (a - m) / m, ..., h_k the complete
+      // homogeneous symmetric polynomials (h_k(y, z) = y h_(k-1)(y, z) + z^k,
+      // h_k(x, y, z) = h_k(y, z) + x h_(k-1)(x, y, z)): |x|, |y|, |z| < 0.1, so 20 terms leave
+      // < 1e-18 relative
+      constexpr int kTerms = 20;
+      const cplx x = (da - dm) / m, y = (db - dm) / m, z = (dc - dm) / m;
+      cplx hyz = 1, h = 1, zk = 1, sum = R(-0.5);
+      for (int k = 1; k < kTerms; ++k) {
+        zk *= z;
+        hyz = y * hyz + zk;
+        h = hyz + x * h;
+        sum += ((k % 2) ? R(1) : R(-1)) * h / R(k + 2);
+      }
+      return sum / (m * m);
+    }
+    // f[p, q, r] = (f[q, r] - f[p, q]) / (r - p) with the most distant pair (p, r)
+    if (dab >= dac && dab >= dbc)
+      return (divided_difference(s, dc, db, lc, lb) - divided_difference(s, da, dc, la, lc)) / (db - da);
+    if (dac >= dbc)
+      return (divided_difference(s, db, dc, lb, lc) - divided_difference(s, da, db, la, lb)) / (dc - da);
+    return (divided_difference(s, da, dc, la, lc) - divided_difference(s, db, da, lb, la)) / (dc - db);
+  }
+
+  // The principal logarithm L of A in R arithmetic (see above); false where none exists.
+  static bool logm(const R* A, R* L) {
+    R dist = 0;  // max |A - I|
+    for (int i = 0; i < 9; ++i) dist = std::max(dist, std::abs(A[i] - (i % 4 == 0 ? 1 : 0)));
+    const R s = dist < 0.5 ? 1 : 0;
+    cplx T[3][3], Q[3][3];
+    if (!schur3_shifted(A, s, T, Q)) return false;
+    cplx d[3], l[3];
+    for (int i = 0; i < 3; ++i) {
+      d[i] = T[i][i];
+      const cplx lambda = s + d[i];
+      const R r = modulus(lambda);
+      if (!(lambda.real() > 0) && std::abs(lambda.imag()) <= kLogmRealAxisTol * r) return false;
+      l[i] = s == 1 ? log1p(d[i]) : cplx(std::log(r), std::atan2(lambda.imag(), lambda.real()));
+    }
+    cplx F[3][3] = {};
+    for (int i = 0; i < 3; ++i) F[i][i] = l[i];
+    F[0][1] = T[0][1] * divided_difference(s, d[0], d[1], l[0], l[1]);
+    F[1][2] = T[1][2] * divided_difference(s, d[1], d[2], l[1], l[2]);
+    F[0][2] = T[0][2] * divided_difference(s, d[0], d[2], l[0], l[2]) +
+              T[0][1] * T[1][2] * divided_difference(s, d[0], d[1], d[2], l[0], l[1], l[2]);
+    // L = Re(Q F Q^H), F upper triangular
+    cplx QF[3][3];
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        cplx acc = 0;
+        for (int k = 0; k <= j; ++k) acc += Q[i][k] * F[k][j];
+        QF[i][j] = acc;
+      }
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        cplx acc = 0;
+        for (int k = 0; k < 3; ++k) acc += QF[i][k] * std::conj(Q[j][k]);
+        L[i * 3 + j] = acc.real();
+      }
+    for (int i = 0; i < 9; ++i)
+      if (!std::isfinite(L[i])) return false;
+    return true;
+  }
+};
+
+// The working precision of the 3 x 3 logarithm: x87 extended precision where long double has it
+// (a 64-bit significand, x86-64), double elsewhere (quad-precision long double, as on AArch64
+// Linux, is emulated in software). The Schur form and the divided differences in extended
+// precision leave the rounding of the result to double as the main error on well-conditioned
+// inputs, and shrink the error on ill-conditioned ones by ~2^11 (docs/accuracy-log-sl3-aff2.md).
+using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits == 64, long double, real>;
 
 // The principal logarithm L of the real 3 x 3 matrix A (see above); false where none exists.
 inline bool logm3(const real* A, real* L) {
-  using namespace logm3_detail;
-  real dist = 0;  // max |A - I|
-  for (int i = 0; i < 9; ++i) dist = std::max(dist, std::abs(A[i] - (i % 4 == 0 ? 1 : 0)));
-  const real s = dist < 0.5 ? 1 : 0;
-  cplx T[3][3], Q[3][3];
-  if (!schur3_shifted(A, s, T, Q)) return false;
-  cplx d[3], l[3];
-  for (int i = 0; i < 3; ++i) {
-    d[i] = T[i][i];
-    const cplx lambda = s + d[i];
-    const real r = modulus(lambda);
-    if (!(lambda.real() > 0) && std::abs(lambda.imag()) <= kLogmRealAxisTol * r) return false;
-    l[i] = s == 1 ? log1p(d[i]) : cplx(std::log(r), std::atan2(lambda.imag(), lambda.real()));
-  }
-  cplx F[3][3] = {};
-  for (int i = 0; i < 3; ++i) F[i][i] = l[i];
-  F[0][1] = T[0][1] * divided_difference(s, d[0], d[1], l[0], l[1]);
-  F[1][2] = T[1][2] * divided_difference(s, d[1], d[2], l[1], l[2]);
-  F[0][2] = T[0][2] * divided_difference(s, d[0], d[2], l[0], l[2]) +
-            T[0][1] * T[1][2] * divided_difference(s, d[0], d[1], d[2], l[0], l[1], l[2]);
-  // L = Re(Q F Q^H), F upper triangular
-  cplx QF[3][3];
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) {
-      cplx acc = 0;
-      for (int k = 0; k <= j; ++k) acc += Q[i][k] * F[k][j];
-      QF[i][j] = acc;
-    }
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) {
-      cplx acc = 0;
-      for (int k = 0; k < 3; ++k) acc += QF[i][k] * std::conj(Q[j][k]);
-      L[i * 3 + j] = acc.real();
-    }
-  for (int i = 0; i < 9; ++i)
+  LogmWorking a[9], l[9];
+  for (int i = 0; i < 9; ++i) a[i] = A[i];
+  if (!Logm3<LogmWorking>::logm(a, l)) return false;
+  for (int i = 0; i < 9; ++i) {
+    L[i] = real(l[i]);
     if (!std::isfinite(L[i])) return false;
+  }
   return true;
 }
 
