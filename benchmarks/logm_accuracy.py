@@ -51,12 +51,12 @@ def _row(G, label, Xs):
             f"{behind} |")
 
 
-def _random_elements(G, n, seed):
+def _random_elements(G, n, seed, scale=3.0):
     rng = np.random.default_rng(seed)
     gens = G.generators(dtype=torch.float64).numpy()
     out = []
     while len(out) < n:
-        X = scipy.linalg.expm(np.einsum("k,kij->ij", 3 * rng.standard_normal(G.dof), gens))
+        X = scipy.linalg.expm(np.einsum("k,kij->ij", scale * rng.standard_normal(G.dof), gens))
         ev = np.linalg.eigvals(X)
         if not np.any((ev.real <= 0) & (np.abs(ev.imag) <= 1e-6 * np.abs(ev))):  # a real log exists
             out.append(X)
@@ -72,6 +72,7 @@ def main():
     rows = []
     for G in (torchlie.SL3, torchlie.Aff2):
         rows.append(_row(G, "exp(3 randn), scipy's expm", _random_elements(G, args.n, 3)))
+        rows.append(_row(G, "exp(0.15 randn), near the identity", _random_elements(G, args.n, 4, scale=0.15)))
         for c in (10.0, 100.0, 300.0, 1000.0):
             rows.append(_row(G, f"non-normal, off-diagonal {c:g}",
                              [_ill_conditioned(c, s, affine=G is torchlie.Aff2) for s in range(8)]))

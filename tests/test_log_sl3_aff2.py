@@ -48,10 +48,11 @@ def _algebra(G, M):
 
 
 _EPS = np.finfo(np.float64).eps
-# the C++ logarithm works in x87 extended precision where long double has a 64-bit significand
-# (csrc/core/matrix_functions.h, LogmWorking): there every element is at least as accurate as
-# scipy's logm, or within the rounding of the float64 result (4 eps relative to its largest
-# entry); in double (other platforms) within a small factor of scipy or of eps cond(X)
+# away from the identity the C++ logarithm works in x87 extended precision where long double has
+# a 64-bit significand (csrc/core/matrix_functions.h, LogmWorking): there every element is at
+# least as accurate as scipy's logm, or within the rounding of the float64 result (4 eps relative
+# to its largest entry); in double (other platforms) within a small factor of scipy or of
+# eps cond(X)
 EXTENDED = np.finfo(np.longdouble).nmant == 63
 
 
@@ -127,6 +128,21 @@ def test_pair_near_the_negative_axis(delta):
         ref = _algebra(G, _mp_log(X))
         ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
         assert _at_least_as_accurate(ours, theirs, X) if EXTENDED else ours <= max(16 * theirs, 1e-13), (seed, ours)
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+def test_near_the_identity_within_rounding_of_scipy(name):
+    """Within 1/2 of the identity the logarithm runs in double (well-conditioned there): every
+    element within a small factor of scipy's error or of eps (measured: at most 3.6 times
+    max(scipy's error, eps), Aff2; SL3 1.6)."""
+    G = getattr(torchlie, name)
+    gens = G.generators(dtype=F64).numpy()
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        X = scipy.linalg.expm(np.einsum("k,kij->ij", 0.15 * rng.standard_normal(G.dof), gens))
+        ref = _algebra(G, _mp_log(X))
+        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
+        assert ours <= 8 * max(theirs, _EPS), (ours, theirs)
 
 
 def test_within_the_axis_tolerance_is_nan():

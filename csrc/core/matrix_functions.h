@@ -295,7 +295,12 @@ struct Logm3 {
 using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits == 64, long double, real>;
 
 // The principal logarithm L of the real 3 x 3 matrix A (see above); false where none exists.
+// Within 1/2 of the identity (max |A - I| < 1/2, the eigenvalues within 1/2 of 1 and the
+// logarithm well-conditioned) in double; elsewhere in LogmWorking.
 inline bool logm3(const real* A, real* L) {
+  real dist = 0;
+  for (int i = 0; i < 9; ++i) dist = std::max(dist, std::abs(A[i] - (i % 4 == 0 ? 1 : 0)));
+  if (std::is_same_v<LogmWorking, real> || dist < 0.5) return Logm3<real>::logm(A, L);
   LogmWorking a[9], l[9];
   for (int i = 0; i < 9; ++i) a[i] = A[i];
   if (!Logm3<LogmWorking>::logm(a, l)) return false;
