@@ -25,7 +25,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 import torchlie
 
-from conftest import DIMS, GROUP_NAMES, ROT, exp_ref, projection_inputs, random_elements, random_points, random_tangents
+from conftest import API_ARGS, DIMS, GROUP_NAMES, ROT, api_ops, exp_ref, projection_inputs, random_elements, random_points, random_tangents
 
 F64 = torch.float64
 
@@ -47,8 +47,10 @@ def fd_jacobian(f, x, h=1e-3):
     return J.reshape(J.shape[:-1] + x.shape)
 
 
-_OPS = ["exp", "log", "inv", "adjoint", "compose", "act", "act_jacobian", "adjoint_apply",
-        "adjoint_transpose_apply", "jl", "jr", "jl_inv", "jr_inv"]
+# the differentiable ops with their argument kinds, from the tests' op table (conftest.API_ARGS)
+_OPS = api_ops(homogeneous=False, derived=False)
+_UNARY = {op: API_ARGS[op][0] for op in _OPS if len(API_ARGS[op]) == 1}
+_BINARY = {op: API_ARGS[op][1] for op in _OPS if len(API_ARGS[op]) == 2}
 # where the derivatives are taken: ordinary tangents, 1e-7 tangents, rotation angle pi - 1e-2
 # (the rotation groups); the central-difference step for each (near pi the derivatives of log and
 # jl_inv grow like 1 / (pi - theta), so the step shrinks with the distance to pi)
@@ -87,15 +89,16 @@ def _function_and_input(name, op, regime="ordinary"):
     v = _tangent(name, regime, 3)
     p = random_points(name)
     reference = getattr(torchlie.reference, op)
-    if op in ("exp", "jl", "jr", "jl_inv", "jr_inv"):
+    kinds = API_ARGS[op]
+    if kinds[0] == "tangent":
         return getattr(G, op), (lambda x: reference(g, x)), v
 
     def along(delta):
         return torch.linalg.matrix_exp(G.hat(delta)) @ X0
 
-    if op in ("log", "inv", "adjoint"):
+    if len(kinds) == 1:
         return (lambda d: getattr(G, op)(along(d))), (lambda d: reference(g, along(d))), torch.zeros_like(v)
-    b = {"compose": Y, "act": p, "act_jacobian": p, "adjoint_apply": v, "adjoint_transpose_apply": v}[op]
+    b = {"element": Y, "point": p, "tangent": v}[kinds[1]]
     return (lambda d: getattr(G, op)(along(d), b)), (lambda d: reference(g, along(d), b)), torch.zeros_like(v)
 
 
@@ -179,13 +182,6 @@ def test_reverse_mode_through_a_forward_ad_tangent(name):
         assert (grads[0] - grads[1]).abs().max() <= 1e-12 * scale, op
 
 
-_ARGUMENTS = {"exp": ("tangent",), "log": ("element",), "inv": ("element",), "adjoint": ("element",),
-              "jl": ("tangent",), "jr": ("tangent",), "jl_inv": ("tangent",), "jr_inv": ("tangent",),
-              "compose": ("element", "element"), "act": ("element", "point"),
-              "act_jacobian": ("element", "point"), "adjoint_apply": ("element", "tangent"),
-              "adjoint_transpose_apply": ("element", "tangent")}
-
-
 @pytest.mark.parametrize("name", GROUP_NAMES)
 def test_forward_mode_is_the_transpose_of_the_cpp_backward_in_every_component(name):
     """jacfwd with respect to each whole argument (all n x n entries of an element, homogeneous
@@ -193,7 +189,8 @@ def test_forward_mode_is_the_transpose_of_the_cpp_backward_in_every_component(na
     Jacobian: the tangent formulas are the transposes of the backward formulas, also off the
     group."""
     G = getattr(torchlie, name)
-    for op, kinds in _ARGUMENTS.items():
+    for op in _OPS:
+        kinds = API_ARGS[op]
         f = getattr(G, op)
         points = [False, True] if "point" in kinds else [False]
         for homogeneous in points:
@@ -232,12 +229,6 @@ def test_vmap_is_batched_without_the_fallback(name):
     assert torch.equal(q, G.act(X, p))
     assert torch.equal(J, G.jl(v))
     torch.testing.assert_close(X, torch.linalg.matrix_exp(G.hat(v)), rtol=1e-10, atol=1e-10)
-
-
-_UNARY = {"exp": "tangent", "log": "element", "inv": "element", "adjoint": "element",
-          "jl": "tangent", "jr": "tangent", "jl_inv": "tangent", "jr_inv": "tangent"}
-_BINARY = {"compose": "element", "act": "point", "act_jacobian": "point", "adjoint_apply": "tangent",
-           "adjoint_transpose_apply": "tangent"}
 
 
 def _operand(name, kind, *batch, seed):

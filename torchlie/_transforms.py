@@ -26,6 +26,7 @@ from __future__ import annotations
 import torch
 
 from . import reference as ref
+from ._ops import _camel
 from ._optable import JACOBIAN_KINDS, OPS
 from .reference._common import consts, mv
 
@@ -161,18 +162,6 @@ def _hat_transpose(g, B):
     return _flat(B) @ Gf.mT
 
 
-def _lift(g, p, dp):
-    """(p as the lifted point ph, its tangent, Euclidean?) as in reference act: [p; 1] for a
-    Euclidean point of a group with d < n, p itself for a homogeneous one."""
-    d, n = g.point_dim, g.matrix_size
-    euclidean = p.shape[-1] == d and d < n
-    if not euclidean:
-        return p, dp, False
-    ph = torch.cat([p, torch.ones_like(p[..., :1])], -1)
-    dph = None if dp is None else torch.cat([dp, torch.zeros_like(dp[..., :1])], -1)
-    return ph, dph, True
-
-
 def _sum(*terms):
     out = None
     for t in terms:
@@ -182,9 +171,10 @@ def _sum(*terms):
 
 
 def _point_tangent(g, X, p, dX, dp):
-    """(q = X ph, dq, Euclidean?) for act and act_jacobian."""
-    ph, dph, euclidean = _lift(g, p, dp)
-    q = mv(X, ph)
+    """(q = X ph, dq, Euclidean?) for act and act_jacobian: ph = [p; 1] for a Euclidean point
+    (dph = [dp; 0]), p itself for a homogeneous one, as in the reference path's act."""
+    q, ph, euclidean = ref._hom(g, X, p)
+    dph = dp if dp is None or not euclidean else torch.cat([dp, torch.zeros_like(dp[..., :1])], -1)
     dq = _sum(None if dX is None else mv(dX, ph), None if dph is None else mv(X, dph))
     return q, dq, euclidean
 
@@ -340,10 +330,7 @@ def _reference_jvp(g, name, saved, tangents, n_inputs):
 
 def _reference_backward(g, name, saved, grad):
     if name in JACOBIAN_KINDS:
-        # torch.func.vjp, which nests in every transform (an autograd.grad inside a transformed
-        # backward does not)
-        f = getattr(ref, name)
-        return torch.func.vjp(lambda v: f(g, v), saved[0])[1](grad)[0]
+        return ref.jacobian_backward(g, saved[0], grad, name)
     return getattr(ref, name + "_backward")(g, *saved, grad)
 
 
@@ -396,7 +383,7 @@ def _function(g, C, name, backward_kind, n_inputs):
                 return _native_backward(C, name, operands[:-1], operands[-1])
             return _reference_backward(g, name, bsaved, grad)
 
-    Fn.__name__ = Fn.__qualname__ = f"{g.name}{''.join(w.title() for w in name.split('_'))}Transformed"
+    Fn.__name__ = Fn.__qualname__ = f"{g.name}{_camel(name)}Transformed"
     return Fn
 
 

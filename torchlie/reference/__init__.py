@@ -189,14 +189,7 @@ def adjoint_transpose_apply_backward(g, X, w, gout):
 
 
 def jacobian_backward(g, v, gJ, kind):
-    """Vector-Jacobian product of v -> jl/jr/jl_inv/jr_inv(v); differentiable when grad mode is on
-    (as in a create_graph=True backward)."""
+    """Vector-Jacobian product of v -> jl/jr/jl_inv/jr_inv(v), by torch.func.vjp: differentiable
+    by autograd (a create_graph=True backward) and by every torch.func transform it runs under."""
     f = {"jl": jl, "jr": jr, "jl_inv": jl_inv, "jr_inv": jr_inv}[kind]
-    create = torch.is_grad_enabled()
-    with torch.enable_grad():
-        x = v if (create and v.requires_grad) else v.detach().requires_grad_(True)
-        J = f(g, x)
-        if not J.requires_grad:  # constant Jacobian (SO2)
-            return torch.zeros_like(v)
-        (gv,) = torch.autograd.grad(J, x, gJ, create_graph=create, allow_unused=True)
-    return torch.zeros_like(v) if gv is None else gv
+    return torch.func.vjp(lambda x: f(g, x), v)[1](gJ)[0]
