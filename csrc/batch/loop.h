@@ -225,24 +225,34 @@ void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*
   });
 }
 
+inline bool float_or_double(const at::Tensor& t) {
+  return t.scalar_type() == at::kDouble || t.scalar_type() == at::kFloat;
+}
+
+// The float16 / bfloat16 path of every kernel, written once: run(float operands, float outputs)
+// is the float32 kernel on exact float32 widenings of the operands, and its results are rounded
+// to the outputs' dtype (double -> float -> half, the rounding every kernel applies to them), so
+// the per-element and block loops are compiled for two dtypes, not four.
+template <int NIN, int NOUT, class F>
+void through_float32(const std::array<at::Tensor, NIN>& ins, std::array<at::Tensor, NOUT>& outs, F run) {
+  std::array<at::Tensor, NIN> fin;
+  std::array<at::Tensor, NOUT> fout;
+  for (int i = 0; i < NIN; ++i) fin[i] = ins[i].to(at::kFloat);
+  for (int j = 0; j < NOUT; ++j) fout[j] = new_output(outs[j].sizes(), outs[j].options().dtype(at::kFloat));
+  run(fin, fout);
+  for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
+}
+
 template <int NIN, int NOUT, class F>
 void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
                  at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
   const int64_t B = numel_of(batch);
   if (B == 0) return;
   const auto dtype = ins[0].scalar_type();
-  if (dtype != at::kDouble && dtype != at::kFloat) {
-    // float16 / bfloat16: through float32 tensors (exact widening; the float32 loop rounds the
-    // double results to float and copy_ rounds those to the dtype, the rounding the loop did
-    // per element before), so the per-element loop is compiled for two dtypes, not four
-    std::array<at::Tensor, NIN> fin;
-    std::array<at::Tensor, NOUT> fout;
-    for (int i = 0; i < NIN; ++i) fin[i] = ins[i].to(at::kFloat);
-    for (int j = 0; j < NOUT; ++j) fout[j] = new_output(outs[j].sizes(), outs[j].options().dtype(at::kFloat));
-    run_batched<NIN, NOUT>(name, fin, in_trailing, batch, fout, grain, f);
-    for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
-    return;
-  }
+  if (dtype != at::kDouble && dtype != at::kFloat)
+    return through_float32<NIN, NOUT>(ins, outs, [&](const auto& fin, auto& fout) {
+      run_batched<NIN, NOUT>(name, fin, in_trailing, batch, fout, grain, f);
+    });
   std::array<Indexer, NIN> idx;
   for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
   std::array<int64_t, NOUT> out_elem;

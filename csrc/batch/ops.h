@@ -23,8 +23,14 @@ struct Ops {
   using Gen = Generic<G>;
   static constexpr int K = G::K, N = G::N;
   // elements per parallel chunk for the exp / exp_backward block functions: the 3 x 3 Taylor
-  // exponential of SL3 / Aff2 is worth splitting into smaller chunks than the rotation groups' exp
-  static constexpr int64_t kExpBlockGrain = HasCoeffBlockedExp<G> || K <= 3 ? kGrainLight : kGrainHeavy * 4;
+  // exponential of SL3 / Aff2 (G::kExpBlockGrain) is worth splitting into smaller chunks than the
+  // closed forms of the other groups
+  static constexpr int64_t kExpBlockGrain = [] {
+    if constexpr (requires { G::kExpBlockGrain; })
+      return G::kExpBlockGrain;
+    else
+      return kGrainLight;
+  }();
 
   static at::Tensor exp(const at::Tensor& v_) {
     check_tangent<G>("exp", v_);
@@ -34,34 +40,23 @@ struct Ops {
     if constexpr (HasExpBlock<G>) {  // SO2, SE2, SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      // SO2, SE2, SL3 / Aff2 float16 / bfloat16 through float (exact widening; double -> float -> half on the
-      // way out is the rounding every kernel uses for them), so every dtype runs the same
-      // arithmetic -- also where the exponential overflows and inf or NaN depends on the order of
-      // operations. (SO3 / SE3 float16 / bfloat16: exp_blocked below.)
-      const bool via_float = !float_or_double(v) && !HasCoeffBlockedExp<G>;
-      if (float_or_double(v) || via_float) {
-        const at::Tensor vv = via_float ? v.to(at::kFloat) : v;
-        at::Tensor Xo = via_float ? new_output(concat(batch, {N, N}), vv.options()) : out[0];
-        AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp", [&] {
-          const scalar_t* vp = vv.const_data_ptr<scalar_t>();
-          scalar_t* Xp = Xo.mutable_data_ptr<scalar_t>();
-          for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
-        });
-        if (via_float) out[0].copy_(Xo);
+      if (!float_or_double(v)) {
+        through_float32<1, 1>({v}, out, [&](const auto& in, auto& o) { exp_blocks(in[0], o[0], B); });
         return out[0];
       }
-    }
-    if constexpr (HasCoeffBlockedExp<G>) {
-      const int64_t B = numel_of(batch);
-      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp", [&] {
-        exp_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
-                                 kGrainLight);
-      });
+      exp_blocks(v, out[0], B);
       return out[0];
     }
     run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     return out[0];
+  }
+  static void exp_blocks(const at::Tensor& v, at::Tensor& X, int64_t B) {
+    AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp", [&] {
+      const scalar_t* vp = v.const_data_ptr<scalar_t>();
+      scalar_t* Xp = X.mutable_data_ptr<scalar_t>();
+      for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
+    });
   }
 
   static at::Tensor exp_backward(const at::Tensor& v_, const at::Tensor& X_, const at::Tensor& g_) {
@@ -77,31 +72,12 @@ struct Ops {
     if constexpr (HasExpBackwardBlock<G>) {  // SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      // SL3 / Aff2 float16 / bfloat16 through float, as in exp
-      const bool via_float = !float_or_double(v) && !HasCoeffBlockedExp<G>;
-      if (v.scalar_type() == X.scalar_type() && (float_or_double(v) || via_float)) {
-        const at::Tensor vv = via_float ? v.to(at::kFloat) : v, Xv = via_float ? X.to(at::kFloat) : X,
-                         gg = via_float ? g.to(at::kFloat) : g;
-        at::Tensor go = via_float ? new_output(concat(batch, {K}), vv.options()) : out[0];
-        AT_DISPATCH_FLOATING_TYPES(vv.scalar_type(), "exp_backward", [&] {
-          const scalar_t *vp = vv.const_data_ptr<scalar_t>(), *Xp = Xv.const_data_ptr<scalar_t>(),
-                         *gp = gg.const_data_ptr<scalar_t>();
-          scalar_t* op = go.mutable_data_ptr<scalar_t>();
-          for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) {
-            G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
-          });
-        });
-        if (via_float) out[0].copy_(go);
+      if (!float_or_double(v)) {
+        through_float32<3, 1>({v, X, g}, out,
+                              [&](const auto& in, auto& o) { exp_backward_blocks(in[0], in[1], in[2], o[0], B); });
         return out[0];
       }
-    }
-    if constexpr (HasCoeffBlockedExpBackward<G>) {  // SE3 float16 / bfloat16
-      const int64_t B = numel_of(batch);
-      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "exp_backward", [&] {
-        exp_backward_blocked<G, scalar_t>(v.const_data_ptr<scalar_t>(), X.const_data_ptr<scalar_t>(),
-                                          g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
-                                          kGrainLight);
-      });
+      exp_backward_blocks(v, X, g, out[0], B);
       return out[0];
     }
     run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
@@ -113,35 +89,43 @@ struct Ops {
                       });
     return out[0];
   }
+  static void exp_backward_blocks(const at::Tensor& v, const at::Tensor& X, const at::Tensor& g, at::Tensor& gv,
+                                  int64_t B) {
+    AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp_backward", [&] {
+      const scalar_t *vp = v.const_data_ptr<scalar_t>(), *Xp = X.const_data_ptr<scalar_t>(),
+                     *gp = g.const_data_ptr<scalar_t>();
+      scalar_t* op = gv.mutable_data_ptr<scalar_t>();
+      for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) {
+        G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
+      });
+    });
+  }
 
   static at::Tensor log(const at::Tensor& X_) {
     check_matrix<G>("log", X_);
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
-    if constexpr (HasLogBlock<G>) {  // SO2, SO3, SE3 float / double
+    if constexpr (HasLogBlock<G>) {  // SO2, SO3, SE3
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (float_or_double(X)) {
-        AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log", [&] {
-          const scalar_t* Xp = X.const_data_ptr<scalar_t>();
-          scalar_t* vp = out[0].mutable_data_ptr<scalar_t>();
-          for_each_block(B, kGrainLight, [&](int64_t s, int n) { G::log_block(Xp + s * N * N, vp + s * K, n); });
-        });
+      if (!float_or_double(X)) {
+        through_float32<1, 1>({X}, out, [&](const auto& in, auto& o) { log_blocks(in[0], o[0], B); });
         return out[0];
       }
-    }
-    if constexpr (HasCoeffBlockedLog<G>) {
-      const int64_t B = numel_of(batch);
-      if (B == 0) return out[0];
-      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log", [&] {
-        log_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B, kGrainLight);
-      });
+      log_blocks(X, out[0], B);
       return out[0];
     }
     run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
                       [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     return out[0];
+  }
+  static void log_blocks(const at::Tensor& X, at::Tensor& v, int64_t B) {
+    AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log", [&] {
+      const scalar_t* Xp = X.const_data_ptr<scalar_t>();
+      scalar_t* vp = v.mutable_data_ptr<scalar_t>();
+      for_each_block(B, kGrainLight, [&](int64_t s, int n) { G::log_block(Xp + s * N * N, vp + s * K, n); });
+    });
   }
 
   static at::Tensor log_backward(const at::Tensor& X_, const at::Tensor& v_, const at::Tensor& g_) {
@@ -154,32 +138,17 @@ struct Ops {
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
-    // the block loops need dense, same-dtype operands (no broadcasting of v / g)
-    const bool dense = batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch) && v.scalar_type() == X.scalar_type();
     if constexpr (HasLogBackwardBlock<G>) {  // SO3, SE3
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (dense && float_or_double(X)) {
-        AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log_backward", [&] {
-          const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *vp = v.const_data_ptr<scalar_t>(),
-                         *gp = g.const_data_ptr<scalar_t>();
-          scalar_t* op = out[0].mutable_data_ptr<scalar_t>();
-          for_each_block(B, kGrainLight, [&](int64_t s, int n) {
-            G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N, n);
-          });
-        });
-        return out[0];
-      }
-    }
-    if constexpr (HasCoeffBlockedLogBackward<G>) {  // SE3 float16 / bfloat16
-      const int64_t B = numel_of(batch);
-      if (B == 0) return out[0];
-      if (dense) {
-        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, X.scalar_type(), "log_backward", [&] {
-          log_backward_blocked<G, scalar_t>(X.const_data_ptr<scalar_t>(), v.const_data_ptr<scalar_t>(),
-                                            g.const_data_ptr<scalar_t>(), out[0].mutable_data_ptr<scalar_t>(), B,
-                                            kGrainLight);
-        });
+      // the block loops need dense operands (no broadcasting of v / g)
+      if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch)) {
+        if (!float_or_double(X)) {
+          through_float32<3, 1>({X, v, g}, out,
+                                [&](const auto& in, auto& o) { log_backward_blocks(in[0], in[1], in[2], o[0], B); });
+          return out[0];
+        }
+        log_backward_blocks(X, v, g, out[0], B);
         return out[0];
       }
     }
@@ -191,6 +160,17 @@ struct Ops {
                           Gen::log_backward(in[0], in[1], in[2], o[0]);
                       });
     return out[0];
+  }
+  static void log_backward_blocks(const at::Tensor& X, const at::Tensor& v, const at::Tensor& g, at::Tensor& gX,
+                                  int64_t B) {
+    AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log_backward", [&] {
+      const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *vp = v.const_data_ptr<scalar_t>(),
+                     *gp = g.const_data_ptr<scalar_t>();
+      scalar_t* op = gX.mutable_data_ptr<scalar_t>();
+      for_each_block(B, kGrainLight, [&](int64_t s, int n) {
+        G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N, n);
+      });
+    });
   }
 
   static at::Tensor inv(const at::Tensor& X_) {

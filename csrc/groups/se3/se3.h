@@ -35,8 +35,6 @@ struct SE3 {
     const real* w = v + 3;
     exp_with_coeffs(v, X, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
   }
-  // the blocked exp kernel (batch/blocks.h) computes the coefficients of many elements at once
-  static constexpr int kRotOffset = 3;  // omega = v[3..5]
   template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
   static void exp_block(const T* v, T* X, int n) { se3_exp_block(v, X, n); }
   template <class T>
@@ -60,14 +58,6 @@ struct SE3 {
       X[i * 4 + 3] = V[i * 3 + 0] * u[0] + V[i * 3 + 1] * u[1] + V[i * 3 + 2] * u[2];
     }
     X[12] = 0, X[13] = 0, X[14] = 0, X[15] = 1;
-  }
-  // the blocked log kernel's finish: u = V^-1 t with V^-1 = I - w_x/2 + vinv w_x^2 (eq 125)
-  static void log_from_rotation(const real* X, const real* w, real vinv, real* v) {
-    real Vi[9];
-    poly_skew(1, -0.5, vinv, w, Vi);
-    const real tr[3] = {X[3], X[7], X[11]};
-    matmul<3, 3, 1>(Vi, tr, v);
-    v[3] = w[0], v[4] = w[1], v[5] = w[2];
   }
   static void log(const real* X, real* v) {  // omega = log R, u = V^-1 t (eq 125)
     const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};

@@ -37,6 +37,8 @@ struct SL3 {
   }
   template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
   static void exp_block(const T* v, T* X, int n) { sl3_exp_block(v, X, n); }
+  // elements per parallel chunk of the exp / exp backward blocks: the Taylor exponential is heavy
+  static constexpr int64_t kExpBlockGrain = 256;
   template <class T>
   static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
     sl3_exp_backward_block(v, X, g, gv, n);

@@ -7,28 +7,6 @@ namespace torchlie {
 
 // Block functions (groups/so3/so3_blocks.cpp): n <= kCoeffBlock contiguous elements at once, in
 // double, rounded once on the store; an element with a non-finite entry in any input is all-NaN.
-// The output arrays of the coefficient functions must hold kCoeffBlock values: lanes up to
-// padded_lanes(n) are written, so that every element runs through the same vector code.
-//
-// Rotation coefficients A = sin t / t, B = (1 - cos t) / t^2, C = (t - sin t) / t^3 (eq 103,
-// 124, 155-158) of n elements from their t^2: the series below t^2 = 1 (the Horner of
-// rot_coeffs) and the closed form above, blended per lane; sin and cos from a Cody-Waite
-// reduction by pi/2 (three-part constant, exact for t < 2^20) and the Cephes minimax polynomials
-// on [-pi/4, pi/4] (<= 1 ulp); lanes with t >= 2^20 or non-finite t take the scalar rot_coeffs.
-void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n);
-// also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5), for the SE3 backward
-void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n);
-// and the V^-1 coefficient vinv = (1 - (t/2) cot(t/2)) / t^2 (eq 125), for the SE3 log backward
-void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n);
-// Rotation logarithm of n rotation matrices given entry-wise (R[3 i + j][l] = R_ij of element l):
-// w = theta * axis, theta, and the SE3 coefficient vinv = (1 - (theta/2) cot(theta/2)) / theta^2
-// (eq 125, series below theta^2 = 1). Branch-free Shepperd quaternion (the largest of
-// trace, R00, R11, R22 picks the stable formula, by blends), kept unnormalised (scaled by
-// 2 sqrt(d): no sqrt or division, the rest is scale-invariant), then theta/2 = atan2(|q_v|, q0)
-// with atan on [0, tan(pi/8)] by its Taylor series (21 terms, truncation < 3e-18) after the
-// reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and atan2(n, q0) = pi/2 - atan(q0/n);
-// theta/|q_v| is formed without dividing by |q_v| near 0. One sqrt and three divisions a lane.
-void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n);
 // exp (n x 3 tangents -> n x 3 x 3) and log (matrices -> tangents)
 void so3_exp_block(const double* w, double* R, int n);
 void so3_exp_block(const float* w, float* R, int n);
@@ -51,8 +29,6 @@ struct SO3 {
   static void exp(const real* w, real* R) {  // eq 103 (Rodrigues), Taylor eq 155, 157
     exp_with_coeffs(w, R, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
   }
-  // the blocked exp kernel (batch/blocks.h) computes the coefficients of many elements at once
-  static constexpr int kRotOffset = 0;  // omega = v[0..2]
   static void exp_with_coeffs(const real* w, real* R, const RotCoeffs& k) { poly_skew(1, k.A, k.B, w, R); }
   template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
   static void exp_block(const T* w, T* R, int n) { so3_exp_block(w, R, n); }
@@ -107,13 +83,8 @@ struct SO3 {
     real t, hc;
     log_with_half_angle(R, w, t, hc);
   }
-  // the blocked log kernel (batch/blocks.h) computes w, theta and the V^-1 coefficient of many
-  // rotations at once (so3_log_block) and finishes each element here
   template <class T>  // float / double: n <= kCoeffBlock whole elements at once (declared above)
   static void log_block(const T* R, T* w, int n) { so3_log_matrices_block(R, w, n); }
-  static void log_from_rotation(const real* R, const real* w, real vinv, real* v) {
-    v[0] = w[0], v[1] = w[1], v[2] = w[2];
-  }
   static void inv(const real* X, real* Y) { transpose<3, 3>(X, Y); }  // eq 93
   static void adjoint(const real* X, real* A) {                      // eq 110
     for (int i = 0; i < 9; ++i) A[i] = X[i];

@@ -7,42 +7,10 @@
 namespace torchlie {
 
 namespace {
-template <bool kHigher, bool kVinvOut>
-TORCHLIE_LANE_BODY(RotCoeffsLanes,
-                   (const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n),
-                   rot_coeffs_block_impl<kHigher, kVinvOut>(t2, A, B, C, D, E, n, V));
-TORCHLIE_LANE_BODY(So3LogLanes, (const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n),
-                   so3_log_block_impl(R, w, theta, vinv, n));
 template <class T>
 TORCHLIE_LANE_BODY(So3ExpLanes, (const T* w, T* R, int n), rot_exp_block_impl<T, false>(w, R, n));
 }  // namespace
 
-void rot_coeffs_block(const double* t2, double* A, double* B, double* C, int n) {
-  alignas(64) double tp[kCoeffBlock];
-  t2 = pad_lanes(t2, tp, n), n = padded_lanes(n);
-  simd_dispatch<RotCoeffsLanes<false, false>>(t2, A, B, C, static_cast<double*>(nullptr), static_cast<double*>(nullptr),
-                                              static_cast<double*>(nullptr), n);
-}
-void rot_coeffs_block5(const double* t2, double* A, double* B, double* C, double* D, double* E, int n) {
-  alignas(64) double tp[kCoeffBlock];
-  t2 = pad_lanes(t2, tp, n), n = padded_lanes(n);
-  simd_dispatch<RotCoeffsLanes<true, false>>(t2, A, B, C, D, E, static_cast<double*>(nullptr), n);
-}
-void rot_coeffs_block6(const double* t2, double* A, double* B, double* C, double* D, double* E, double* V, int n) {
-  alignas(64) double tp[kCoeffBlock];
-  t2 = pad_lanes(t2, tp, n), n = padded_lanes(n);
-  simd_dispatch<RotCoeffsLanes<true, true>>(t2, A, B, C, D, E, V, n);
-}
-
-void so3_log_block(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock], double* theta, double* vinv, int n) {
-  alignas(64) double Rp[9][kCoeffBlock];
-  if (n != padded_lanes(n)) {  // pad with the identity (see padded_lanes)
-    for (int i = 0; i < 9; ++i)
-      for (int l = 0; l < kCoeffBlock; ++l) Rp[i][l] = l < n ? R[i][l] : (i % 4 == 0 ? 1.0 : 0.0);
-    R = Rp, n = padded_lanes(n);
-  }
-  simd_dispatch<So3LogLanes>(R, w, theta, vinv, n);
-}
 
 
 void so3_exp_block(const double* w, double* R, int n) { simd_dispatch<So3ExpLanes<double>>(w, R, n); }

@@ -8,8 +8,14 @@
 
 namespace torchlie {
 
-// The coefficients A, B, C (and D, E with kHigher; vinv with kVinvOut) of n lanes from t2
-// (rot_coeffs_block, groups/so3/so3.h)
+// Rotation coefficients A = sin t / t, B = (1 - cos t) / t^2, C = (t - sin t) / t^3 (eq 103,
+// 124, 155-158) of n lanes from their t^2 (n a multiple of kLaneStep; the output arrays hold
+// kCoeffBlock values); with kHigher also D = (1/2 - B)/t^2 and E = (1/6 - C)/t^2 (trig4, trig5,
+// for the SE3 backward), with kVinvOut the V^-1 coefficient vinv = (1 - (t/2) cot(t/2)) / t^2
+// (eq 125, for the SE3 log backward). The series below t^2 = 1 (the Horner of rot_coeffs) and the
+// closed form above, blended per lane; sin and cos from a Cody-Waite reduction by pi/2
+// (three-part constant, exact for t < 2^20) and the Cephes minimax polynomials on [-pi/4, pi/4]
+// (<= 1 ulp); lanes with t >= 2^20 or non-finite t take the scalar rot_coeffs.
 template <bool kHigher, bool kVinvOut = false>
 __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t2v, double* Av, double* Bv, double* Cv,
                                                                  double* Dv, double* Ev, int n, double* Vv = nullptr) {
@@ -77,7 +83,15 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
       }
 }
 
-// The rotation logarithm of n lanes (so3_log_block, groups/so3/so3.h)
+// Rotation logarithm of n lanes (n a multiple of kLaneStep) of rotation matrices given entry-wise
+// (R[3 i + j][l] = R_ij of element l): w = theta * axis, theta, and the SE3 coefficient
+// vinv = (1 - (theta/2) cot(theta/2)) / theta^2 (eq 125, series below theta^2 = 1). Branch-free
+// Shepperd quaternion (the largest of trace, R00, R11, R22 picks the stable formula, by blends),
+// kept unnormalised (scaled by 2 sqrt(d): no sqrt or division, the rest is scale-invariant), then
+// theta/2 = atan2(|q_v|, q0) with atan on [0, tan(pi/8)] by its Taylor series (21 terms,
+// truncation < 3e-18) after the reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and
+// atan2(n, q0) = pi/2 - atan(q0/n); theta/|q_v| is formed without dividing by |q_v| near 0. One
+// sqrt and three divisions a lane.
 __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
                                                               double* theta, double* vinv, int n) {
 #pragma omp simd
