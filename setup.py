@@ -24,7 +24,10 @@ sanitize = os.environ.get("TORCHLIE_SANITIZE", "0") == "1"
 # silently runs on one thread.
 # -g0: Python's own flags add -g; the debug information of the kernels' templates would be most
 # of the extension's size and a large part of its compile time.
-cxx = ["-O3", "-g0", "-fopenmp", "-fno-math-errno", "-Wno-unused-parameter"]
+# -Wno-psabi: the staging helpers of simd/lanes.h take and return 256-bit generic vectors; they
+# are always inlined, so the calling convention GCC warns about (AVX vectors in a function built
+# without AVX) is never used.
+cxx = ["-O3", "-g0", "-fopenmp", "-fno-math-errno", "-Wno-unused-parameter", "-Wno-psabi"]
 link = ["-fopenmp"]
 if sanitize:
     # -O0: the unrolled lane kernels take minutes per file to instrument and optimise at -O1, a

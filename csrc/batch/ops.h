@@ -45,10 +45,10 @@ struct Ops {
         return out[0];
       }
       exp_blocks(v, out[0], B);
-      return out[0];
+    } else {
+      run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
+                        [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     }
-    run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     return out[0];
   }
   static void exp_blocks(const at::Tensor& v, at::Tensor& X, int64_t B) {
@@ -78,15 +78,15 @@ struct Ops {
         return out[0];
       }
       exp_backward_blocks(v, X, g, out[0], B);
-      return out[0];
+    } else {
+      run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
+                        [](const real* const* in, real* const* o) {
+                          if constexpr (HasExpBackward<G>)
+                            G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                          else
+                            Gen::exp_backward(in[0], in[1], in[2], o[0]);
+                        });
     }
-    run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) {
-                        if constexpr (HasExpBackward<G>)
-                          G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
-                        else
-                          Gen::exp_backward(in[0], in[1], in[2], o[0]);
-                      });
     return out[0];
   }
   static void exp_backward_blocks(const at::Tensor& v, const at::Tensor& X, const at::Tensor& g, at::Tensor& gv,
@@ -114,10 +114,10 @@ struct Ops {
         return out[0];
       }
       log_blocks(X, out[0], B);
-      return out[0];
+    } else {
+      run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
+                        [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     }
-    run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
-                      [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     return out[0];
   }
   static void log_blocks(const at::Tensor& X, at::Tensor& v, int64_t B) {

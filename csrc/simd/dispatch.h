@@ -46,7 +46,7 @@ inline bool cpu_has_avx512() { return simd_level() >= kSimdAvx512; }
 
 
 // A Body is a struct with two static, always_inline functions of the same arguments:
-//   simd(args...)      the body of the AVX2 and AVX-512 instances (it may use AVX2 intrinsics),
+//   simd(args...)      the body of the AVX2 and AVX-512 instances,
 //   baseline(args...)  the body of the baseline instance (no intrinsics).
 // Each instance below is a separate out-of-line function with its target attribute, so the
 // inlined body's loops are vectorised for that target.
@@ -74,14 +74,20 @@ inline void simd_dispatch(A... a) {
   run_baseline<Body>(a...);
 }
 
-// A Body whose instances all run the same (intrinsic-free) code:
-//   template <class T> TORCHLIE_LANE_BODY(ExpBody, (const T* v, T* X, int n), exp_lanes<T>(v, X, n));
+// The Body of every block function: one expression, the same code in every instance; in it,
+// Staging names the four-element staging primitives of the instance (simd/lanes.h: StagingAvx2
+// in simd, StagingPortable in baseline) for the lane bodies that take them as a parameter:
+//   template <class T> TORCHLIE_LANE_BODY(ExpBody, (const T* v, T* X, int n), exp_lanes<T, Staging>(v, X, n));
 #define TORCHLIE_LANE_BODY(Name, params, ...)                                      \
   struct Name {                                                                    \
     TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd params {  \
+      using Staging [[maybe_unused]] = StagingAvx2;                               \
       __VA_ARGS__;                                                                 \
     }                                                                              \
-    __attribute__((always_inline)) static void baseline params { __VA_ARGS__; }    \
+    __attribute__((always_inline)) static void baseline params {                  \
+      using Staging [[maybe_unused]] = StagingPortable;                           \
+      __VA_ARGS__;                                                                 \
+    }                                                                              \
   }
 
 }  // namespace torchlie

@@ -1,8 +1,8 @@
 #pragma once
 // Lane math shared by the groups' block functions (groups/<group>/*_blocks.cpp): the argument
-// reduction and polynomials of sin / cos and atan lane-wise, and the AVX2 helpers that move four
-// elements between their storage layout and registers. Each includer compiles these for every
-// instruction set through simd_dispatch (simd/dispatch.h).
+// reduction and polynomials of sin / cos and atan lane-wise, and the staging that moves four
+// elements between their storage layout and vector registers. Each includer compiles these for
+// every instruction set through simd_dispatch (simd/dispatch.h).
 // FP operations never trap here (default environment), so the compiler may evaluate both sides
 // of a select: this is what lets the branch-free loops below if-convert and vectorise. It does not
 // change any result.
@@ -14,6 +14,8 @@
 #include <cmath>
 #include <limits>
 
+#include <cstring>
+
 #if TORCHLIE_X86
 #include <immintrin.h>
 #endif
@@ -23,8 +25,7 @@
 namespace torchlie {
 
 // Lane loops run over padded_lanes(n) lanes, inputs padded (simd/dispatch.h); the output arrays
-// are kCoeffBlock long. The AVX2 staging moves four elements at a time:
-// pad4 is its count.
+// are kCoeffBlock long. The staging below moves four elements at a time: pad4 is its count.
 inline int pad4(int n) { return (n + 3) & ~3; }
 inline const double* pad_lanes(const double* x, double* buf, int n) {
   if (n == padded_lanes(n)) return x;
@@ -94,107 +95,182 @@ constexpr InvOdd kInvOddTable{};
 constexpr const double* kInvOdd = kInvOddTable.v;
 }  // namespace
 
-#if TORCHLIE_X86
-// Four elements between storage and registers (one __m256d per entry, lane e = element e).
-// Tangents (n x 6): a 6 x 4 transpose of 24 contiguous entries.
-TORCHLIE_TARGET_AVX2 inline void load_tangents4(const double* v, __m256d* c) {
-  const __m256d L0 = _mm256_loadu_pd(v), L1 = _mm256_loadu_pd(v + 4), L2 = _mm256_loadu_pd(v + 8),
-                L3 = _mm256_loadu_pd(v + 12), L4 = _mm256_loadu_pd(v + 16), L5 = _mm256_loadu_pd(v + 20);
-  const __m256d P0 = _mm256_permute2f128_pd(L0, L3, 0x20), Q0 = _mm256_permute2f128_pd(L1, L4, 0x31);
-  const __m256d P1 = _mm256_permute2f128_pd(L0, L3, 0x31), Q1 = _mm256_permute2f128_pd(L2, L5, 0x20);
-  const __m256d P2 = _mm256_permute2f128_pd(L1, L4, 0x20), Q2 = _mm256_permute2f128_pd(L2, L5, 0x31);
-  c[0] = _mm256_unpacklo_pd(P0, Q0), c[1] = _mm256_unpackhi_pd(P0, Q0);
-  c[2] = _mm256_unpacklo_pd(P1, Q1), c[3] = _mm256_unpackhi_pd(P1, Q1);
-  c[4] = _mm256_unpacklo_pd(P2, Q2), c[5] = _mm256_unpackhi_pd(P2, Q2);
-}
-TORCHLIE_TARGET_AVX2 inline void load_tangents4(const float* v, __m256d* c) {
-  // element e's entries 0..3 and 2..5 as two 4-float rows; two 4 x 4 transposes give the columns
-  __m128 a0 = _mm_loadu_ps(v), a1 = _mm_loadu_ps(v + 6), a2 = _mm_loadu_ps(v + 12), a3 = _mm_loadu_ps(v + 18);
-  __m128 b0 = _mm_loadu_ps(v + 2), b1 = _mm_loadu_ps(v + 8), b2 = _mm_loadu_ps(v + 14), b3 = _mm_loadu_ps(v + 20);
-  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // entries 0, 1, 2, 3
-  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // entries 2, 3, 4, 5
-  c[0] = _mm256_cvtps_pd(a0), c[1] = _mm256_cvtps_pd(a1), c[2] = _mm256_cvtps_pd(a2);
-  c[3] = _mm256_cvtps_pd(a3), c[4] = _mm256_cvtps_pd(b2), c[5] = _mm256_cvtps_pd(b3);
-}
-TORCHLIE_TARGET_AVX2 inline void store_tangents4(const __m256d* c, double* v) {
-  const __m256d P0 = _mm256_unpacklo_pd(c[0], c[1]), Q0 = _mm256_unpackhi_pd(c[0], c[1]);
-  const __m256d P1 = _mm256_unpacklo_pd(c[2], c[3]), Q1 = _mm256_unpackhi_pd(c[2], c[3]);
-  const __m256d P2 = _mm256_unpacklo_pd(c[4], c[5]), Q2 = _mm256_unpackhi_pd(c[4], c[5]);
-  _mm256_storeu_pd(v + 0, _mm256_permute2f128_pd(P0, P1, 0x20));
-  _mm256_storeu_pd(v + 4, _mm256_permute2f128_pd(P2, Q0, 0x20));
-  _mm256_storeu_pd(v + 8, _mm256_permute2f128_pd(Q1, Q2, 0x20));
-  _mm256_storeu_pd(v + 12, _mm256_permute2f128_pd(P0, P1, 0x31));
-  _mm256_storeu_pd(v + 16, _mm256_permute2f128_pd(P2, Q0, 0x31));
-  _mm256_storeu_pd(v + 20, _mm256_permute2f128_pd(Q1, Q2, 0x31));
-}
-TORCHLIE_TARGET_AVX2 inline void store_tangents4(const __m256d* c, float* v) {
-  __m128 a0 = _mm256_cvtpd_ps(c[0]), a1 = _mm256_cvtpd_ps(c[1]), a2 = _mm256_cvtpd_ps(c[2]), a3 = _mm256_cvtpd_ps(c[3]);
-  __m128 b0 = _mm256_cvtpd_ps(c[4]), b1 = _mm256_cvtpd_ps(c[5]), b2 = _mm_setzero_ps(), b3 = _mm_setzero_ps();
-  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // element e: entries 0..3
-  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // element e: entries 4, 5, -, -
-  const __m128 a[4] = {a0, a1, a2, a3}, b[4] = {b0, b1, b2, b3};
-  for (int e = 0; e < 4; ++e) {
-    _mm_storeu_ps(v + 6 * e, a[e]);
-    _mm_storel_pi(reinterpret_cast<__m64*>(v + 6 * e + 4), b[e]);
-  }
-}
-// 4 x 4 matrices: row[e][i] = row i of element e
-TORCHLIE_TARGET_AVX2 inline void load_rows4(const double* X, __m256d (*row)[4]) {
-  for (int e = 0; e < 4; ++e)
-    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_loadu_pd(X + e * 16 + 4 * i);
-}
-TORCHLIE_TARGET_AVX2 inline void load_rows4(const float* X, __m256d (*row)[4]) {
-  for (int e = 0; e < 4; ++e)
-    for (int i = 0; i < 4; ++i) row[e][i] = _mm256_cvtps_pd(_mm_loadu_ps(X + e * 16 + 4 * i));
-}
-// the 4 x 4 transpose: (row i of elements 0..3) <-> (entries (i, 0..3) across the elements)
-TORCHLIE_TARGET_AVX2 inline void transpose4(const __m256d* in, __m256d* out) {
-  const __m256d T0 = _mm256_unpacklo_pd(in[0], in[1]), T1 = _mm256_unpackhi_pd(in[0], in[1]);
-  const __m256d T2 = _mm256_unpacklo_pd(in[2], in[3]), T3 = _mm256_unpackhi_pd(in[2], in[3]);
-  out[0] = _mm256_permute2f128_pd(T0, T2, 0x20), out[1] = _mm256_permute2f128_pd(T1, T3, 0x20);
-  out[2] = _mm256_permute2f128_pd(T0, T2, 0x31), out[3] = _mm256_permute2f128_pd(T1, T3, 0x31);
-}
-TORCHLIE_TARGET_AVX2 inline void store_row4(const __m256d& r, double* X) { _mm256_storeu_pd(X, r); }
-TORCHLIE_TARGET_AVX2 inline void store_row4(const __m256d& r, float* X) {
-  _mm_storeu_ps(X, _mm256_cvtpd_ps(r));
-}
-// element-wise: does any of the given 4-entry rows of one element hold a non-finite value
-TORCHLIE_TARGET_AVX2 inline bool any_nonfinite(const __m256d* r, int m) {
-  const __m256d z = _mm256_setzero_pd();
-  __m256d q = z;
-  for (int i = 0; i < m; ++i) q = q + r[i] * z;
-  return _mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q)) != 0;
-}
-// four elements at a time between storage and the staging buffers, by register transposes
-template <class T>
-TORCHLIE_TARGET_AVX2 inline void stage_tangents4(double (*dst)[kCoeffBlock], int l, const T* v,
-                                                               uint64_t& bad) {
-  __m256d c[6];
-  load_tangents4(v, c);
-  const __m256d z = _mm256_setzero_pd();
-  const __m256d q = (c[0] * z + c[1] * z) + (c[2] * z + c[3] * z) + (c[4] * z + c[5] * z);
-  bad |= static_cast<uint64_t>(_mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q))) << l;
-  for (int k = 0; k < 6; ++k) _mm256_store_pd(&dst[k][l], c[k]);
-}
-// rows 0..2 of four 4 x 4 matrices -> entries (i, 0..2) into R3x3 and (i, 3) into col3
-template <class T>
-TORCHLIE_TARGET_AVX2 inline void stage_matrices4(double (*R3)[kCoeffBlock], double (*col3)[kCoeffBlock],
-                                                               int l, const T* X, uint64_t& bad) {
-  __m256d row[4][4];
-  load_rows4(X, row);
-  for (int e = 0; e < 4; ++e)
-    if (any_nonfinite(row[e], 4)) bad |= uint64_t{1} << (l + e);
-  for (int i = 0; i < 3; ++i) {
-    const __m256d in[4] = {row[0][i], row[1][i], row[2][i], row[3][i]};
-    __m256d o[4];
-    transpose4(in, o);
-    _mm256_store_pd(&R3[3 * i][l], o[0]);
-    _mm256_store_pd(&R3[3 * i + 1][l], o[1]);
-    _mm256_store_pd(&R3[3 * i + 2][l], o[2]);
-    _mm256_store_pd(&col3[i][l], o[3]);
-  }
-}
+// Four elements at a time between storage and the structure-of-arrays staging buffers of the
+// lane bodies (SE3's, groups/se3/se3_blocks.cpp), in two sets of the same functions, passed to the
+// bodies as a template parameter: StagingAvx2 (the AVX2 and AVX-512 instances) moves them through
+// registers by transposes, one Lane4 per entry (lane e = element e), and lets a body keep its
+// arithmetic in Lane4 registers (kTransposes); StagingPortable (the baseline instance and other
+// architectures) copies element by element. Lane4 is GCC's generic vector of four doubles, the
+// type of __m256d. Either set only moves values: the staged entries are the stored ones (float
+// widened exactly), and a body's results are rounded once on the way back.
+typedef double Lane4 __attribute__((vector_size(32)));
+typedef float Lane4f __attribute__((vector_size(16)));
 
+// The register-transpose set builds these from its primitives (load4, store4, load_tangents4,
+// store_tangents4, load_rows4, transpose4, nan_lanes).
+template <class S>
+struct StagingByTransposes {
+  static constexpr bool kTransposes = true;  // the bodies may stage whole rows through registers
+  // four tangents from the staging buffers rows[k][l..l+3] into storage
+  template <class T>
+  __attribute__((always_inline)) static inline void unstage_tangents4(const double* const* rows, int l, T* v) {
+    Lane4 c[6];
+    for (int k = 0; k < 6; ++k) c[k] = S::load4(rows[k] + l);
+    S::store_tangents4(c, v);
+  }
+  // four 4 x 4 matrices from the staging buffers (entry k of element e: src[k][l + e]) into storage
+  template <class T>
+  __attribute__((always_inline)) static inline void unstage_matrices4(const double (*src)[kCoeffBlock], int l, T* X) {
+    for (int i = 0; i < 4; ++i) {  // row i of the four matrices
+      const Lane4 in[4] = {S::load4(&src[4 * i][l]), S::load4(&src[4 * i + 1][l]), S::load4(&src[4 * i + 2][l]),
+                           S::load4(&src[4 * i + 3][l])};
+      Lane4 o[4];
+      S::transpose4(in, o);
+      for (int e = 0; e < 4; ++e) S::store4(o[e], X + 16 * e + 4 * i);
+    }
+  }
+  // element-wise: does any of the given 4-entry rows of one element hold a non-finite value
+  __attribute__((always_inline)) static inline bool any_nonfinite(const Lane4* r, int m) {
+    Lane4 q = {};
+    for (int i = 0; i < m; ++i) q = q + r[i] * 0.0;
+    return S::nan_lanes(q) != 0;
+  }
+  // four tangents from storage into the staging buffers dst[k][l..l+3]; bit l + e of bad: element
+  // e has a non-finite entry
+  template <class T>
+  __attribute__((always_inline)) static inline void stage_tangents4(double (*dst)[kCoeffBlock], int l, const T* v,
+                                                                    uint64_t& bad) {
+    Lane4 c[6];
+    S::load_tangents4(v, c);
+    const Lane4 q = (c[0] * 0.0 + c[1] * 0.0) + (c[2] * 0.0 + c[3] * 0.0) + (c[4] * 0.0 + c[5] * 0.0);
+    bad |= S::nan_lanes(q) << l;
+    for (int k = 0; k < 6; ++k) S::store4(c[k], &dst[k][l]);
+  }
+  // rows 0..2 of four 4 x 4 matrices -> entries (i, 0..2) into R3x3 and (i, 3) into col3
+  template <class T>
+  __attribute__((always_inline)) static inline void stage_matrices4(double (*R3)[kCoeffBlock],
+                                                                    double (*col3)[kCoeffBlock], int l, const T* X,
+                                                                    uint64_t& bad) {
+    Lane4 row[4][4];
+    S::load_rows4(X, row);
+    for (int e = 0; e < 4; ++e)
+      if (any_nonfinite(row[e], 4)) bad |= uint64_t{1} << (l + e);
+    for (int i = 0; i < 3; ++i) {
+      const Lane4 in[4] = {row[0][i], row[1][i], row[2][i], row[3][i]};
+      Lane4 o[4];
+      S::transpose4(in, o);
+      S::store4(o[0], &R3[3 * i][l]);
+      S::store4(o[1], &R3[3 * i + 1][l]);
+      S::store4(o[2], &R3[3 * i + 2][l]);
+      S::store4(o[3], &col3[i][l]);
+    }
+  }
+};
+
+// Element by element (the baseline instance and other architectures): plain copies between
+// storage and the staging buffers, which the lane loops then run over (one element per lane).
+struct StagingPortable {
+  static constexpr bool kTransposes = false;
+  template <class T>
+  __attribute__((always_inline)) static inline void stage_tangents4(double (*dst)[kCoeffBlock], int l, const T* v,
+                                                                    uint64_t& bad) {
+    for (int e = 0; e < 4; ++e) {
+      double z = 0;
+      for (int k = 0; k < 6; ++k) z += static_cast<double>(v[6 * e + k]) * 0, dst[k][l + e] = v[6 * e + k];
+      if (z != z) bad |= uint64_t{1} << (l + e);
+    }
+  }
+  template <class T>
+  __attribute__((always_inline)) static inline void stage_matrices4(double (*R3)[kCoeffBlock],
+                                                                    double (*col3)[kCoeffBlock], int l, const T* X,
+                                                                    uint64_t& bad) {
+    for (int e = 0; e < 4; ++e) {
+      const T* Xe = X + 16 * e;
+      double z = 0;
+      for (int k = 0; k < 16; ++k) z += static_cast<double>(Xe[k]) * 0;
+      if (z != z) bad |= uint64_t{1} << (l + e);
+      for (int i = 0; i < 3; ++i) {
+        for (int j = 0; j < 3; ++j) R3[3 * i + j][l + e] = Xe[4 * i + j];
+        col3[i][l + e] = Xe[4 * i + 3];
+      }
+    }
+  }
+  template <class T>
+  __attribute__((always_inline)) static inline void unstage_tangents4(const double* const* rows, int l, T* v) {
+    for (int e = 0; e < 4; ++e)
+      for (int k = 0; k < 6; ++k) v[6 * e + k] = static_cast<T>(rows[k][l + e]);
+  }
+  template <class T>
+  __attribute__((always_inline)) static inline void unstage_matrices4(const double (*src)[kCoeffBlock], int l, T* X) {
+    for (int e = 0; e < 4; ++e)
+      for (int k = 0; k < 16; ++k) X[16 * e + k] = static_cast<T>(src[k][l + e]);
+  }
+};
+
+#if TORCHLIE_X86
+struct StagingAvx2 : StagingByTransposes<StagingAvx2> {
+  TORCHLIE_TARGET_AVX2 static inline Lane4 load4(const double* p) { return _mm256_loadu_pd(p); }
+  TORCHLIE_TARGET_AVX2 static inline Lane4 load4(const float* p) { return _mm256_cvtps_pd(_mm_loadu_ps(p)); }
+  TORCHLIE_TARGET_AVX2 static inline void store4(const Lane4& r, double* p) { _mm256_storeu_pd(p, r); }
+  TORCHLIE_TARGET_AVX2 static inline void store4(const Lane4& r, float* p) { _mm_storeu_ps(p, _mm256_cvtpd_ps(r)); }
+  TORCHLIE_TARGET_AVX2 static inline uint64_t nan_lanes(const Lane4& q) {
+    return static_cast<uint64_t>(_mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q)));
+  }
+  TORCHLIE_TARGET_AVX2 static inline void load_tangents4(const double* v, Lane4* c) {
+    const __m256d L0 = _mm256_loadu_pd(v), L1 = _mm256_loadu_pd(v + 4), L2 = _mm256_loadu_pd(v + 8),
+                  L3 = _mm256_loadu_pd(v + 12), L4 = _mm256_loadu_pd(v + 16), L5 = _mm256_loadu_pd(v + 20);
+    const __m256d P0 = _mm256_permute2f128_pd(L0, L3, 0x20), Q0 = _mm256_permute2f128_pd(L1, L4, 0x31);
+    const __m256d P1 = _mm256_permute2f128_pd(L0, L3, 0x31), Q1 = _mm256_permute2f128_pd(L2, L5, 0x20);
+    const __m256d P2 = _mm256_permute2f128_pd(L1, L4, 0x20), Q2 = _mm256_permute2f128_pd(L2, L5, 0x31);
+    c[0] = _mm256_unpacklo_pd(P0, Q0), c[1] = _mm256_unpackhi_pd(P0, Q0);
+    c[2] = _mm256_unpacklo_pd(P1, Q1), c[3] = _mm256_unpackhi_pd(P1, Q1);
+    c[4] = _mm256_unpacklo_pd(P2, Q2), c[5] = _mm256_unpackhi_pd(P2, Q2);
+  }
+  TORCHLIE_TARGET_AVX2 static inline void load_tangents4(const float* v, Lane4* c) {
+    __m128 a0 = _mm_loadu_ps(v), a1 = _mm_loadu_ps(v + 6), a2 = _mm_loadu_ps(v + 12), a3 = _mm_loadu_ps(v + 18);
+    __m128 b0 = _mm_loadu_ps(v + 2), b1 = _mm_loadu_ps(v + 8), b2 = _mm_loadu_ps(v + 14), b3 = _mm_loadu_ps(v + 20);
+    _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // entries 0, 1, 2, 3
+    _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // entries 2, 3, 4, 5
+    c[0] = _mm256_cvtps_pd(a0), c[1] = _mm256_cvtps_pd(a1), c[2] = _mm256_cvtps_pd(a2);
+    c[3] = _mm256_cvtps_pd(a3), c[4] = _mm256_cvtps_pd(b2), c[5] = _mm256_cvtps_pd(b3);
+  }
+  TORCHLIE_TARGET_AVX2 static inline void store_tangents4(const Lane4* c, double* v) {
+    const __m256d P0 = _mm256_unpacklo_pd(c[0], c[1]), Q0 = _mm256_unpackhi_pd(c[0], c[1]);
+    const __m256d P1 = _mm256_unpacklo_pd(c[2], c[3]), Q1 = _mm256_unpackhi_pd(c[2], c[3]);
+    const __m256d P2 = _mm256_unpacklo_pd(c[4], c[5]), Q2 = _mm256_unpackhi_pd(c[4], c[5]);
+    _mm256_storeu_pd(v + 0, _mm256_permute2f128_pd(P0, P1, 0x20));
+    _mm256_storeu_pd(v + 4, _mm256_permute2f128_pd(P2, Q0, 0x20));
+    _mm256_storeu_pd(v + 8, _mm256_permute2f128_pd(Q1, Q2, 0x20));
+    _mm256_storeu_pd(v + 12, _mm256_permute2f128_pd(P0, P1, 0x31));
+    _mm256_storeu_pd(v + 16, _mm256_permute2f128_pd(P2, Q0, 0x31));
+    _mm256_storeu_pd(v + 20, _mm256_permute2f128_pd(Q1, Q2, 0x31));
+  }
+  TORCHLIE_TARGET_AVX2 static inline void store_tangents4(const Lane4* c, float* v) {
+    __m128 a0 = _mm256_cvtpd_ps(c[0]), a1 = _mm256_cvtpd_ps(c[1]), a2 = _mm256_cvtpd_ps(c[2]),
+           a3 = _mm256_cvtpd_ps(c[3]);
+    __m128 b0 = _mm256_cvtpd_ps(c[4]), b1 = _mm256_cvtpd_ps(c[5]), b2 = _mm_setzero_ps(), b3 = _mm_setzero_ps();
+    _MM_TRANSPOSE4_PS(a0, a1, a2, a3);  // element e: entries 0..3
+    _MM_TRANSPOSE4_PS(b0, b1, b2, b3);  // element e: entries 4, 5, -, -
+    const __m128 a[4] = {a0, a1, a2, a3}, b[4] = {b0, b1, b2, b3};
+    for (int e = 0; e < 4; ++e) {
+      _mm_storeu_ps(v + 6 * e, a[e]);
+      _mm_storel_pi(reinterpret_cast<__m64*>(v + 6 * e + 4), b[e]);
+    }
+  }
+  template <class T>
+  TORCHLIE_TARGET_AVX2 static inline void load_rows4(const T* X, Lane4 (*row)[4]) {
+    for (int e = 0; e < 4; ++e)
+      for (int i = 0; i < 4; ++i) row[e][i] = load4(X + e * 16 + 4 * i);
+  }
+  TORCHLIE_TARGET_AVX2 static inline void transpose4(const Lane4* in, Lane4* out) {
+    const __m256d T0 = _mm256_unpacklo_pd(in[0], in[1]), T1 = _mm256_unpackhi_pd(in[0], in[1]);
+    const __m256d T2 = _mm256_unpacklo_pd(in[2], in[3]), T3 = _mm256_unpackhi_pd(in[2], in[3]);
+    out[0] = _mm256_permute2f128_pd(T0, T2, 0x20), out[1] = _mm256_permute2f128_pd(T1, T3, 0x20);
+    out[2] = _mm256_permute2f128_pd(T0, T2, 0x31), out[3] = _mm256_permute2f128_pd(T1, T3, 0x31);
+  }
+};
+#else
+using StagingAvx2 = StagingPortable;
 #endif
 
 }  // namespace torchlie

@@ -31,10 +31,6 @@ struct SE3 {
       {0, 0, 1, 0, 0, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0},
       {0, -1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0}};
 
-  static void exp(const real* v, real* X) {  // eq 123-124
-    const real* w = v + 3;
-    exp_with_coeffs(v, X, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
-  }
   template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
   static void exp_block(const T* v, T* X, int n) { se3_exp_block(v, X, n); }
   template <class T>
@@ -46,30 +42,6 @@ struct SE3 {
   template <class T>
   static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
     se3_log_backward_block(X, v, gv, gX, n);
-  }
-  static void exp_with_coeffs(const real* v, real* X, const RotCoeffs& k) {
-    const real* u = v;
-    const real* w = v + 3;
-    real R[9], V[9];
-    poly_skew(1, k.A, k.B, w, R);
-    poly_skew(1, k.B, k.C, w, V);
-    for (int i = 0; i < 3; ++i) {
-      X[i * 4 + 0] = R[i * 3 + 0], X[i * 4 + 1] = R[i * 3 + 1], X[i * 4 + 2] = R[i * 3 + 2];
-      X[i * 4 + 3] = V[i * 3 + 0] * u[0] + V[i * 3 + 1] * u[1] + V[i * 3 + 2] * u[2];
-    }
-    X[12] = 0, X[13] = 0, X[14] = 0, X[15] = 1;
-  }
-  static void log(const real* X, real* v) {  // omega = log R, u = V^-1 t (eq 125)
-    const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
-    real* w = v + 3;
-    real t, hc;
-    SO3::log_with_half_angle(R, w, t, hc);
-    const real t2 = t * t;
-    const real c = t2 < kTrigSeriesT2 ? vinv_coeff(t2, t) : (1 - hc) / t2;
-    real Vi[9];
-    poly_skew(1, -0.5, c, w, Vi);
-    const real tr[3] = {X[3], X[7], X[11]};
-    matmul<3, 3, 1>(Vi, tr, v);
   }
   static void inv(const real* X, real* Y) {  // eq 114
     for (int i = 0; i < 3; ++i) {
@@ -140,31 +112,6 @@ struct SE3 {
                C3 * (WWUWy[i] + WUWWy[i]);
   }
 
-  // gv = jr(v)^T gamma (the generic formula, core/generic.h) with jr(v) = jl(-v) =
-  // [[J(-w), Q(-u,-w)], [0, J(-w)]] and J(-w)^T = J(w): only matrix-vector products.
-  static void exp_backward(const real* v, const real* X, const real* gX, real* gv) {
-    const real* w = v + 3;
-    exp_backward_with_coeffs(v, X, gX, gv, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true));
-  }
-  // one set of coefficients (A..E, shared by J and Q; the blocked kernel computes them in bulk)
-  static void exp_backward_with_coeffs(const real* v, const real* X, const real* gX, real* gv, const RotCoeffs& k) {
-    const real* w = v + 3;
-    // gamma = <G_i, X^T gX>: gamma_u = R^T g_t, gamma_w = skew part of R^T g_R
-    real gu[3], gw[3];
-    for (int i = 0; i < 3; ++i) gu[i] = X[0 + i] * gX[3] + X[4 + i] * gX[7] + X[8 + i] * gX[11];
-    real M[9];  // R^T gR
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) M[i * 3 + j] = X[0 + i] * gX[0 + j] + X[4 + i] * gX[4 + j] + X[8 + i] * gX[8 + j];
-    gw[0] = M[7] - M[5], gw[1] = M[2] - M[6], gw[2] = M[3] - M[1];
-    real J[9], mu[3], mw[3], q[3];
-    poly_skew(1, k.B, k.C, w, J);  // SO3::jl(w)
-    for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
-    q_transpose_apply(mu, mw, gu, q, k);  // the coefficients are even in w
-    for (int i = 0; i < 3; ++i) {
-      gv[i] = J[i * 3] * gu[0] + J[i * 3 + 1] * gu[1] + J[i * 3 + 2] * gu[2];
-      gv[i + 3] = q[i] + J[i * 3] * gw[0] + J[i * 3 + 1] * gw[1] + J[i * 3 + 2] * gw[2];
-    }
-  }
 
   // gX = X^-T vee_star(jr_inv(v)^T gv) (the generic formula) with
   // jr_inv = [[Ji, -Ji Qr Ji], [0, Ji]], Ji = J(-w)^-1, Qr = Q(-u, -w), Ji^T = J(w)^-1.
@@ -173,7 +120,7 @@ struct SE3 {
     const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
     log_backward_with_coeffs(X, v, gv, gX, rot_coeffs(t2, true), vinv_coeff(t2, std::sqrt(t2)));
   }
-  // with the coefficients of w given (the blocked kernel computes them in bulk)
+  // the formula, given the coefficients of w
   static void log_backward_with_coeffs(const real* X, const real* v, const real* gv, real* gX, const RotCoeffs& k,
                                        real vinv) {
     const real* w = v + 3;

@@ -1,14 +1,15 @@
 // SE3's block functions (declared in groups/se3/se3.h): exp, log and their backward for blocks of
-// n <= kCoeffBlock contiguous elements, lane-wise over structure-of-arrays staging buffers; the
-// AVX2 and AVX-512 instances move four elements at a time between storage and registers by
-// register transposes, the baseline instance stages element by element. The rotation lanes are
-// SO3's (groups/so3/so3_lanes.h).
+// n <= kCoeffBlock contiguous elements, one body per op for every instruction set, over a staging
+// set (simd/lanes.h): StagingAvx2 moves four elements at a time between storage and registers by
+// register transposes, StagingPortable element by element; the lane loops run over
+// structure-of-arrays buffers. The rotation lanes are SO3's (groups/so3/so3_lanes.h).
 //
-// The backward: the formulas of SE3::exp_backward_with_coeffs / log_backward_with_coeffs
-// (groups/se3/se3.h), written lane-wise; the coefficients A..E (and V^-1's) come from
-// rot_coeffs_block_impl, the products are formed per lane, and the results are transposed back
-// and rounded once on the store. An element with a non-finite entry in any input gets an all-NaN
-// result.
+// The backward: gv = jr(v)^T gamma and gX = X^-T vee_star(jr_inv(v)^T gv) (the generic formulas,
+// core/generic.h) with jr(v) = [[J(-w), Q(-u, -w)], [0, J(-w)]], written lane-wise as
+// matrix-vector products (SE3::log_backward in groups/se3/se3.h is the same formula per element,
+// for broadcast operands); the coefficients A..E (and V^-1's) come from rot_coeffs_block_impl,
+// the products are formed per lane, and the results are rounded once on the store. An element with
+// a non-finite entry in any input gets an all-NaN result.
 #include "groups/so3/so3_lanes.h"
 
 #include "groups/se3/se3.h"
@@ -18,87 +19,112 @@ namespace torchlie {
 namespace {
 
 // ------------------------------------------------------------------ exp
-#if TORCHLIE_X86
-// SE3 exp, four elements per step in AVX2 registers. The lane-wise loop above is limited by its
-// strided accesses (16 scalar stores per element); here the 4 x 6 tangents are transposed into
-// registers by shuffles, and each row [R_i0 R_i1 R_i2 t_i] of the four results by a 4 x 4
-// transpose, so that every store is a full row. Same formulas as rot_exp_block_impl.
-template <class T>
-TORCHLIE_TARGET_AVX2 static inline void se3_exp4(const T* v, T* X, const double* A, const double* B,
-                                                                const double* C) {
-  __m256d c[6];
-  load_tangents4(v, c);
-  const __m256d u0 = c[0], u1 = c[1], u2 = c[2], w0 = c[3], w1 = c[4], w2 = c[5];
-  const __m256d a = _mm256_loadu_pd(A), b = _mm256_loadu_pd(B), cc = _mm256_loadu_pd(C);
-  const __m256d one = _mm256_set1_pd(1.0);
-  const __m256d s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
-  const __m256d p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
-  const __m256d a0 = a * w0, a1 = a * w1, a2 = a * w2;
-  const __m256d x0 = w1 * u2 - w2 * u1, x1 = w2 * u0 - w0 * u2, x2 = w0 * u1 - w1 * u0;  // w x u
-  const __m256d y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x u)
-  const __m256d r[3][4] = {{one - b * (s1 + s2), p01 - a2, p02 + a1, u0 + b * x0 + cc * y0},
-                           {p01 + a2, one - b * (s0 + s2), p12 - a0, u1 + b * x1 + cc * y1},
-                           {p02 - a1, p12 + a0, one - b * (s0 + s1), u2 + b * x2 + cc * y2}};
+// The rows [R_i0 R_i1 R_i2 t_i], i < 3, of exp(v) from the tangent c = (u, w) and A, B, C:
+// R = I + A w_x + B w_x^2 (eq 103), t = V u = u + B (w x u) + C (w x (w x u)) (eq 124); for one
+// lane (V = double) or four (V = Lane4).
+template <class V>
+__attribute__((always_inline)) inline void se3_exp_rows(const V* c, const V& a, const V& b, const V& cc,
+                                                        V (*r)[4]) {
+  const V u0 = c[0], u1 = c[1], u2 = c[2], w0 = c[3], w1 = c[4], w2 = c[5];
+  const V s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
+  const V p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
+  const V a0 = a * w0, a1 = a * w1, a2 = a * w2;
+  const V x0 = w1 * u2 - w2 * u1, x1 = w2 * u0 - w0 * u2, x2 = w0 * u1 - w1 * u0;  // w x u
+  const V y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x u)
+  r[0][0] = 1.0 - b * (s1 + s2), r[0][1] = p01 - a2, r[0][2] = p02 + a1, r[0][3] = u0 + b * x0 + cc * y0;
+  r[1][0] = p01 + a2, r[1][1] = 1.0 - b * (s0 + s2), r[1][2] = p12 - a0, r[1][3] = u1 + b * x1 + cc * y1;
+  r[2][0] = p02 - a1, r[2][1] = p12 + a0, r[2][2] = 1.0 - b * (s0 + s1), r[2][3] = u2 + b * x2 + cc * y2;
+}
+
+// Four elements per step with register transposes (Stg::kTransposes): the 4 x 6 tangents are
+// transposed into vectors by shuffles, and each row of the four results by a 4 x 4 transpose, so
+// that every store is a full row (strided scalar stores would take half the time).
+template <class T, class Stg>
+__attribute__((always_inline)) inline void se3_exp4(const T* v, T* X, const double* A, const double* B,
+                                                    const double* C) {
+  Lane4 c[6];
+  Stg::load_tangents4(v, c);
+  Lane4 r[3][4];
+  se3_exp_rows(c, Stg::load4(A), Stg::load4(B), Stg::load4(C), r);
   for (int i = 0; i < 3; ++i) {  // row i of the four results
-    __m256d o[4];
-    transpose4(r[i], o);
-    for (int e = 0; e < 4; ++e) store_row4(o[e], X + e * 16 + 4 * i);
+    Lane4 o[4];
+    Stg::transpose4(r[i], o);
+    for (int e = 0; e < 4; ++e) Stg::store4(o[e], X + e * 16 + 4 * i);
   }
-  const __m256d last = _mm256_set_pd(1, 0, 0, 0);
-  for (int e = 0; e < 4; ++e) store_row4(last, X + e * 16 + 12);
-  const __m256d z = _mm256_setzero_pd();
-  const __m256d q = (c[0] * z + c[1] * z) + (c[2] * z + c[3] * z) + (c[4] * z + c[5] * z);  // 0, or NaN
-  if (const int bad = _mm256_movemask_pd(_mm256_cmp_pd(q, q, _CMP_UNORD_Q)))
+  const Lane4 last = {0, 0, 0, 1};
+  for (int e = 0; e < 4; ++e) Stg::store4(last, X + e * 16 + 12);
+  const Lane4 q = (c[0] * 0.0 + c[1] * 0.0) + (c[2] * 0.0 + c[3] * 0.0) + (c[4] * 0.0 + c[5] * 0.0);  // 0, or NaN
+  if (const uint64_t bad = Stg::nan_lanes(q))
     for (int e = 0; e < 4; ++e)
       if (bad >> e & 1)
         for (int k = 0; k < 16; ++k) X[e * 16 + k] = std::numeric_limits<T>::quiet_NaN();
 }
 
+// One element per lane otherwise (n % kLaneStep == 0): the tangents widened to double, the
+// entries formed lane-wise and rounded once on the store. A non-finite tangent entry makes every
+// entry of that element NaN: bad = sum(v_k * 0) is 0 for finite v and NaN otherwise, and is added
+// to each stored entry.
 template <class T>
-TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void se3_exp_block_simd(const T* v, T* X, int n) {
-  {
-    alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
+__attribute__((always_inline)) inline void se3_exp_lanes(const T* v, T* X, const double* A, const double* B,
+                                                         const double* C, int n) {
 #pragma omp simd
-    for (int l = 0; l < n; ++l) {
-      const double w0 = v[l * 6 + 3], w1 = v[l * 6 + 4], w2 = v[l * 6 + 5];
-      t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
-    }
-    for (int l = n; l < padded_lanes(n); ++l) t2[l] = 0;
-    rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, padded_lanes(n));
+  for (int l = 0; l < n; ++l) {
+    double c[6], r[3][4];
+#pragma GCC unroll 6
+    for (int k = 0; k < 6; ++k) c[k] = v[l * 6 + k];
+    const double bad = (c[3] * 0 + c[4] * 0 + c[5] * 0) + (c[0] * 0 + c[1] * 0 + c[2] * 0);
+    se3_exp_rows(c, A[l], B[l], C[l], r);
+    T* Xl = X + l * 16;
+#pragma GCC unroll 3
+    for (int i = 0; i < 3; ++i)
+#pragma GCC unroll 4
+      for (int j = 0; j < 4; ++j) Xl[4 * i + j] = static_cast<T>(r[i][j] + bad);
+    Xl[12] = static_cast<T>(0 + bad), Xl[13] = static_cast<T>(0 + bad), Xl[14] = static_cast<T>(0 + bad);
+    Xl[15] = static_cast<T>(1 + bad);
+  }
+}
+
+template <class T, class Stg>
+__attribute__((always_inline)) inline void se3_exp_block_lanes(const T* v, T* X, int n) {
+  alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
+#pragma omp simd
+  for (int l = 0; l < n; ++l) {
+    const double w0 = v[l * 6 + 3], w1 = v[l * 6 + 4], w2 = v[l * 6 + 5];
+    t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
+  }
+  for (int l = n; l < padded_lanes(n); ++l) t2[l] = 0;
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, padded_lanes(n));
+  if constexpr (Stg::kTransposes) {
     int l = 0;
-    for (; l + 4 <= n; l += 4) se3_exp4(v + l * 6, X + l * 16, A + l, B + l, C + l);
+    for (; l + 4 <= n; l += 4) se3_exp4<T, Stg>(v + l * 6, X + l * 16, A + l, B + l, C + l);
     if (l < n) {  // the last 1..3 elements through zero-padded copies (the same arithmetic per lane)
       T vp[24] = {}, Xp[64];
       double Ap[4] = {1, 1, 1, 1}, Bp[4] = {}, Cp[4] = {};
       const int m = n - l;
       for (int k = 0; k < m * 6; ++k) vp[k] = v[l * 6 + k];
       for (int e = 0; e < m; ++e) Ap[e] = A[l + e], Bp[e] = B[l + e], Cp[e] = C[l + e];
-      se3_exp4(vp, Xp, Ap, Bp, Cp);
+      se3_exp4<T, Stg>(vp, Xp, Ap, Bp, Cp);
       for (int k = 0; k < m * 16; ++k) X[l * 16 + k] = Xp[k];
+    }
+  } else {
+    const int n8 = n & ~(kLaneStep - 1);
+    if (n8) se3_exp_lanes(v, X, A, B, C, n8);
+    if (n8 < n) {  // the last 1..7 elements through zero-padded copies (see padded_lanes)
+      T vp[kLaneStep * 6] = {}, Xp[kLaneStep * 16];
+      for (int k = 0; k < (n - n8) * 6; ++k) vp[k] = v[n8 * 6 + k];
+      se3_exp_lanes(vp, Xp, A + n8, B + n8, C + n8, kLaneStep);
+      for (int k = 0; k < (n - n8) * 16; ++k) X[n8 * 16 + k] = Xp[k];
     }
   }
 }
-#endif
-struct Se3ExpBody {
-#if TORCHLIE_X86
-  template <class T>
-  TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd(const T* v, T* X, int n) {
-    se3_exp_block_simd(v, X, n);
-  }
-#endif
-  template <class T>
-  __attribute__((always_inline)) static void baseline(const T* v, T* X, int n) {
-    rot_exp_block_impl<T, true>(v, X, n);
-  }
-};
+template <class T>
+TORCHLIE_LANE_BODY(Se3ExpLanes, (const T* v, T* X, int n), se3_exp_block_lanes<T, Staging>(v, X, n));
 
 // ------------------------------------------------------------------ log
-}  // namespace
 // The whole SE3 log of n <= kCoeffBlock contiguous 4 x 4 matrices: the rotation and
 // translation entries are staged into structure-of-arrays buffers, so3_log_block_impl gives w
 // and the V^-1 coefficient, and u = V^-1 t = t - (w x t)/2 + vinv w x (w x t) (eq 125) is
 // formed lane-wise. A matrix with a non-finite entry (any of the 16) gives an all-NaN tangent.
-namespace {
 struct Se3LogStage {
   alignas(64) double R[9][kCoeffBlock], t[3][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
   alignas(64) double u[3][kCoeffBlock];
@@ -125,79 +151,28 @@ __attribute__((always_inline)) inline void se3_log_finish(Se3LogStage& S, int n)
   }
 }
 
-template <class T>
-__attribute__((always_inline)) inline void se3_log_block_generic(const T* X, T* v, int n) {
-  Se3LogStage S;
-  for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < 16; ++k) z += static_cast<double>(X[l * 16 + k]) * 0;
-    if (z != z) S.bad |= uint64_t{1} << l;
-    for (int i = 0; i < 3; ++i) {
-      for (int j = 0; j < 3; ++j) S.R[3 * i + j][l] = X[l * 16 + 4 * i + j];
-      S.t[i][l] = X[l * 16 + 4 * i + 3];
-    }
-  }
-  se3_log_pad(S, n);
-  so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
-  se3_log_finish(S, padded_lanes(n));
-  for (int l = 0; l < n; ++l) {
-    const bool bad = S.bad >> l & 1;
-    for (int k = 0; k < 3; ++k) {
-      v[l * 6 + k] = bad ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.u[k][l]);
-      v[l * 6 + 3 + k] = bad ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.w[k][l]);
-    }
-  }
-}
-}  // namespace
-
-
-#if TORCHLIE_X86
-namespace {
-template <class T>  // (the body of the AVX2 and AVX-512 instances, as se3_exp_block_simd)
-TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void se3_log_block_simd(const T* X, T* v, int n) {
+template <class T, class Stg>
+__attribute__((always_inline)) inline void se3_log_block_lanes(const T* X, T* v, int n) {
   Se3LogStage S;
   const int n4 = n & ~3;
-  for (int l = 0; l < n4; l += 4) stage_matrices4(S.R, S.t, l, X + l * 16, S.bad);
+  for (int l = 0; l < n4; l += 4) Stg::stage_matrices4(S.R, S.t, l, X + l * 16, S.bad);
   if (n4 < n) {  // last 1..3 matrices, padded with the identity
     T Xp[64] = {};
     for (int k = 0; k < (n - n4) * 16; ++k) Xp[k] = X[n4 * 16 + k];
     for (int e = n - n4; e < 4; ++e) Xp[e * 16] = Xp[e * 16 + 5] = Xp[e * 16 + 10] = Xp[e * 16 + 15] = 1;
-    stage_matrices4(S.R, S.t, n4, Xp, S.bad);
+    Stg::stage_matrices4(S.R, S.t, n4, Xp, S.bad);
   }
   se3_log_pad(S, pad4(n));
   so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
   se3_log_finish(S, padded_lanes(n));
-  for (int l = 0; l < pad4(n); l += 4) {
-    const __m256d c[6] = {_mm256_load_pd(&S.u[0][l]), _mm256_load_pd(&S.u[1][l]), _mm256_load_pd(&S.u[2][l]),
-                          _mm256_load_pd(&S.w[0][l]), _mm256_load_pd(&S.w[1][l]), _mm256_load_pd(&S.w[2][l])};
-    if (l < n4) {
-      store_tangents4(c, v + l * 6);
-    } else {
-      T vp[24];
-      store_tangents4(c, vp);
-      for (int k = 0; k < (n - n4) * 6; ++k) v[n4 * 6 + k] = vp[k];
-    }
-  }
-  if (S.bad)
-    for (int l = 0; l < n; ++l)
-      if (S.bad >> l & 1)
-        for (int k = 0; k < 6; ++k) v[l * 6 + k] = std::numeric_limits<T>::quiet_NaN();
+  const double* const rows[6] = {S.u[0], S.u[1], S.u[2], S.w[0], S.w[1], S.w[2]};
+  for (int l = 0; l < n4; l += 4) Stg::unstage_tangents4(rows, l, v + l * 6);
+  for (int l = n4; l < n; ++l)
+    for (int k = 0; k < 6; ++k) v[l * 6 + k] = static_cast<T>(rows[k][l]);
+  nan_fill(S.bad, v, n, 6);
 }
-}  // namespace
-#endif
-namespace {
-struct Se3LogBody {
-#if TORCHLIE_X86
-  template <class T>
-  TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd(const T* X, T* v, int n) {
-    se3_log_block_simd(X, v, n);
-  }
-#endif
-  template <class T>
-  __attribute__((always_inline)) static void baseline(const T* X, T* v, int n) {
-    se3_log_block_generic(X, v, n);
-  }
-};
+template <class T>
+TORCHLIE_LANE_BODY(Se3LogLanes, (const T* X, T* v, int n), se3_log_block_lanes<T, Staging>(X, v, n));
 
 // ------------------------------------------------------------------ backward
 // Q(-u, -w)^T y (SE3::q_transpose_apply with C1 = C, C2 = D, C3 = (D - 3E)/2), lane-wise:
@@ -219,7 +194,8 @@ __attribute__((always_inline)) inline V3 q_neg_transpose_apply(const V3& u, cons
 }
 
 // ------------------------------------------------------------------ exp backward
-// in: v (u, w), R and g_R, g_t of X and dL/dX; out: gv = jr(v)^T gamma (SE3::exp_backward)
+// in: v (u, w), R and g_R, g_t of X and dL/dX; out: gv = jr(v)^T gamma, gamma_u = R^T g_t,
+// gamma_w = the skew part of R^T g_R
 struct ExpBwdStage {
   alignas(64) double v[6][kCoeffBlock], R[9][kCoeffBlock], gR[9][kCoeffBlock], gt[3][kCoeffBlock];
   alignas(64) double out[6][kCoeffBlock];
@@ -275,16 +251,6 @@ inline void exp_bwd_pad(ExpBwdStage& S, int n) {
   }
 }
 
-template <class T>
-void exp_bwd_block_base(const T* v, const T* X, const T* g, T* gv, int n) {
-  ExpBwdStage S;
-  for (int l = 0; l < n; ++l) exp_bwd_stage_scalar(S, l, v + 6 * l, X + 16 * l, g + 16 * l);
-  exp_bwd_pad(S, n);
-  exp_bwd_math(S, padded_lanes(n));
-  for (int l = 0; l < n; ++l)
-    for (int k = 0; k < 6; ++k) gv[6 * l + k] = static_cast<T>(S.out[k][l]);
-  nan_fill(S.bad, gv, n, 6);
-}
 
 // ------------------------------------------------------------------ log backward
 // in: X (R, t), v = log X (u, w), gv; out: gX = X^-T vee_star(jr_inv(v)^T gv) (SE3::log_backward)
@@ -354,116 +320,69 @@ inline void log_bwd_pad(LogBwdStage& S, int n) {
   }
 }
 
-template <class T>
-void log_bwd_block_base(const T* X, const T* v, const T* gv, T* gX, int n) {
-  LogBwdStage S;
-  for (int l = 0; l < n; ++l) log_bwd_stage_scalar(S, l, X + 16 * l, v + 6 * l, gv + 6 * l);
-  log_bwd_pad(S, n);
-  log_bwd_math(S, padded_lanes(n));
-  for (int l = 0; l < n; ++l)
-    for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(S.out[k][l]);
-  nan_fill(S.bad, gX, n, 16);
-}
 
-#if TORCHLIE_X86
-// (exp_bwd_block_simd, log_bwd_block_simd: the bodies of the AVX2 and AVX-512 instances, inlined
-// into each so that the lane loops are vectorised for its target)
-template <class T>
-TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void exp_bwd_block_simd(const T* v, const T* X, const T* g,
-                                                                                   T* gv, int n) {
+template <class T, class Stg>
+__attribute__((always_inline)) inline void exp_bwd_block_lanes(const T* v, const T* X, const T* g, T* gv, int n) {
   ExpBwdStage S;
   const int n4 = n & ~3;
   for (int l = 0; l < n4; l += 4) {
-    stage_tangents4(S.v, l, v + 6 * l, S.bad);
-    stage_matrices4(S.R, S.gt, l, X + 16 * l, S.bad);  // (X's t column: not needed, overwritten next)
-    stage_matrices4(S.gR, S.gt, l, g + 16 * l, S.bad);
+    Stg::stage_tangents4(S.v, l, v + 6 * l, S.bad);
+    Stg::stage_matrices4(S.R, S.gt, l, X + 16 * l, S.bad);  // (X's t column: not needed, overwritten next)
+    Stg::stage_matrices4(S.gR, S.gt, l, g + 16 * l, S.bad);
   }
   for (int l = n4; l < n; ++l) exp_bwd_stage_scalar(S, l, v + 6 * l, X + 16 * l, g + 16 * l);
   exp_bwd_pad(S, n);
   const int np = padded_lanes(n);
   exp_bwd_math(S, np);
-  for (int l = 0; l < n4; l += 4) {
-    __m256d c[6];
-    for (int k = 0; k < 6; ++k) c[k] = _mm256_load_pd(&S.out[k][l]);
-    store_tangents4(c, gv + 6 * l);
-  }
+  const double* const rows[6] = {S.out[0], S.out[1], S.out[2], S.out[3], S.out[4], S.out[5]};
+  for (int l = 0; l < n4; l += 4) Stg::unstage_tangents4(rows, l, gv + 6 * l);
   for (int l = n4; l < n; ++l)
     for (int k = 0; k < 6; ++k) gv[6 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gv, n, 6);
 }
 
-template <class T>
-TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) inline void log_bwd_block_simd(const T* X, const T* v, const T* gv,
-                                                                                   T* gX, int n) {
+template <class T, class Stg>
+__attribute__((always_inline)) inline void log_bwd_block_lanes(const T* X, const T* v, const T* gv, T* gX, int n) {
   LogBwdStage S;
   const int n4 = n & ~3;
   for (int l = 0; l < n4; l += 4) {
-    stage_matrices4(S.R, S.t, l, X + 16 * l, S.bad);
-    stage_tangents4(S.v, l, v + 6 * l, S.bad);
-    stage_tangents4(S.gv, l, gv + 6 * l, S.bad);
+    Stg::stage_matrices4(S.R, S.t, l, X + 16 * l, S.bad);
+    Stg::stage_tangents4(S.v, l, v + 6 * l, S.bad);
+    Stg::stage_tangents4(S.gv, l, gv + 6 * l, S.bad);
   }
   for (int l = n4; l < n; ++l) log_bwd_stage_scalar(S, l, X + 16 * l, v + 6 * l, gv + 6 * l);
   log_bwd_pad(S, n);
   const int np = padded_lanes(n);
   log_bwd_math(S, np);
-  for (int l = 0; l < n4; l += 4)
-    for (int i = 0; i < 4; ++i) {  // row i of the four gradients
-      const __m256d in[4] = {_mm256_load_pd(&S.out[4 * i][l]), _mm256_load_pd(&S.out[4 * i + 1][l]),
-                             _mm256_load_pd(&S.out[4 * i + 2][l]), _mm256_load_pd(&S.out[4 * i + 3][l])};
-      __m256d o[4];
-      transpose4(in, o);
-      for (int e = 0; e < 4; ++e) store_row4(o[e], gX + 16 * (l + e) + 4 * i);
-    }
+  for (int l = 0; l < n4; l += 4) Stg::unstage_matrices4(S.out, l, gX + 16 * l);
   for (int l = n4; l < n; ++l)
     for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(S.out[k][l]);
   nan_fill(S.bad, gX, n, 16);
 }
-#endif
-
-struct Se3ExpBackwardBody {
-#if TORCHLIE_X86
-  template <class T>
-  TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd(const T* v, const T* X, const T* g, T* gv,
-                                                                      int n) {
-    exp_bwd_block_simd(v, X, g, gv, n);
-  }
-#endif
-  template <class T>
-  __attribute__((always_inline)) static void baseline(const T* v, const T* X, const T* g, T* gv, int n) {
-    exp_bwd_block_base(v, X, g, gv, n);
-  }
-};
-struct Se3LogBackwardBody {
-#if TORCHLIE_X86
-  template <class T>
-  TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd(const T* X, const T* v, const T* gv, T* gX,
-                                                                      int n) {
-    log_bwd_block_simd(X, v, gv, gX, n);
-  }
-#endif
-  template <class T>
-  __attribute__((always_inline)) static void baseline(const T* X, const T* v, const T* gv, T* gX, int n) {
-    log_bwd_block_base(X, v, gv, gX, n);
-  }
-};
+template <class T>
+TORCHLIE_LANE_BODY(Se3ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
+                   exp_bwd_block_lanes<T, Staging>(v, X, g, gv, n));
+template <class T>
+TORCHLIE_LANE_BODY(Se3LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
+                   log_bwd_block_lanes<T, Staging>(X, v, gv, gX, n));
 
 }  // namespace
 
-void se3_exp_block(const double* v, double* X, int n) { simd_dispatch<Se3ExpBody>(v, X, n); }
-void se3_exp_block(const float* v, float* X, int n) { simd_dispatch<Se3ExpBody>(v, X, n); }
-void se3_log_block(const double* X, double* v, int n) { simd_dispatch<Se3LogBody>(X, v, n); }
-void se3_log_block(const float* X, float* v, int n) { simd_dispatch<Se3LogBody>(X, v, n); }
+void se3_exp_block(const double* v, double* X, int n) { simd_dispatch<Se3ExpLanes<double>>(v, X, n); }
+void se3_exp_block(const float* v, float* X, int n) { simd_dispatch<Se3ExpLanes<float>>(v, X, n); }
+void se3_log_block(const double* X, double* v, int n) { simd_dispatch<Se3LogLanes<double>>(X, v, n); }
+void se3_log_block(const float* X, float* v, int n) { simd_dispatch<Se3LogLanes<float>>(X, v, n); }
 void se3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
-  simd_dispatch<Se3ExpBackwardBody>(v, X, g, gv, n);
+  simd_dispatch<Se3ExpBackwardLanes<double>>(v, X, g, gv, n);
 }
 void se3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<Se3ExpBackwardBody>(v, X, g, gv, n);
+  simd_dispatch<Se3ExpBackwardLanes<float>>(v, X, g, gv, n);
 }
 void se3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
-  simd_dispatch<Se3LogBackwardBody>(X, v, gv, gX, n);
+  simd_dispatch<Se3LogBackwardLanes<double>>(X, v, gv, gX, n);
 }
 void se3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<Se3LogBackwardBody>(X, v, gv, gX, n);
+  simd_dispatch<Se3LogBackwardLanes<float>>(X, v, gv, gX, n);
 }
 
 }  // namespace torchlie

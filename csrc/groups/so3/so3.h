@@ -26,10 +26,6 @@ struct SO3 {
       {0, 0, 1, 0, 0, 0, -1, 0, 0},
       {0, -1, 0, 1, 0, 0, 0, 0, 0}};
 
-  static void exp(const real* w, real* R) {  // eq 103 (Rodrigues), Taylor eq 155, 157
-    exp_with_coeffs(w, R, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]));
-  }
-  static void exp_with_coeffs(const real* w, real* R, const RotCoeffs& k) { poly_skew(1, k.A, k.B, w, R); }
   template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
   static void exp_block(const T* w, T* R, int n) { so3_exp_block(w, R, n); }
   template <class T>

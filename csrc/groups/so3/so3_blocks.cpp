@@ -8,7 +8,7 @@ namespace torchlie {
 
 namespace {
 template <class T>
-TORCHLIE_LANE_BODY(So3ExpLanes, (const T* w, T* R, int n), rot_exp_block_impl<T, false>(w, R, n));
+TORCHLIE_LANE_BODY(So3ExpLanes, (const T* w, T* R, int n), rot_exp_block_impl<T>(w, R, n));
 }  // namespace
 
 

@@ -188,70 +188,53 @@ __attribute__((always_inline)) inline void nan_fill(uint64_t bad, T* out, int n,
         for (int k = 0; k < m; ++k) out[l * m + k] = std::numeric_limits<T>::quiet_NaN();
 }
 
-// Whole exp of SO3 / SE3 for a block of n <= kCoeffBlock contiguous elements, in the input's
-// storage type: the tangents are widened to double, the coefficients come from the blocked
-// A, B, C above, and the matrix entries are formed lane-wise (structure of arrays, so this
-// loop vectorises too) and rounded once on the store:
-//   R = I + A w_x + B w_x^2 (eq 103),  t = V u = u + B (w x u) + C (w x (w x u)) (eq 124).
-// A non-finite tangent entry makes every entry of that element NaN: bad = sum(v_k * 0) is 0
-// for finite v and NaN otherwise, and is added to each stored entry.
-template <class T, bool kSE3>
-__attribute__((always_inline)) inline void rot_exp_lanes(const T* v, T* X, int n) {  // n % kLaneStep == 0
-  constexpr int K = kSE3 ? 6 : 3, W0 = kSE3 ? 3 : 0, N = kSE3 ? 4 : 3, NN = N * N;
+// Whole exp of SO3 for a block of n <= kCoeffBlock contiguous elements, in the input's storage
+// type: the tangents are widened to double, the coefficients come from the blocked A, B above,
+// and the matrix entries R = I + A w_x + B w_x^2 (eq 103) are formed lane-wise (structure of
+// arrays, so this loop vectorises too) and rounded once on the store. (SE3's exp, se3_blocks.cpp,
+// forms the same entries four elements at a time.) A non-finite tangent entry makes every entry
+// of that element NaN: bad = sum(w_k * 0) is 0 for finite w and NaN otherwise, and is added to
+// each stored entry.
+template <class T>
+__attribute__((always_inline)) inline void rot_exp_lanes(const T* w, T* R, int n) {  // n % kLaneStep == 0
   alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
 #pragma omp simd
   for (int l = 0; l < n; ++l) {
-    const double w0 = v[l * K + W0], w1 = v[l * K + W0 + 1], w2 = v[l * K + W0 + 2];
+    const double w0 = w[l * 3], w1 = w[l * 3 + 1], w2 = w[l * 3 + 2];
     t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
   }
   rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
 #pragma omp simd
   for (int l = 0; l < n; ++l) {
-    const T* vl = v + l * K;
-    T* Xl = X + l * NN;
-    const double w0 = vl[W0], w1 = vl[W0 + 1], w2 = vl[W0 + 2];
-    double bad = w0 * 0 + w1 * 0 + w2 * 0;
+    const T* wl = w + l * 3;
+    T* Rl = R + l * 9;
+    const double w0 = wl[0], w1 = wl[1], w2 = wl[2];
+    const double bad = w0 * 0 + w1 * 0 + w2 * 0;
     const double a = A[l], b = B[l];
     const double s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
     const double p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
     const double a0 = a * w0, a1 = a * w1, a2 = a * w2;
-    double u0 = 0, u1 = 0, u2 = 0;
-    if constexpr (kSE3) {
-      u0 = vl[0], u1 = vl[1], u2 = vl[2];
-      bad += u0 * 0 + u1 * 0 + u2 * 0;
-    }
-    Xl[0 * N + 0] = static_cast<T>(1 - b * (s1 + s2) + bad);
-    Xl[0 * N + 1] = static_cast<T>(p01 - a2 + bad);
-    Xl[0 * N + 2] = static_cast<T>(p02 + a1 + bad);
-    Xl[1 * N + 0] = static_cast<T>(p01 + a2 + bad);
-    Xl[1 * N + 1] = static_cast<T>(1 - b * (s0 + s2) + bad);
-    Xl[1 * N + 2] = static_cast<T>(p12 - a0 + bad);
-    Xl[2 * N + 0] = static_cast<T>(p02 - a1 + bad);
-    Xl[2 * N + 1] = static_cast<T>(p12 + a0 + bad);
-    Xl[2 * N + 2] = static_cast<T>(1 - b * (s0 + s1) + bad);
-    if constexpr (kSE3) {
-      const double c = C[l];
-      const double x0 = w1 * u2 - w2 * u1, x1 = w2 * u0 - w0 * u2, x2 = w0 * u1 - w1 * u0;  // w x u
-      const double y0 = w1 * x2 - w2 * x1, y1 = w2 * x0 - w0 * x2, y2 = w0 * x1 - w1 * x0;  // w x (w x u)
-      Xl[3] = static_cast<T>(u0 + b * x0 + c * y0 + bad);
-      Xl[7] = static_cast<T>(u1 + b * x1 + c * y1 + bad);
-      Xl[11] = static_cast<T>(u2 + b * x2 + c * y2 + bad);
-      Xl[12] = static_cast<T>(0 + bad), Xl[13] = static_cast<T>(0 + bad), Xl[14] = static_cast<T>(0 + bad);
-      Xl[15] = static_cast<T>(1 + bad);
-    }
+    Rl[0] = static_cast<T>(1 - b * (s1 + s2) + bad);
+    Rl[1] = static_cast<T>(p01 - a2 + bad);
+    Rl[2] = static_cast<T>(p02 + a1 + bad);
+    Rl[3] = static_cast<T>(p01 + a2 + bad);
+    Rl[4] = static_cast<T>(1 - b * (s0 + s2) + bad);
+    Rl[5] = static_cast<T>(p12 - a0 + bad);
+    Rl[6] = static_cast<T>(p02 - a1 + bad);
+    Rl[7] = static_cast<T>(p12 + a0 + bad);
+    Rl[8] = static_cast<T>(1 - b * (s0 + s1) + bad);
   }
 }
 
-template <class T, bool kSE3>
-__attribute__((always_inline)) inline void rot_exp_block_impl(const T* v, T* X, int n) {
-  constexpr int K = kSE3 ? 6 : 3, NN = kSE3 ? 16 : 9;
+template <class T>
+__attribute__((always_inline)) inline void rot_exp_block_impl(const T* w, T* R, int n) {
   const int n8 = n & ~(kLaneStep - 1);
-  if (n8) rot_exp_lanes<T, kSE3>(v, X, n8);
+  if (n8) rot_exp_lanes<T>(w, R, n8);
   if (n8 < n) {  // the last 1..7 elements through zero-padded copies (see padded_lanes)
-    T vp[kLaneStep * K] = {}, Xp[kLaneStep * NN];
-    for (int k = 0; k < (n - n8) * K; ++k) vp[k] = v[n8 * K + k];
-    rot_exp_lanes<T, kSE3>(vp, Xp, kLaneStep);
-    for (int k = 0; k < (n - n8) * NN; ++k) X[n8 * NN + k] = Xp[k];
+    T wp[kLaneStep * 3] = {}, Rp[kLaneStep * 9];
+    for (int k = 0; k < (n - n8) * 3; ++k) wp[k] = w[n8 * 3 + k];
+    rot_exp_lanes<T>(wp, Rp, kLaneStep);
+    for (int k = 0; k < (n - n8) * 9; ++k) R[n8 * 9 + k] = Rp[k];
   }
 }
 
