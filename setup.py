@@ -32,7 +32,7 @@ link = ["-fopenmp"]
 if sanitize:
     # -O0: the unrolled lane kernels take minutes per file to instrument and optimise at -O1, a
     # few seconds at -O0; -g1: line tables for the reports' stack traces.
-    cxx = ["-O0", "-g1", "-fopenmp", "-fsanitize=address,undefined", "-fno-omit-frame-pointer"]
+    cxx = ["-O0", "-g1", "-fopenmp", "-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-Wno-psabi"]
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
 

@@ -32,6 +32,36 @@ struct Ops {
       return kGrainLight;
   }();
 
+  // A block function over the batch (float / double operands, contiguous, of one batch shape):
+  // run(operand pointers, output pointer, n) for each block of n elements, operand i advancing by
+  // in_elem[i] entries an element and the output by out_elem.
+  template <int NIN, class Run>
+  static void over_blocks(int64_t grain, const std::array<at::Tensor, NIN>& ins,
+                          const std::array<int64_t, NIN>& in_elem, at::Tensor& out, int64_t out_elem, Run run) {
+    const int64_t B = out.numel() / out_elem;
+    AT_DISPATCH_FLOATING_TYPES(ins[0].scalar_type(), "block", [&] {
+      std::array<const scalar_t*, NIN> ip;
+      for (int i = 0; i < NIN; ++i) ip[i] = ins[i].template const_data_ptr<scalar_t>();
+      scalar_t* o = out.mutable_data_ptr<scalar_t>();
+      for_each_block(B, grain, [&](int64_t s, int n) {
+        std::array<const scalar_t*, NIN> p;
+        for (int i = 0; i < NIN; ++i) p[i] = ip[i] + s * in_elem[i];
+        run(p, o + s * out_elem, n);
+      });
+    });
+  }
+  // ... and for every dtype: float16 / bfloat16 through float32
+  template <int NIN, class Run>
+  static void over_blocks_any_dtype(int64_t grain, const std::array<at::Tensor, NIN>& ins,
+                                    const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, 1>& out,
+                                    int64_t out_elem, Run run) {
+    if (float_or_double(ins[0]))
+      return over_blocks<NIN>(grain, ins, in_elem, out[0], out_elem, run);
+    through_float32<NIN, 1>(ins, out, [&](const auto& in, auto& o) {
+      over_blocks<NIN>(grain, in, in_elem, o[0], out_elem, run);
+    });
+  }
+
   static at::Tensor exp(const at::Tensor& v_) {
     check_tangent<G>("exp", v_);
     const auto v = v_.contiguous();
@@ -40,23 +70,13 @@ struct Ops {
     if constexpr (HasExpBlock<G>) {  // SO2, SE2, SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (!float_or_double(v)) {
-        through_float32<1, 1>({v}, out, [&](const auto& in, auto& o) { exp_blocks(in[0], o[0], B); });
-        return out[0];
-      }
-      exp_blocks(v, out[0], B);
+      over_blocks_any_dtype<1>(kExpBlockGrain, {v}, {K}, out, N * N,
+                               [](const auto& p, auto* o, int n) { G::exp_block(p[0], o, n); });
     } else {
       run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
                         [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     }
     return out[0];
-  }
-  static void exp_blocks(const at::Tensor& v, at::Tensor& X, int64_t B) {
-    AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp", [&] {
-      const scalar_t* vp = v.const_data_ptr<scalar_t>();
-      scalar_t* Xp = X.mutable_data_ptr<scalar_t>();
-      for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) { G::exp_block(vp + s * K, Xp + s * N * N, n); });
-    });
   }
 
   static at::Tensor exp_backward(const at::Tensor& v_, const at::Tensor& X_, const at::Tensor& g_) {
@@ -72,12 +92,8 @@ struct Ops {
     if constexpr (HasExpBackwardBlock<G>) {  // SO3, SE3, SL3, Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (!float_or_double(v)) {
-        through_float32<3, 1>({v, X, g}, out,
-                              [&](const auto& in, auto& o) { exp_backward_blocks(in[0], in[1], in[2], o[0], B); });
-        return out[0];
-      }
-      exp_backward_blocks(v, X, g, out[0], B);
+      over_blocks_any_dtype<3>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, K,
+                               [](const auto& p, auto* o, int n) { G::exp_backward_block(p[0], p[1], p[2], o, n); });
     } else {
       run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                         [](const real* const* in, real* const* o) {
@@ -89,17 +105,6 @@ struct Ops {
     }
     return out[0];
   }
-  static void exp_backward_blocks(const at::Tensor& v, const at::Tensor& X, const at::Tensor& g, at::Tensor& gv,
-                                  int64_t B) {
-    AT_DISPATCH_FLOATING_TYPES(v.scalar_type(), "exp_backward", [&] {
-      const scalar_t *vp = v.const_data_ptr<scalar_t>(), *Xp = X.const_data_ptr<scalar_t>(),
-                     *gp = g.const_data_ptr<scalar_t>();
-      scalar_t* op = gv.mutable_data_ptr<scalar_t>();
-      for_each_block(B, kExpBlockGrain, [&](int64_t s, int n) {
-        G::exp_backward_block(vp + s * K, Xp + s * N * N, gp + s * N * N, op + s * K, n);
-      });
-    });
-  }
 
   static at::Tensor log(const at::Tensor& X_) {
     check_matrix<G>("log", X_);
@@ -109,23 +114,13 @@ struct Ops {
     if constexpr (HasLogBlock<G>) {  // SO2, SO3, SE3
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      if (!float_or_double(X)) {
-        through_float32<1, 1>({X}, out, [&](const auto& in, auto& o) { log_blocks(in[0], o[0], B); });
-        return out[0];
-      }
-      log_blocks(X, out[0], B);
+      over_blocks_any_dtype<1>(kGrainLight, {X}, {N * N}, out, K,
+                               [](const auto& p, auto* o, int n) { G::log_block(p[0], o, n); });
     } else {
       run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
                         [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     }
     return out[0];
-  }
-  static void log_blocks(const at::Tensor& X, at::Tensor& v, int64_t B) {
-    AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log", [&] {
-      const scalar_t* Xp = X.const_data_ptr<scalar_t>();
-      scalar_t* vp = v.mutable_data_ptr<scalar_t>();
-      for_each_block(B, kGrainLight, [&](int64_t s, int n) { G::log_block(Xp + s * N * N, vp + s * K, n); });
-    });
   }
 
   static at::Tensor log_backward(const at::Tensor& X_, const at::Tensor& v_, const at::Tensor& g_) {
@@ -143,12 +138,9 @@ struct Ops {
       if (B == 0) return out[0];
       // the block loops need dense operands (no broadcasting of v / g)
       if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch)) {
-        if (!float_or_double(X)) {
-          through_float32<3, 1>({X, v, g}, out,
-                                [&](const auto& in, auto& o) { log_backward_blocks(in[0], in[1], in[2], o[0], B); });
-          return out[0];
-        }
-        log_backward_blocks(X, v, g, out[0], B);
+        over_blocks_any_dtype<3>(kGrainLight, {X, v, g}, {N * N, K, K}, out, N * N, [](const auto& p, auto* o, int n) {
+          G::log_backward_block(p[0], p[1], p[2], o, n);
+        });
         return out[0];
       }
     }
@@ -160,17 +152,6 @@ struct Ops {
                           Gen::log_backward(in[0], in[1], in[2], o[0]);
                       });
     return out[0];
-  }
-  static void log_backward_blocks(const at::Tensor& X, const at::Tensor& v, const at::Tensor& g, at::Tensor& gX,
-                                  int64_t B) {
-    AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "log_backward", [&] {
-      const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *vp = v.const_data_ptr<scalar_t>(),
-                     *gp = g.const_data_ptr<scalar_t>();
-      scalar_t* op = gX.mutable_data_ptr<scalar_t>();
-      for_each_block(B, kGrainLight, [&](int64_t s, int n) {
-        G::log_backward_block(Xp + s * N * N, vp + s * K, gp + s * K, op + s * N * N, n);
-      });
-    });
   }
 
   static at::Tensor inv(const at::Tensor& X_) {
