@@ -24,9 +24,9 @@ sanitize = os.environ.get("TORCHLIE_SANITIZE", "0") == "1"
 # silently runs on one thread.
 # -g0: Python's own flags add -g; the debug information of the kernels' templates would be most
 # of the extension's size and a large part of its compile time.
-# -Wno-psabi: the staging helpers of simd/lanes.h take and return 256-bit generic vectors; they
-# are always inlined, so the calling convention GCC warns about (AVX vectors in a function built
-# without AVX) is never used.
+# -Wno-psabi: SE3's lane bodies (no target attribute of their own: they are always inlined into
+# the AVX2 and AVX-512 instances) call staging functions that return 256-bit vectors; GCC warns
+# about the calling convention of such a call as written, a call that inlining removes.
 cxx = ["-O3", "-g0", "-fopenmp", "-fno-math-errno", "-Wno-unused-parameter", "-Wno-psabi"]
 link = ["-fopenmp"]
 if sanitize:

@@ -14,8 +14,6 @@
 #include <cmath>
 #include <limits>
 
-#include <cstring>
-
 #if TORCHLIE_X86
 #include <immintrin.h>
 #endif
@@ -104,7 +102,6 @@ constexpr const double* kInvOdd = kInvOddTable.v;
 // type of __m256d. Either set only moves values: the staged entries are the stored ones (float
 // widened exactly), and a body's results are rounded once on the way back.
 typedef double Lane4 __attribute__((vector_size(32)));
-typedef float Lane4f __attribute__((vector_size(16)));
 
 // The register-transpose set builds these from its primitives (load4, store4, load_tangents4,
 // store_tangents4, load_rows4, transpose4, nan_lanes).
