@@ -25,12 +25,6 @@ namespace torchlie {
 // Lane loops run over padded_lanes(n) lanes, inputs padded (simd/dispatch.h); the output arrays
 // are kCoeffBlock long. The staging below moves four elements at a time: pad4 is its count.
 inline int pad4(int n) { return (n + 3) & ~3; }
-inline const double* pad_lanes(const double* x, double* buf, int n) {
-  if (n == padded_lanes(n)) return x;
-  for (int l = 0; l < n; ++l) buf[l] = x[l];
-  for (int l = n; l < padded_lanes(n); ++l) buf[l] = 0;
-  return buf;
-}
 
 
 namespace {
