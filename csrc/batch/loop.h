@@ -109,63 +109,144 @@ __attribute__((always_inline)) inline void run_elements(int64_t n, const std::ar
   }
 }
 
-// Elements per run of the widening loop (float32): the inputs of kWidenRun
-// elements are widened to double in one pass and the outputs rounded back in one pass, so the
-// conversions run as long vectorisable loops and an element's double outputs are not reloaded
-// right after being stored (widening element by element runs 2-3x slower than float64).
-constexpr int kWidenRun = 8;
-
-// The per-element loop over [b0, b1), compiled twice (below): for AVX2+FMA, so that the
+// The per-element loop over [b0, b1) of float64 operands (used in place; the float32 path below
+// runs its widened runs through it too), compiled twice (below): for AVX2+FMA, so that the
 // per-element functions inlined into it (matrix products, adjoints, the act and jacobian
-// formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64; picked at
-// run time from simd_level() (simd/dispatch.h; AVX-512 CPUs run the AVX2 instance). float64 operands are used in place, float32
-// ones widened to double kWidenRun elements at a time.
-template <class T, int NIN, int NOUT, class F>
+// formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64.
+template <int NIN, int NOUT, class F>
 __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, NIN>& idx,
                                                      const std::array<const void*, NIN>& ip,
                                                      const std::array<void*, NOUT>& op,
                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1,
                                                      F& f) {
-  if constexpr (std::is_same_v<T, real>) {
-    for (int64_t s = b0; s < b1; s += kCheckRun) {
-      const int64_t n = std::min<int64_t>(b1 - s, kCheckRun);
-      const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
-        for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(s + l);
-        for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
-      };
-      const auto run_nonfinite = [&] {
-        bool nonfinite = false;
-        for (int i = 0; i < NIN; ++i) {
-          const real* x = static_cast<const real*>(ip[i]);
-          if (idx[i].dense) {
-            nonfinite |= has_nonfinite(x + s * idx[i].elem, n * idx[i].elem);
-          } else {
-            for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(x + idx[i].offset(s + l), idx[i].elem);
-          }
-        }
-        return nonfinite;
-      };
-      run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
-    }
-  } else {
-    static_assert(std::is_same_v<T, float>, "float16 / bfloat16 reach run_chunk as float32 (run_batched)");
-    alignas(64) real inb[NIN][kWidenRun * kMaxElem];
-    alignas(64) real outb[NOUT][kWidenRun * kMaxElem];
-    for (int64_t b = b0; b < b1; b += kWidenRun) {
-      const int64_t n = std::min<int64_t>(kWidenRun, b1 - b);
+  for (int64_t s = b0; s < b1; s += kCheckRun) {
+    const int64_t n = std::min<int64_t>(b1 - s, kCheckRun);
+    const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
+      for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(s + l);
+      for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
+    };
+    const auto run_nonfinite = [&] {
+      bool nonfinite = false;
       for (int i = 0; i < NIN; ++i) {
-        const T* src = static_cast<const T*>(ip[i]);
-        const int64_t e = idx[i].elem;
+        const real* x = static_cast<const real*>(ip[i]);
         if (idx[i].dense) {
-          src += b * e;
-          for (int64_t k = 0; k < n * e; ++k) inb[i][k] = src[k];
+          nonfinite |= has_nonfinite(x + s * idx[i].elem, n * idx[i].elem);
         } else {
-          for (int64_t l = 0; l < n; ++l) {
-            const T* s = src + idx[i].offset(b + l);
-            for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = s[k];
-          }
+          for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(x + idx[i].offset(s + l), idx[i].elem);
         }
       }
+      return nonfinite;
+    };
+    run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
+  }
+}
+
+// The two instances, picked at run time from simd_level() (simd/dispatch.h; AVX-512 CPUs run the
+// AVX2 instance). flatten: GCC inlines everything called in the chunk (the per-element formulas
+// and their helpers) whatever its translation-unit growth limits say; without it, how much of a
+// loop was inlined depended on how large the other instances in the same file were.
+#if TORCHLIE_X86
+template <int NIN, int NOUT, class F>
+__attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
+                                                                  const std::array<const void*, NIN>& ip,
+                                                                  const std::array<void*, NOUT>& op,
+                                                                  const std::array<int64_t, NOUT>& out_elem,
+                                                                  int64_t b0, int64_t b1, F& f) {
+  run_chunk<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
+#endif
+template <int NIN, int NOUT, class F>
+__attribute__((noinline, flatten)) void run_chunk_base(const std::array<Indexer, NIN>& idx,
+                                                      const std::array<const void*, NIN>& ip,
+                                                      const std::array<void*, NOUT>& op,
+                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                                                      int64_t b1, F& f) {
+  run_chunk<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
+template <int NIN, int NOUT, class F>
+inline void run_chunk_dispatched(bool avx2, const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
+                                 const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem,
+                                 int64_t b0, int64_t b1, F& f) {
+#if TORCHLIE_X86
+  if (avx2) return run_chunk_avx2<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+#endif
+  run_chunk_base<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+}
+
+// How a formula runs float32 operands. Both widen a run of elements at a time into double stack
+// buffers (the conversions as long vectorisable loops) and round the outputs back; they differ in
+// where the formula is compiled:
+//   kFloat32Inline     the formula inlined into the widening loop: an instance of its own for
+//                      float32 (the cheap formulas: products, inverses, the action, adjoint
+//                      products, for which running through the float64 instance below costs
+//                      1.1-1.7x at B = 4096),
+//   kFloat32ViaFloat64 the widened runs go through the float64 loop's instance, so the formula is
+//                      compiled once per instruction set, not once per dtype (the heavy formulas:
+//                      logarithms, series, Jacobians and their backward, whose time the extra call
+//                      does not change).
+enum Float32Path { kFloat32Inline, kFloat32ViaFloat64 };
+
+// Elements per run of the widening loops: 8 for the inlined formulas (an element's double
+// outputs are rounded back before they leave L1), one float64 run of kCheckRun for the calls into
+// the float64 instance (fewer calls).
+template <Float32Path Path>
+constexpr int kWidenRun = Path == kFloat32Inline ? 8 : kCheckRun;
+
+// float32 operands over [b0, b1): widened into stack buffers kWidenRun<Path> elements at a time,
+// each run computed by chunk(input buffers, output buffers, n).
+template <Float32Path Path, int NIN, int NOUT, class Chunk>
+__attribute__((always_inline)) inline void run_widened(const std::array<Indexer, NIN>& idx,
+                                                       const std::array<const void*, NIN>& ip,
+                                                       const std::array<void*, NOUT>& op,
+                                                       const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                                                       int64_t b1, const Chunk& chunk) {
+  constexpr int run = kWidenRun<Path>;
+  alignas(64) real inb[NIN][run * kMaxElem];
+  alignas(64) real outb[NOUT][run * kMaxElem];
+  for (int64_t b = b0; b < b1; b += run) {
+    const int64_t n = std::min<int64_t>(run, b1 - b);
+    for (int i = 0; i < NIN; ++i) {
+      const float* src = static_cast<const float*>(ip[i]);
+      const int64_t e = idx[i].elem;
+      if (idx[i].dense) {
+        src += b * e;
+        for (int64_t k = 0; k < n * e; ++k) inb[i][k] = src[k];
+      } else {
+        for (int64_t l = 0; l < n; ++l) {
+          const float* s = src + idx[i].offset(b + l);
+          for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = s[k];
+        }
+      }
+    }
+    chunk(inb, outb, n);
+    for (int j = 0; j < NOUT; ++j) {
+      float* dst = static_cast<float*>(op[j]) + b * out_elem[j];
+      for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<float>(outb[j][k]);
+    }
+  }
+}
+
+// The float32 loop over [b0, b1) by Path (above): instance64(indexers, inputs, outputs, out_elem,
+// b0, b1, f) is the float64 instance of the same instruction set.
+template <Float32Path Path, int NIN, int NOUT, class F, class Instance64>
+__attribute__((always_inline)) inline void run_float32(const std::array<Indexer, NIN>& idx,
+                                                       const std::array<const void*, NIN>& ip,
+                                                       const std::array<void*, NOUT>& op,
+                                                       const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                                                       int64_t b1, F& f, const Instance64& instance64) {
+  run_widened<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, [&](auto& inb, auto& outb, int64_t n) {
+    if constexpr (Path == kFloat32ViaFloat64) {
+      std::array<Indexer, NIN> dense;  // the buffers, as dense operands
+      std::array<const void*, NIN> bin;
+      std::array<void*, NOUT> bout;
+      for (int i = 0; i < NIN; ++i) {
+        dense[i].elem = idx[i].elem;
+        bin[i] = inb[i];
+      }
+      for (int j = 0; j < NOUT; ++j) bout[j] = outb[j];
+      instance64(dense, bin, bout, out_elem, 0, n, f);
+    } else {
+      // the buffers addressed directly: the compiler sees that outputs and inputs do not overlap
       const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
         for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
         for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
@@ -176,33 +257,28 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
         return nonfinite;
       };
       run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
-      for (int j = 0; j < NOUT; ++j) {
-        T* dst = static_cast<T*>(op[j]) + b * out_elem[j];
-        for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<float>(outb[j][k]);
-      }
     }
-  }
+  });
 }
-// flatten: GCC inlines everything called in the chunk (the per-element formulas and their
-// helpers) whatever its translation-unit growth limits say; without it, how much of f64's loop
-// was inlined depended on how large the other dtypes' instances in the same file were.
+// ... for AVX2+FMA and baseline (flatten: kFloat32Inline inlines the formula here; the float64
+// instance that kFloat32ViaFloat64 calls is noinline, so it stays one function)
 #if TORCHLIE_X86
-template <class T, int NIN, int NOUT, class F>
-__attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
-                                                                  const std::array<const void*, NIN>& ip,
-                                                                  const std::array<void*, NOUT>& op,
-                                                                  const std::array<int64_t, NOUT>& out_elem,
-                                                                  int64_t b0, int64_t b1, F& f) {
-  run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+template <Float32Path Path, int NIN, int NOUT, class F>
+__attribute__((target("avx2,fma"), noinline, flatten)) void run_float32_avx2(
+    const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip, const std::array<void*, NOUT>& op,
+    const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1, F& f) {
+  run_float32<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
+                               [](auto&&... a) { run_chunk_avx2<NIN, NOUT>(a...); });
 }
 #endif
-template <class T, int NIN, int NOUT, class F>
-__attribute__((noinline, flatten)) void run_chunk_base(const std::array<Indexer, NIN>& idx,
-                                                      const std::array<const void*, NIN>& ip,
-                                                      const std::array<void*, NOUT>& op,
-                                                      const std::array<int64_t, NOUT>& out_elem, int64_t b0,
-                                                      int64_t b1, F& f) {
-  run_chunk<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+template <Float32Path Path, int NIN, int NOUT, class F>
+__attribute__((noinline, flatten)) void run_float32_base(const std::array<Indexer, NIN>& idx,
+                                                         const std::array<const void*, NIN>& ip,
+                                                         const std::array<void*, NOUT>& op,
+                                                         const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                                                         int64_t b1, F& f) {
+  run_float32<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
+                               [](auto&&... a) { run_chunk_base<NIN, NOUT>(a...); });
 }
 
 // Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
@@ -210,18 +286,20 @@ __attribute__((noinline, flatten)) void run_chunk_base(const std::array<Indexer,
 // dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
 // pointers go straight into the tensors (no copies); float32 is widened into stack buffers
 // and rounded back on store.
-template <class T, int NIN, int NOUT, class F>
+template <class T, Float32Path Path, int NIN, int NOUT, class F>
 void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
                const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t B,
                int64_t grain, F& f) {
-#if TORCHLIE_X86
   const bool avx2 = cpu_has_avx2_fma();
-#endif
   at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
+    if constexpr (std::is_same_v<T, real>) {
+      run_chunk_dispatched<NIN, NOUT>(avx2, idx, ip, op, out_elem, b0, b1, f);
+    } else {
 #if TORCHLIE_X86
-    if (avx2) return run_chunk_avx2<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+      if (avx2) return run_float32_avx2<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 #endif
-    run_chunk_base<T, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+      run_float32_base<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+    }
   });
 }
 
@@ -243,7 +321,7 @@ void through_float32(const std::array<at::Tensor, NIN>& ins, std::array<at::Tens
   for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
 }
 
-template <int NIN, int NOUT, class F>
+template <int NIN, int NOUT, Float32Path Path = kFloat32Inline, class F>
 void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
                  at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
   const int64_t B = numel_of(batch);
@@ -251,7 +329,7 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
   const auto dtype = ins[0].scalar_type();
   if (dtype != at::kDouble && dtype != at::kFloat)
     return through_float32<NIN, NOUT>(ins, outs, [&](const auto& fin, auto& fout) {
-      run_batched<NIN, NOUT>(name, fin, in_trailing, batch, fout, grain, f);
+      run_batched<NIN, NOUT, Path>(name, fin, in_trailing, batch, fout, grain, f);
     });
   std::array<Indexer, NIN> idx;
   for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
@@ -262,9 +340,9 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
   for (int i = 0; i < NIN; ++i) ip[i] = ins[i].const_data_ptr();
   for (int j = 0; j < NOUT; ++j) op[j] = outs[j].mutable_data_ptr();
   if (dtype == at::kDouble)
-    run_typed<double, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
+    run_typed<double, Path, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
   else
-    run_typed<float, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
+    run_typed<float, Path, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
 }
 
 // grain sizes: elements per task, so that a task is tens of microseconds

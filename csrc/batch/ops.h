@@ -5,7 +5,6 @@
 #pragma once
 #include <ATen/core/Tensor.h>
 #include <ATen/Dispatch.h>
-#include <ATen/ExpandUtils.h>
 
 #include <array>
 #include <tuple>
@@ -31,6 +30,10 @@ struct Ops {
     else
       return kGrainLight;
   }();
+
+  // The float32 path of the heavy formulas (logarithms, series, Jacobians, their backward;
+  // batch/loop.h): through the float64 instance, except for SO2, whose formulas are all cheap.
+  static constexpr Float32Path kHeavy = K > 1 ? kFloat32ViaFloat64 : kFloat32Inline;
 
   // A block function over the batch (float / double operands, contiguous, of one batch shape):
   // run(operand pointers, output pointer, n) for each block of n elements, operand i advancing by
@@ -73,7 +76,7 @@ struct Ops {
       over_blocks_any_dtype<1>(kExpBlockGrain, {v}, {K}, out, N * N,
                                [](const auto& p, auto* o, int n) { G::exp_block(p[0], o, n); });
     } else {
-      run_batched<1, 1>("exp", {v}, {1}, batch, out, kGrainLight,
+      run_batched<1, 1, kHeavy>("exp", {v}, {1}, batch, out, kGrainLight,
                         [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     }
     return out[0];
@@ -95,7 +98,7 @@ struct Ops {
       over_blocks_any_dtype<3>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, K,
                                [](const auto& p, auto* o, int n) { G::exp_backward_block(p[0], p[1], p[2], o, n); });
     } else {
-      run_batched<3, 1>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
+      run_batched<3, 1, kHeavy>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                         [](const real* const* in, real* const* o) {
                           if constexpr (HasExpBackward<G>)
                             G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
@@ -117,7 +120,7 @@ struct Ops {
       over_blocks_any_dtype<1>(kGrainLight, {X}, {N * N}, out, K,
                                [](const auto& p, auto* o, int n) { G::log_block(p[0], o, n); });
     } else {
-      run_batched<1, 1>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
+      run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
                         [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     }
     return out[0];
@@ -144,7 +147,7 @@ struct Ops {
         return out[0];
       }
     }
-    run_batched<3, 1>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
+    run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (HasLogBackward<G>)
                           G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
@@ -203,7 +206,7 @@ struct Ops {
                         matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
                         matmul_tn<N, N, N>(in[0], in[2], o[1]);  // X^T gZ
                       });
-    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], Y_.sizes())};
+    return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(Y_.sizes())};
   }
 
   static at::Tensor act(const at::Tensor& X_, const at::Tensor& p_) {
@@ -244,7 +247,7 @@ struct Ops {
                         else
                           Gen::act_backward(in[0], in[1], in[2], N, o[0], o[1]);
                       });
-    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
+    return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(p_.sizes())};
   }
 
   static at::Tensor act_jacobian(const at::Tensor& X_, const at::Tensor& p_) {
@@ -276,14 +279,14 @@ struct Ops {
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {pd}), X.options())};
-    run_batched<3, 2>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
+    run_batched<3, 2, kHeavy>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
                           Gen::act_jacobian_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
                         else
                           Gen::act_jacobian_backward(in[0], in[1], in[2], N, o[0], o[1]);
                       });
-    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], p_.sizes())};
+    return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(p_.sizes())};
   }
 
   static at::Tensor adjoint(const at::Tensor& X_) {
@@ -302,7 +305,7 @@ struct Ops {
     const auto X = X_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
-    run_batched<2, 1>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
+    run_batched<2, 1, kHeavy>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         Gen::adjoint_backward(in[0], in[1], o[0]);
                       });
@@ -344,7 +347,7 @@ struct Ops {
                         else
                           Gen::adjoint_apply_backward(in[0], in[1], in[2], o[0], o[1]);
                       });
-    return {at::sum_to(out[0], X_.sizes()), at::sum_to(out[1], a_.sizes())};
+    return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(a_.sizes())};
   }
   static at::Tensor adjoint_apply(const at::Tensor& X, const at::Tensor& a) {
     return adjoint_apply_impl<false>("adjoint_apply", X, a);
@@ -370,7 +373,7 @@ struct Ops {
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), v.options())};
     const int k = static_cast<int>(kind);
-    run_batched<1, 1>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
+    run_batched<1, 1, kHeavy>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
                       [k](const real* const* in, real* const* o) {
                         switch (k) {
                           case 0: G::jl(in[0], o[0]); break;
@@ -390,7 +393,7 @@ struct Ops {
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(v.sizes(), v.options())};
     const int k = static_cast<int>(kind);
-    run_batched<2, 1>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
+    run_batched<2, 1, kHeavy>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
                       [k](const real* const* in, real* const* o) {
                         Gen::jacobian_backward(in[0], in[1], k, o[0]);
                       });

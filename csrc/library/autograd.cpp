@@ -39,7 +39,8 @@ namespace autograd {
 #include "library/groups.def"
 #undef TORCHLIE_GROUP
 
-namespace {
+// (a named namespace: the Functions below, of external linkage, derive from these)
+namespace detail {
 
 using at::Tensor;
 using torch::autograd::AutogradContext;
@@ -92,7 +93,8 @@ variable_list reference_backward(const char* group, int op, variable_list args, 
 // Does t carry a forward-mode tangent at any level (a dual tensor of torch.autograd.forward_ad,
 // torch.func.jvp or jacfwd)? The Functions below have no forward-mode formula, and a tangent they
 // dropped would read as zero: such calls raise instead. (The namespace objects, torchlie.SE3.exp
-// etc., send forward-mode AD to the reference path before it reaches these kernels.)
+// etc., run forward-mode AD through their own autograd.Functions, torchlie/_transforms.py, whose
+// jvp is the op's tangent formula, before it reaches these kernels.)
 bool has_forward_grad(const Tensor& t) {
   const auto* meta = t.defined() ? torch::autograd::impl::get_autograd_meta(t) : nullptr;
   return meta && meta->fw_grad_ && !meta->fw_grad_->empty();
@@ -115,8 +117,8 @@ template <class Fn, class... Args>
 Tensor autograd_kernel(Args... args) {
   TORCH_CHECK_NOT_IMPLEMENTED(!any_forward_grad(args...), "torchlie::", Fn::H::name(),
                               ": forward-mode AD (forward_ad dual tensors, torch.func.jvp, jacfwd) is not "
-                              "implemented for the registered op; the namespace objects (torchlie.SE3.exp, ...) "
-                              "run it on the reference path");
+                              "implemented for the registered op; call it through the namespace objects "
+                              "(torchlie.SE3.exp, ...), which support it");
   if (!at::GradMode::is_enabled() || !any_requires_grad(args...)) {
     at::AutoDispatchBelowADInplaceOrView below;
     return Fn::H::fwd().call(args...);
@@ -218,13 +220,13 @@ struct JacobianFn : torch::autograd::Function<Self> {
   }
 };
 
-}  // namespace
+}  // namespace detail
 
 // The Functions by name (the name of a graph node, e.g. in a grad_fn or an anomaly trace:
 // torch::autograd::CppNode<torchlie::autograd::Exp<torchlie::autograd::SE3>>).
 #define TORCHLIE_OP(op, Fn, kind, fwd, bwd) \
   template <class G>                        \
-  struct Fn : kind<G, k_##op, Fn<G>> {};
+  struct Fn : detail::kind<G, detail::k_##op, Fn<G>> {};
 #define TORCHLIE_FORWARD_OP(op, fwd)
 #include "library/ops.def"
 #undef TORCHLIE_OP

@@ -16,7 +16,7 @@
 // allocator) and are reported to the profiler's memory tracking as allocations and frees, like
 // c10's CPU allocator does.
 #pragma once
-#include <ATen/ATen.h>
+#include <ATen/core/Tensor.h>
 
 #include <cstddef>
 #include <cstdint>
