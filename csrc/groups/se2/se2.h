@@ -4,10 +4,12 @@
 
 namespace torchlie {
 
-// Block function (groups/se2/se2_blocks.cpp): the exp of n <= kCoeffBlock contiguous tangents
-// (n x 3 -> n x 3 x 3), lane-wise like SO2's
+// Block functions (groups/se2/se2_blocks.cpp): the exp of n <= kCoeffBlock contiguous tangents
+// (n x 3 -> n x 3 x 3) and the log of n elements (n x 3 x 3 -> n x 3), lane-wise like SO2's
 void se2_exp_block(const double* v, double* X, int n);
 void se2_exp_block(const float* v, float* X, int n);
+void se2_log_block(const double* X, double* v, int n);
+void se2_log_block(const float* X, float* v, int n);
 
 struct SE2 {
   static constexpr int K = 3, N = 3, D = 2;
@@ -35,17 +37,8 @@ struct SE2 {
     X[3] = s, X[4] = c, X[5] = b * v[0] + a * v[1];
     X[6] = 0, X[7] = 0, X[8] = 1;
   }
-  static void log(const real* X, real* v) {
-    const real R[4] = {X[0], X[1], X[3], X[4]};
-    real t;
-    SO2::log(R, &t);
-    real a, b;
-    v_coeffs(t, a, b);
-    const real f = 1 / (a * a + b * b);  // V^-1 = [[a, b], [-b, a]] / (a^2 + b^2)
-    v[0] = f * (a * X[2] + b * X[5]);
-    v[1] = f * (-b * X[2] + a * X[5]);
-    v[2] = t;
-  }
+  template <class T>
+  static void log_block(const T* X, T* v, int n) { se2_log_block(X, v, n); }
   static void inv(const real* X, real* Y) {  // eq 48
     Y[0] = X[0], Y[1] = X[3], Y[3] = X[1], Y[4] = X[4];
     Y[2] = -(X[0] * X[2] + X[3] * X[5]);

@@ -8,7 +8,7 @@ namespace {
 template <class T>
 TORCHLIE_LANE_BODY(So2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, false>(v, X, n));
 template <class T>
-TORCHLIE_LANE_BODY(So2LogLanes, (const T* X, T* v, int n), so2_log_block_impl(X, v, n));
+TORCHLIE_LANE_BODY(So2LogLanes, (const T* X, T* v, int n), planar_log_block_impl<T, false>(X, v, n));
 }  // namespace
 
 void so2_exp_block(const double* v, double* X, int n) { simd_dispatch<So2ExpLanes<double>>(v, X, n); }

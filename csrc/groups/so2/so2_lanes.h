@@ -1,4 +1,4 @@
-// SO2's lane bodies, shared with SE2's exp: exp (lane-wise sin and cos) and log (lane-wise atan2).
+// SO2's lane bodies, shared with SE2: exp (lane-wise sin and cos) and log (lane-wise atan2).
 #pragma once
 // (simd/lanes.h first: its no-trapping-math pragma covers everything the block files include)
 #include "simd/lanes.h"
@@ -8,11 +8,31 @@
 
 namespace torchlie {
 
+// SE2's V = [[a, -b], [b, a]] (eq 52) lane-wise from t and its sine and cosine: a = sin t / t,
+// b = (1 - cos t) / t -- their series below t^2 = 1 (the terms of remainder_series, as trig1 /
+// trig2), else the closed forms with 1 - cos t as sin^2 t / (1 + cos t) where cos t >= 1/2 (no
+// cancellation near t = 2 pi k).
+// (by value: a variable whose address is taken inside an omp simd loop becomes a per-lane array,
+// and the loop is then not vectorised)
+struct Se2VCoeffs {
+  double a, b;
+};
+__attribute__((always_inline)) inline Se2VCoeffs se2_v_coeffs_lane(double t, double s, double c) {
+  const double t2 = t * t;
+  double as = 0, bs = 0;
+  for (int j = kSeriesTerms - 1; j >= 0; --j) {
+    as = kInvFactorial.v[2 * j + 1] - t2 * as;
+    bs = kInvFactorial.v[2 * j + 2] - t2 * bs;
+  }
+  const bool series = t2 < kTrigSeriesT2;
+  const double it = 1 / (series ? 1.0 : t);
+  const double omc = c < 0.5 ? 1 - c : s * s / (1 + c);  // 1 - cos t
+  return {series ? as : s * it, series ? t * bs : omc * it};
+}
+
 // The whole exp of n <= kCoeffBlock contiguous SO2 / SE2 tangents (theta / (x, y, theta)) into
 // 2 x 2 / 3 x 3 matrices (eq 39, eq 50-53): cos and sin by sincos_lane, and for SE2
-// V = [[a, -b], [b, a]] with a = sin t / t, b = (1 - cos t) / t -- their series below t^2 = 1
-// (the terms of remainder_series, as trig1 / trig2), else the closed forms with 1 - cos t as
-// sin^2 t / (1 + cos t) where cos t >= 1/2 (no cancellation near t = 2 pi k). A non-finite entry
+// V by se2_v_coeffs_lane. A non-finite entry
 // gives an all-NaN element; |t| >= 2^20 pi/2 takes the scalar formula (std::sin / std::cos).
 template <class T, bool kSE2>
 __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* X, int n) {
@@ -35,16 +55,7 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
     out[0][l] = sc.c, out[1][l] = -sc.s;
     out[N][l] = sc.s, out[N + 1][l] = sc.c;
     if constexpr (kSE2) {
-      const double t2 = t * t;
-      double as = 0, bs = 0;
-      for (int j = kSeriesTerms - 1; j >= 0; --j) {
-        as = kInvFactorial.v[2 * j + 1] - t2 * as;
-        bs = kInvFactorial.v[2 * j + 2] - t2 * bs;
-      }
-      const bool series = t2 < kTrigSeriesT2;
-      const double it = 1 / (series ? 1.0 : t);
-      const double omc = sc.c < 0.5 ? 1 - sc.c : sc.s * sc.s / (1 + sc.c);  // 1 - cos t
-      const double a = series ? as : sc.s * it, b = series ? t * bs : omc * it;
+      const auto [a, b] = se2_v_coeffs_lane(t, sc.s, sc.c);
       out[2][l] = a * ux[l] - b * uy[l];
       out[5][l] = b * ux[l] + a * uy[l];
       out[6][l] = 0, out[7][l] = 0, out[8][l] = 1;
@@ -66,21 +77,29 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
       }
 }
 
-// The log of n <= kCoeffBlock contiguous SO2 matrices (n x 2 x 2) into angles in (-pi, pi]:
-// theta = atan2(X10 - X01, X00 + X11) lane-wise, atan on [0, tan(pi/8)] by the Taylor series of
-// so3_log_block_impl after the same reductions, pi/4, pi/2 and pi added as two-part constants (so
-// that the sum is rounded once). A matrix with a non-finite entry gives NaN, as SO2::log.
-template <class T>
-__attribute__((always_inline)) inline void so2_log_block_impl(const T* X, T* v, int n) {
+// The log of n <= kCoeffBlock contiguous SO2 / SE2 matrices (n x 2 x 2 / n x 3 x 3) into
+// theta in (-pi, pi] / (x, y, theta): theta = atan2(X10 - X01, X00 + X11) lane-wise, atan on
+// [0, tan(pi/8)] by the Taylor series of so3_log_block_impl after the same reductions, pi/4, pi/2
+// and pi added as two-part constants (so that the sum is rounded once); for SE2 the translation
+// part V^-1 t, V^-1 = [[a, b], [-b, a]] / (a^2 + b^2) with a, b of se2_v_coeffs_lane (eq 52).
+// A matrix with a non-finite entry gives an all-NaN element, as the per-element loop does.
+template <class T, bool kSE2>
+__attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* v, int n) {
+  constexpr int K = kSE2 ? 3 : 1, N = kSE2 ? 3 : 2, NN = N * N;
   const int np = padded_lanes(n);
-  alignas(64) double ys[kCoeffBlock], xs[kCoeffBlock], th[kCoeffBlock];
+  alignas(64) double ys[kCoeffBlock], xs[kCoeffBlock], tx[kCoeffBlock], ty[kCoeffBlock], out[K][kCoeffBlock];
   uint64_t bad = 0;
   for (int l = 0; l < n; ++l) {
-    const double x00 = X[4 * l], x01 = X[4 * l + 1], x10 = X[4 * l + 2], x11 = X[4 * l + 3];
+    const T* x = X + l * NN;
+    bool finite = true;
+#pragma GCC unroll 9
+    for (int e = 0; e < NN; ++e) finite &= static_cast<double>(x[e]) * 0 == 0;
+    const double x00 = x[0], x01 = x[1], x10 = x[N], x11 = x[N + 1];
     ys[l] = x10 - x01, xs[l] = x00 + x11;
-    bad |= static_cast<uint64_t>(!((x00 + x01 + x10 + x11) * 0 == 0)) << l;
+    if constexpr (kSE2) tx[l] = x[2], ty[l] = x[5];
+    bad |= static_cast<uint64_t>(!finite) << l;
   }
-  for (int l = n; l < np; ++l) ys[l] = 0, xs[l] = 1;
+  for (int l = n; l < np; ++l) ys[l] = 0, xs[l] = 1, tx[l] = ty[l] = 0;
   constexpr double kPi4Lo = 3.061616997868383e-17, kPi2Lo = 6.123233995736766e-17, kPiLo = 1.2246467991473532e-16;
   constexpr double kPi = 3.14159265358979311600e+00;
 #pragma omp simd
@@ -101,8 +120,18 @@ __attribute__((always_inline)) inline void so2_log_block_impl(const T* X, T* v, 
     const double a = ay <= ax ? at : kPi2 - (at - kPi2Lo);  // atan2(|y|, |x|) in [0, pi/2]
     const double b = x < 0 ? kPi - (a - kPiLo) : a;        // atan2(|y|, x) in [0, pi]
     // (-pi, pi]: y = -0, or a y < 0 so small that the angle rounds to -pi, gives +pi (as SO2::log)
-    th[l] = y < 0 && b < kPi ? -b : b;
+    const double t = y < 0 && b < kPi ? -b : b;
+    out[K - 1][l] = t;
+    if constexpr (kSE2) {
+      const SinCosLane sc = sincos_lane(t);
+      const auto [va, vb] = se2_v_coeffs_lane(t, sc.s, sc.c);
+      const double f = 1 / (va * va + vb * vb);
+      out[0][l] = f * (va * tx[l] + vb * ty[l]);
+      out[1][l] = f * (-vb * tx[l] + va * ty[l]);
+    }
   }
-  for (int l = 0; l < n; ++l) v[l] = bad >> l & 1 ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(th[l]);
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < K; ++k)
+      v[l * K + k] = bad >> l & 1 ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(out[k][l]);
 }
 }  // namespace torchlie
