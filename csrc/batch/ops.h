@@ -77,7 +77,7 @@ struct Ops {
                                [](const auto& p, auto* o, int n) { G::exp_block(p[0], o, n); });
     } else {
       run_batched<1, 1, kHeavy>("exp", {v}, {1}, batch, out, kGrainLight,
-                        [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
+                                [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     }
     return out[0];
   }
@@ -99,12 +99,12 @@ struct Ops {
                                [](const auto& p, auto* o, int n) { G::exp_backward_block(p[0], p[1], p[2], o, n); });
     } else {
       run_batched<3, 1, kHeavy>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
-                        [](const real* const* in, real* const* o) {
-                          if constexpr (HasExpBackward<G>)
-                            G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
-                          else
-                            Gen::exp_backward(in[0], in[1], in[2], o[0]);
-                        });
+                                [](const real* const* in, real* const* o) {
+                                  if constexpr (HasExpBackward<G>)
+                                    G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                                  else
+                                    Gen::exp_backward(in[0], in[1], in[2], o[0]);
+                                });
     }
     return out[0];
   }
@@ -121,7 +121,7 @@ struct Ops {
                                [](const auto& p, auto* o, int n) { G::log_block(p[0], o, n); });
     } else {
       run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
-                        [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
+                                [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     }
     return out[0];
   }
@@ -148,12 +148,12 @@ struct Ops {
       }
     }
     run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) {
-                        if constexpr (HasLogBackward<G>)
-                          G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
-                        else
-                          Gen::log_backward(in[0], in[1], in[2], o[0]);
-                      });
+                              [](const real* const* in, real* const* o) {
+                                if constexpr (HasLogBackward<G>)
+                                  G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
+                                else
+                                  Gen::log_backward(in[0], in[1], in[2], o[0]);
+                              });
     return out[0];
   }
 
@@ -280,12 +280,12 @@ struct Ops {
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {pd}), X.options())};
     run_batched<3, 2, kHeavy>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
-                      [pd](const real* const* in, real* const* o) {
-                        if (pd == G::D)  // (pd constant in each branch, as in act)
-                          Gen::act_jacobian_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
-                        else
-                          Gen::act_jacobian_backward(in[0], in[1], in[2], N, o[0], o[1]);
-                      });
+                              [pd](const real* const* in, real* const* o) {
+                                if (pd == G::D)  // (pd constant in each branch, as in act)
+                                  Gen::act_jacobian_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
+                                else
+                                  Gen::act_jacobian_backward(in[0], in[1], in[2], N, o[0], o[1]);
+                              });
     return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(p_.sizes())};
   }
 
@@ -306,9 +306,9 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
     run_batched<2, 1, kHeavy>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) {
-                        Gen::adjoint_backward(in[0], in[1], o[0]);
-                      });
+                              [](const real* const* in, real* const* o) {
+                                Gen::adjoint_backward(in[0], in[1], o[0]);
+                              });
     return out[0];
   }
 
@@ -374,14 +374,14 @@ struct Ops {
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), v.options())};
     const int k = static_cast<int>(kind);
     run_batched<1, 1, kHeavy>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
-                      [k](const real* const* in, real* const* o) {
-                        switch (k) {
-                          case 0: G::jl(in[0], o[0]); break;
-                          case 1: Gen::jr(in[0], o[0]); break;
-                          case 2: G::jl_inv(in[0], o[0]); break;
-                          default: Gen::jr_inv(in[0], o[0]); break;
-                        }
-                      });
+                              [k](const real* const* in, real* const* o) {
+                                switch (k) {
+                                  case 0: G::jl(in[0], o[0]); break;
+                                  case 1: Gen::jr(in[0], o[0]); break;
+                                  case 2: G::jl_inv(in[0], o[0]); break;
+                                  default: Gen::jr_inv(in[0], o[0]); break;
+                                }
+                              });
     return out[0];
   }
 
@@ -394,9 +394,9 @@ struct Ops {
     std::array<at::Tensor, 1> out{new_output(v.sizes(), v.options())};
     const int k = static_cast<int>(kind);
     run_batched<2, 1, kHeavy>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
-                      [k](const real* const* in, real* const* o) {
-                        Gen::jacobian_backward(in[0], in[1], k, o[0]);
-                      });
+                              [k](const real* const* in, real* const* o) {
+                                Gen::jacobian_backward(in[0], in[1], k, o[0]);
+                              });
     return out[0];
   }
 

@@ -11,9 +11,8 @@ namespace torchlie {
 // SE2's V = [[a, -b], [b, a]] (eq 52) lane-wise from t and its sine and cosine: a = sin t / t,
 // b = (1 - cos t) / t -- their series below t^2 = 1 (the terms of remainder_series, as trig1 /
 // trig2), else the closed forms with 1 - cos t as sin^2 t / (1 + cos t) where cos t >= 1/2 (no
-// cancellation near t = 2 pi k).
-// (by value: a variable whose address is taken inside an omp simd loop becomes a per-lane array,
-// and the loop is then not vectorised)
+// cancellation near t = 2 pi k). Returned by value: a variable whose address is taken inside an
+// omp simd loop becomes a per-lane array, and the loop is then not vectorised.
 struct Se2VCoeffs {
   double a, b;
 };
@@ -31,9 +30,9 @@ __attribute__((always_inline)) inline Se2VCoeffs se2_v_coeffs_lane(double t, dou
 }
 
 // The whole exp of n <= kCoeffBlock contiguous SO2 / SE2 tangents (theta / (x, y, theta)) into
-// 2 x 2 / 3 x 3 matrices (eq 39, eq 50-53): cos and sin by sincos_lane, and for SE2
-// V by se2_v_coeffs_lane. A non-finite entry
-// gives an all-NaN element; |t| >= 2^20 pi/2 takes the scalar formula (std::sin / std::cos).
+// 2 x 2 / 3 x 3 matrices (eq 39, eq 50-53): cos and sin by sincos_lane, and for SE2 V by
+// se2_v_coeffs_lane. A non-finite entry gives an all-NaN element; |t| >= 2^20 pi/2 takes the
+// scalar formula (std::sin / std::cos).
 template <class T, bool kSE2>
 __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* X, int n) {
   constexpr int K = kSE2 ? 3 : 1, N = kSE2 ? 3 : 2, NN = N * N;
