@@ -308,7 +308,7 @@ def test_sim3_jacobians_closed_form_any_scale(lam):
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 def test_blocked_exp_wide_angle_range(name, dtype):
-    """The blocked exp kernel (vectorised coefficients, csrc/vec_math.cpp): angles log-uniform
+    """The blocked exp kernel (vectorised coefficients, groups/so3/so3_lanes.h): angles log-uniform
     over [1e-9, 1e7] mixed within each block (series lanes, closed-form lanes and, above 2^21,
     the scalar fallback), against Rodrigues in 40-digit mpmath of the exact input. The bound
     grows with theta only by the rounding of theta itself (any double implementation has it)."""
@@ -346,7 +346,7 @@ def test_blocked_exp_wide_angle_range(name, dtype):
 @pytest.mark.parametrize("name", ["SO2", "SE2"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 def test_planar_exp_block_angles(name, dtype):
-    """The SO2/SE2 exp block (lane-wise sin/cos, csrc/vec_math.cpp planar_exp_block_impl): angles
+    """The SO2/SE2 exp block (lane-wise sin/cos, groups/so2/so2_lanes.h planar_exp_block_impl): angles
     of both signs, log-uniform over [1e-9, 1e7] and the doubles nearest k pi/2 (k up to 1e5,
     where sin or cos nearly vanishes), mixed within each block -- series lanes, closed-form lanes
     and, above 2^20 pi/2, the scalar fallback -- against 40-digit mpmath of the exact input.
@@ -382,7 +382,7 @@ def test_planar_exp_block_angles(name, dtype):
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 def test_so2_log_block_atan2(dtype):
-    """The SO2 log block (lane-wise atan2, csrc/vec_math.cpp so2_log_block_impl): on matrices
+    """The SO2 log block (lane-wise atan2, groups/so2/so2_lanes.h planar_log_block_impl): on matrices
     [[c, -s], [s, c]] with (s, c) of every sign and scale, both reductions and all quadrants in one
     block, the angle equals 40-digit mpmath atan2(s, c) of the exact entries to about one ulp;
     the principal range is (-pi, pi] (y = +-0 with x < 0 gives +pi), 0 at s = c = 0, NaN for a
@@ -462,7 +462,7 @@ def test_blocked_kernels_lane_position_independent(name, dtype):
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_blocked_se3_backward_lane_position_independent(dtype):
-    """The SE3 exp/log backward block functions (csrc/vec_se3_grad.cpp, four elements per AVX2
+    """The SE3 exp/log backward block functions (groups/se3/se3_blocks.cpp, four elements per AVX2
     step, the last 1..3 staged one by one, lane loops over multiples of 8 lanes): each element's
     gradient equals the one computed
     alone, and equals the float64 result to one rounding of dtype; a non-finite entry in any
@@ -511,7 +511,7 @@ def test_blocked_se3_backward_lane_position_independent(dtype):
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_blocked_so3_backward_matches_generic_formula(dtype):
-    """SO3 exp/log backward block functions (csrc/vec_se3_grad.cpp) against the generic formulas
+    """SO3 exp/log backward block functions (groups/so3/so3_blocks.cpp) against the generic formulas
     written out in float64 torch: gw = jr(w)^T <G_i, R^T gR> and gR = R vee_star(jr_inv(w)^T gv),
     with jr/jr_inv from torchlie's own (separately tested) jacobians; position independence and
     NaN isolation as for SE3."""
@@ -543,6 +543,64 @@ def test_blocked_so3_backward_matches_generic_formula(dtype):
     assert bool(torch.isnan(out[66]).all()) and torch.equal(out[:66], eb[:66])
     out = ops.so3_log_backward(Rn, wd, gvd)
     assert bool(torch.isnan(out[66]).all()) and torch.equal(out[:66], lb[:66])
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("name", ["SO2", "SE2"])
+def test_blocked_planar_backward_against_matrix_exp(name, dtype):
+    """SO2/SE2 exp and log backward block functions against references built on
+    torch.linalg.matrix_exp: the exp backward is the vector-Jacobian product of matrix_exp(hat(v))
+    (autograd), and the log backward is X^-T vee_star(jr_inv(v)^T gv) with jr(v) = [vee(X^-1
+    dX/dv_k)]_k from autograd of matrix_exp, inverted by torch.linalg.inv, and vee_star(w) =
+    sum_k w_k G_k / |G_k|^2. Angles span the series and closed-form lanes, 2 pi - 1e-3 and 20
+    (the log backward compared within the log's range |t| <= pi); each element's result equals
+    the one computed alone; a non-finite input entry poisons its own element."""
+    G = group(name)
+    ops = torch.ops.torchlie
+    exp_bwd, log_bwd = getattr(ops, f"{name.lower()}_exp_backward"), getattr(ops, f"{name.lower()}_log_backward")
+    gen = torch.Generator().manual_seed(23)
+    t = torch.tensor([0.0, 1e-7, 1e-3, 0.5, 0.999, 1.001, 2.0, 3.1, -3.1, 2 * math.pi - 1e-3, 20.0, -7.5],
+                     dtype=torch.float64)
+    B, K, N = 67, G.dof, G.matrix_size
+    v = torch.randn(B, K, generator=gen, dtype=torch.float64)
+    v[:, -1] = t.repeat(6)[:B]
+    gX = torch.randn(B, N, N, generator=gen, dtype=torch.float64)
+    gv = torch.randn(B, K, generator=gen, dtype=torch.float64)
+    vr = v.clone().requires_grad_(True)
+    Xr = torch.linalg.matrix_exp(G.hat(vr))
+    ref_e, = torch.autograd.grad(Xr, vr, gX)
+    X = Xr.detach()
+    dX = torch.autograd.functional.jacobian(lambda u: torch.linalg.matrix_exp(G.hat(u)).sum(0), v,
+                                            vectorize=True)  # (N, N, B, K): dX_b / dv_b, summed over b
+    M = torch.linalg.inv(X)[:, None] @ dX.permute(2, 3, 0, 1)  # (B, K, N, N)
+    jr = G.vee(M).transpose(-1, -2)  # (B, vee entry, k)
+    w = (torch.linalg.inv(jr).transpose(-1, -2) @ gv[..., None])[..., 0]
+    gens = G.generators(dtype=torch.float64)
+    W = torch.einsum("bk,kij->bij", w / gens.flatten(1).square().sum(1), gens)
+    ref_l = torch.linalg.inv(X).transpose(-1, -2) @ W
+    vd, Xd, gXd, gvd = (a.to(dtype) for a in (v, X, gX, gv))
+    eb, lb = exp_bwd(vd, Xd, gXd), log_bwd(Xd, vd, gvd)
+    # relative to the element's largest entry (or 1): float64 measured up to 6.6e-15 (SE2 exp
+    # backward: the entries of v up to 20 scale the rounding of matrix_exp and of the inversions);
+    # float32 up to 1.3e-7 (one rounding of the float32 result, eps_32 = 1.2e-7)
+    tol = 3e-14 if dtype == torch.float64 else 8 * torch.finfo(torch.float32).eps
+    in_range = v[:, -1].abs() <= math.pi  # the log's range (jr_inv has its pole at 2 pi)
+    for out, ref, rows in ((eb, ref_e, slice(None)), (lb, ref_l, in_range)):
+        err = (out.double() - ref)[rows].abs().flatten(1).amax(1) / ref[rows].abs().flatten(1).amax(1).clamp_min(1)
+        assert float(err.max()) <= tol, (float(err.max()), int(err.argmax()))
+    for i in (0, 1, 7, 63, 64, 66):
+        sl = slice(i, i + 1)
+        assert torch.equal(exp_bwd(vd[sl], Xd[sl], gXd[sl])[0], eb[i])
+        assert torch.equal(log_bwd(Xd[sl], vd[sl], gvd[sl])[0], lb[i])
+    Xn, gn, vn = Xd.clone(), gXd.clone(), vd.clone()
+    Xn[66, -1, 0] = float("nan")
+    gn[65, 1, 1] = float("inf")
+    vn[64, 0] = float("nan")
+    out = exp_bwd(vn, Xn, gn)
+    assert bool(torch.isnan(out[64:]).all()) and torch.equal(out[:64], eb[:64])
+    out = log_bwd(Xn, vn, gvd)
+    assert bool(torch.isnan(out[64]).all()) and bool(torch.isnan(out[66]).all())
+    assert torch.equal(out[:64], lb[:64]) and torch.equal(out[65], lb[65])
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
@@ -675,7 +733,7 @@ for dt in (torch.float64, torch.float32):
                                                     ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 2),
                                                     g16[:, :3, :3].contiguous()),
            "aff2_exp_backward": ops.aff2_exp_backward(v * 2, ops.aff2_exp(v * 2), g16[:, 1:, 1:].contiguous()),
-           # the generic per-element loop (kernels.h run_chunk) has both bodies too
+           # the generic per-element loop (batch/loop.h run_chunk) has both bodies too
            "se3_compose": ops.se3_compose(X, X.flip(0)), "se3_inv": ops.se3_inv(X),
            "se3_compose_backward": torch.cat([t.flatten(1) for t in ops.se3_compose_backward(X, X.flip(0), g16)], 1),
            "se3_act": ops.se3_act(X, g6[:, :3].contiguous()), "se3_adjoint": ops.se3_adjoint(X),
@@ -728,7 +786,7 @@ def test_baseline_avx2_and_avx512_bodies_agree(tmp_path):
 
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 def test_blocked_log_matches_exp_and_isolates_non_finite(name):
-    """The blocked log kernel (vectorised Shepperd quaternion + atan, csrc/vec_math.cpp): every
+    """The blocked log kernel (vectorised Shepperd quaternion + atan, groups/so3/so3_lanes.h): every
     Shepperd case and both atan reductions in one block (angles from 1e-9 to pi), log(exp(v)) = v,
     and a NaN / Inf element only poisons itself."""
     G = group(name)

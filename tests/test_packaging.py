@@ -171,7 +171,7 @@ def test_pyproject():
 
 
 def test_setup_builds_portable_binaries():
-    """Run-time SIMD dispatch (csrc/vec_math.h) instead of host-specific code generation."""
+    """Run-time SIMD dispatch (csrc/simd/dispatch.h) instead of host-specific code generation."""
     for name in ("setup.py", "pyproject.toml"):
         assert "-march" not in (ROOT / name).read_text() and "-mtune" not in (ROOT / name).read_text(), name
     setup_py = (ROOT / "setup.py").read_text()

@@ -26,6 +26,15 @@ namespace torchlie {
 // are kCoeffBlock long. The staging below moves four elements at a time: pad4 is its count.
 inline int pad4(int n) { return (n + 3) & ~3; }
 
+// an element with a non-finite input (bit l of bad) gets an all-NaN output
+template <class T>
+__attribute__((always_inline)) inline void nan_fill(uint64_t bad, T* out, int n, int m) {
+  if (bad)
+    for (int l = 0; l < n; ++l)
+      if (bad >> l & 1)
+        for (int k = 0; k < m; ++k) out[l * m + k] = std::numeric_limits<T>::quiet_NaN();
+}
+
 
 namespace {
 // pi/2 in three parts of 33 + 33 + 53 bits (fdlibm's pio2_1, pio2_2, pio2_2t): k * P1 and

@@ -5,11 +5,17 @@
 namespace torchlie {
 
 // Block functions (groups/se2/se2_blocks.cpp): the exp of n <= kCoeffBlock contiguous tangents
-// (n x 3 -> n x 3 x 3) and the log of n elements (n x 3 x 3 -> n x 3), lane-wise like SO2's
+// (n x 3 -> n x 3 x 3) and the log of n elements (n x 3 x 3 -> n x 3), lane-wise like SO2's; the
+// exp backward gv = dL/dv from v, X = exp(v), g = dL/dX and the log backward gX = dL/dX from X,
+// v = log(X), gv = dL/dv (Generic<SE2>'s formulas lane-wise)
 void se2_exp_block(const double* v, double* X, int n);
 void se2_exp_block(const float* v, float* X, int n);
+void se2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
+void se2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 void se2_log_block(const double* X, double* v, int n);
 void se2_log_block(const float* X, float* v, int n);
+void se2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
+void se2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
 
 struct SE2 {
   static constexpr int K = 3, N = 3, D = 2;
@@ -38,7 +44,15 @@ struct SE2 {
     X[6] = 0, X[7] = 0, X[8] = 1;
   }
   template <class T>
+  static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+    se2_exp_backward_block(v, X, g, gv, n);
+  }
+  template <class T>
   static void log_block(const T* X, T* v, int n) { se2_log_block(X, v, n); }
+  template <class T>
+  static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
+    se2_log_backward_block(X, v, gv, gX, n);
+  }
   static void inv(const real* X, real* Y) {  // eq 48
     Y[0] = X[0], Y[1] = X[3], Y[3] = X[1], Y[4] = X[4];
     Y[2] = -(X[0] * X[2] + X[3] * X[5]);

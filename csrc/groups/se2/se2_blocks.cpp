@@ -1,10 +1,121 @@
 // SE2's block functions (declared in groups/se2/se2.h): the exp and log lanes of SO2
-// (groups/so2/so2_lanes.h) with the translation, compiled for every instruction set through simd_dispatch.
+// (groups/so2/so2_lanes.h) with the translation, and the exp and log backward, compiled for every instruction set through simd_dispatch.
 #include "groups/so2/so2_lanes.h"
 
 namespace torchlie {
 
 namespace {
+// The exp backward of n <= kCoeffBlock contiguous elements, Generic<SE2>::exp_backward lane-wise:
+// gv = jr(v)^T gamma, gamma_i = <G_i, X^T g>, jr(v) = jl(-v) = [[A, tB, tCx - By], [-tB, A,
+// Bx + tCy], [0, 0, 1]] (A, B, C = trig1, trig2, trig3 of t). A non-finite entry of v, X or g gives
+// an all-NaN element (as the per-element loop); |t| >= 2^20 pi/2 takes the per-element formula.
+template <class T>
+__attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
+  const int np = padded_lanes(n);
+  alignas(64) double vs[3][kCoeffBlock], xs[9][kCoeffBlock], gs[9][kCoeffBlock], out[3][kCoeffBlock];
+  uint64_t bad = 0, huge = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k], z += vs[k][l] * 0;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e], z += xs[e][l] * 0 + gs[e][l] * 0;
+    bad |= static_cast<uint64_t>(z != z) << l;
+    huge |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos)) << l;
+  }
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < 3; ++k) vs[k][l] = 0;
+    for (int e = 0; e < 9; ++e) xs[e][l] = gs[e][l] = 0;
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const auto M = [&](int a, int b) {  // (X^T g)_ab
+      return xs[a][l] * gs[b][l] + xs[3 + a][l] * gs[3 + b][l] + xs[6 + a][l] * gs[6 + b][l];
+    };
+    const double g0 = M(0, 2), g1 = M(1, 2), g2 = M(1, 0) - M(0, 1);
+    const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;
+    const SinCosLane sc = sincos_lane(t);
+    const auto [A, tB, B, C] = se2_coeffs_lane(t, sc.s, sc.c);
+    const double x = vs[0][l], y = vs[1][l], tC = t * C;
+    out[0][l] = A * g0 - tB * g1;
+    out[1][l] = tB * g0 + A * g1;
+    out[2][l] = (tC * x - B * y) * g0 + (B * x + tC * y) * g1 + g2;
+  }
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < 3; ++k) gv[3 * l + k] = static_cast<T>(out[k][l]);
+  nan_fill(bad, gv, n, 3);
+  for (int l = 0; l < n; ++l)
+    if (huge >> l & 1) {
+      real vb[3], Xb[9], gb[9], o[3];
+      for (int k = 0; k < 3; ++k) vb[k] = vs[k][l];
+      for (int e = 0; e < 9; ++e) Xb[e] = xs[e][l], gb[e] = gs[e][l];
+      Generic<SE2>::exp_backward(vb, Xb, gb, o);
+      for (int k = 0; k < 3; ++k) gv[3 * l + k] = static_cast<T>(o[k]);
+    }
+}
+
+// The log backward of n <= kCoeffBlock contiguous elements, Generic<SE2>::log_backward lane-wise:
+// gX = X^-T vee_star(jr_inv(v)^T gv), jr_inv(v) the inverse of jr(v) above in closed form
+// ([[A, -tB], [tB, A]] / (A^2 + (tB)^2) and -that p for its last column p). A non-finite entry of
+// X, v or gv gives an all-NaN element; |t| >= 2^20 pi/2 takes the per-element formula.
+template <class T>
+__attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
+  const int np = padded_lanes(n);
+  alignas(64) double vs[3][kCoeffBlock], xs[6][kCoeffBlock], gs[3][kCoeffBlock], out[9][kCoeffBlock];
+  uint64_t bad = 0, huge = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k], gs[k][l] = gv[3 * l + k], z += vs[k][l] * 0 + gs[k][l] * 0;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) z += static_cast<double>(X[9 * l + e]) * 0;
+#pragma GCC unroll 6
+    for (int e = 0; e < 6; ++e) xs[e][l] = X[9 * l + e];
+    bad |= static_cast<uint64_t>(z != z) << l;
+    huge |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos)) << l;
+  }
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < 3; ++k) vs[k][l] = gs[k][l] = 0;
+    for (int e = 0; e < 6; ++e) xs[e][l] = (e == 0 || e == 4);
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;
+    const SinCosLane sc = sincos_lane(t);
+    const auto [A, tB, B, C] = se2_coeffs_lane(t, sc.s, sc.c);
+    const double x = vs[0][l], y = vs[1][l], tC = t * C;
+    const double p0 = tC * x - B * y, p1 = B * x + tC * y, iD = 1 / (A * A + tB * tB);
+    const double a = A * iD, b = tB * iD, q0 = -(a * p0 - b * p1), q1 = -(b * p0 + a * p1);
+    const double g0 = gs[0][l], g1 = gs[1][l];
+    const double w0 = a * g0 + b * g1, w1 = -b * g0 + a * g1, h = 0.5 * (q0 * g0 + q1 * g1 + gs[2][l]);
+    // gX = Y^T vee_star(w), Y = X^-1 (SE2::inv): rows 0, 1 of Y are (X00, X10, y02), (X01, X11, y12)
+    const double x00 = xs[0][l], x01 = xs[1][l], x02 = xs[2][l], x10 = xs[3][l], x11 = xs[4][l], x12 = xs[5][l];
+    const double y0[3] = {x00, x10, -(x00 * x02 + x10 * x12)}, y1[3] = {x01, x11, -(x01 * x02 + x11 * x12)};
+#pragma GCC unroll 3
+    for (int r = 0; r < 3; ++r) {
+      out[3 * r][l] = y1[r] * h;
+      out[3 * r + 1][l] = -y0[r] * h;
+      out[3 * r + 2][l] = y0[r] * w0 + y1[r] * w1;
+    }
+  }
+  for (int l = 0; l < n; ++l)
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(out[e][l]);
+  nan_fill(bad, gX, n, 9);
+  for (int l = 0; l < n; ++l)
+    if (huge >> l & 1) {
+      real Xb[9], vb[3], gb[3], o[9];
+      for (int e = 0; e < 9; ++e) Xb[e] = X[9 * l + e];
+      for (int k = 0; k < 3; ++k) vb[k] = vs[k][l], gb[k] = gs[k][l];
+      Generic<SE2>::log_backward(Xb, vb, gb, o);
+      for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(o[e]);
+    }
+}
+
+template <class T>
+TORCHLIE_LANE_BODY(Se2ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
+                   se2_exp_backward_impl<T>(v, X, g, gv, n));
+template <class T>
+TORCHLIE_LANE_BODY(Se2LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
+                   se2_log_backward_impl<T>(X, v, gv, gX, n));
 template <class T>
 TORCHLIE_LANE_BODY(Se2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, true>(v, X, n));
 template <class T>
@@ -13,6 +124,18 @@ TORCHLIE_LANE_BODY(Se2LogLanes, (const T* X, T* v, int n), planar_log_block_impl
 
 void se2_exp_block(const double* v, double* X, int n) { simd_dispatch<Se2ExpLanes<double>>(v, X, n); }
 void se2_exp_block(const float* v, float* X, int n) { simd_dispatch<Se2ExpLanes<float>>(v, X, n); }
+void se2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
+  simd_dispatch<Se2ExpBackwardLanes<double>>(v, X, g, gv, n);
+}
+void se2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
+  simd_dispatch<Se2ExpBackwardLanes<float>>(v, X, g, gv, n);
+}
+void se2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
+  simd_dispatch<Se2LogBackwardLanes<double>>(X, v, gv, gX, n);
+}
+void se2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
+  simd_dispatch<Se2LogBackwardLanes<float>>(X, v, gv, gX, n);
+}
 void se2_log_block(const double* X, double* v, int n) { simd_dispatch<Se2LogLanes<double>>(X, v, n); }
 void se2_log_block(const float* X, float* v, int n) { simd_dispatch<Se2LogLanes<float>>(X, v, n); }
 

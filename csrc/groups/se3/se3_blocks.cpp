@@ -242,7 +242,8 @@ __attribute__((always_inline)) inline void exp_bwd_stage_scalar(ExpBwdStage& S, 
 
 
 // lanes n .. padded_lanes(n) get the identity and zero gradients: every lane loop runs over a
-// multiple of kLaneStep lanes, so an element's result does not depend on its position (vec_math.h)
+// multiple of kLaneStep lanes, so an element's result does not depend on its position
+// (simd/dispatch.h)
 inline void exp_bwd_pad(ExpBwdStage& S, int n) {
   for (int l = n; l < padded_lanes(n); ++l) {
     for (int k = 0; k < 6; ++k) S.v[k][l] = 0;

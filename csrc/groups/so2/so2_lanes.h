@@ -8,30 +8,35 @@
 
 namespace torchlie {
 
-// SE2's V = [[a, -b], [b, a]] (eq 52) lane-wise from t and its sine and cosine: a = sin t / t,
-// b = (1 - cos t) / t -- their series below t^2 = 1 (the terms of remainder_series, as trig1 /
-// trig2), else the closed forms with 1 - cos t as sin^2 t / (1 + cos t) where cos t >= 1/2 (no
-// cancellation near t = 2 pi k). Returned by value: a variable whose address is taken inside an
-// omp simd loop becomes a per-lane array, and the loop is then not vectorised.
-struct Se2VCoeffs {
-  double a, b;
+// SE2's V = [[a, -b], [b, a]] (eq 52) and the coefficients A = a, B, C of its left Jacobian
+// (SE2::jl; t B = b) lane-wise from t and its sine and cosine: a = trig1 = sin t / t,
+// B = trig2 = (1 - cos t) / t^2, b = t B, C = trig3 = (t - sin t) / t^3 -- their series below
+// t^2 = 1 (the terms of remainder_series), else the closed forms with 1 - cos t as
+// sin^2 t / (1 + cos t) where cos t >= 1/2 (no cancellation near t = 2 pi k). (Callers that use
+// only a and b leave B and C to dead-code elimination.) Returned by value: a variable whose
+// address is taken inside an omp simd loop becomes a per-lane array, and the loop is then not
+// vectorised.
+struct Se2Coeffs {
+  double a, b, B, C;
 };
-__attribute__((always_inline)) inline Se2VCoeffs se2_v_coeffs_lane(double t, double s, double c) {
+__attribute__((always_inline)) inline Se2Coeffs se2_coeffs_lane(double t, double s, double c) {
   const double t2 = t * t;
-  double as = 0, bs = 0;
+  double as = 0, bs = 0, cs = 0;
   for (int j = kSeriesTerms - 1; j >= 0; --j) {
     as = kInvFactorial.v[2 * j + 1] - t2 * as;
     bs = kInvFactorial.v[2 * j + 2] - t2 * bs;
+    cs = kInvFactorial.v[2 * j + 3] - t2 * cs;
   }
   const bool series = t2 < kTrigSeriesT2;
   const double it = 1 / (series ? 1.0 : t);
   const double omc = c < 0.5 ? 1 - c : s * s / (1 + c);  // 1 - cos t
-  return {series ? as : s * it, series ? t * bs : omc * it};
+  return {series ? as : s * it, series ? t * bs : omc * it, series ? bs : omc * it * it,
+          series ? cs : (t - s) * it * it * it};
 }
 
 // The whole exp of n <= kCoeffBlock contiguous SO2 / SE2 tangents (theta / (x, y, theta)) into
 // 2 x 2 / 3 x 3 matrices (eq 39, eq 50-53): cos and sin by sincos_lane, and for SE2 V by
-// se2_v_coeffs_lane. A non-finite entry gives an all-NaN element; |t| >= 2^20 pi/2 takes the
+// se2_coeffs_lane. A non-finite entry gives an all-NaN element; |t| >= 2^20 pi/2 takes the
 // scalar formula (std::sin / std::cos).
 template <class T, bool kSE2>
 __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* X, int n) {
@@ -54,7 +59,8 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
     out[0][l] = sc.c, out[1][l] = -sc.s;
     out[N][l] = sc.s, out[N + 1][l] = sc.c;
     if constexpr (kSE2) {
-      const auto [a, b] = se2_v_coeffs_lane(t, sc.s, sc.c);
+      const Se2Coeffs k = se2_coeffs_lane(t, sc.s, sc.c);
+      const double a = k.a, b = k.b;
       out[2][l] = a * ux[l] - b * uy[l];
       out[5][l] = b * ux[l] + a * uy[l];
       out[6][l] = 0, out[7][l] = 0, out[8][l] = 1;
@@ -80,7 +86,7 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
 // theta in (-pi, pi] / (x, y, theta): theta = atan2(X10 - X01, X00 + X11) lane-wise, atan on
 // [0, tan(pi/8)] by the Taylor series of so3_log_block_impl after the same reductions, pi/4, pi/2
 // and pi added as two-part constants (so that the sum is rounded once); for SE2 the translation
-// part V^-1 t, V^-1 = [[a, b], [-b, a]] / (a^2 + b^2) with a, b of se2_v_coeffs_lane (eq 52).
+// part V^-1 t, V^-1 = [[a, b], [-b, a]] / (a^2 + b^2) with a, b of se2_coeffs_lane (eq 52).
 // A matrix with a non-finite entry gives an all-NaN element, as the per-element loop does.
 template <class T, bool kSE2>
 __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* v, int n) {
@@ -123,7 +129,8 @@ __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* 
     out[K - 1][l] = t;
     if constexpr (kSE2) {
       const SinCosLane sc = sincos_lane(t);
-      const auto [va, vb] = se2_v_coeffs_lane(t, sc.s, sc.c);
+      const Se2Coeffs k = se2_coeffs_lane(t, sc.s, sc.c);
+      const double va = k.a, vb = k.b;
       const double f = 1 / (va * va + vb * vb);
       out[0][l] = f * (va * tx[l] + vb * ty[l]);
       out[1][l] = f * (-vb * tx[l] + va * ty[l]);

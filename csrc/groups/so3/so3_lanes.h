@@ -179,15 +179,6 @@ __attribute__((always_inline)) inline V3 poly_apply(const V3& w, const V3& y, do
   return {y.x + b * x.x + c * z.x, y.y + b * x.y + c * z.y, y.z + b * x.z + c * z.z};
 }
 
-// an element with a non-finite input (bit l of bad) gets an all-NaN output
-template <class T>
-__attribute__((always_inline)) inline void nan_fill(uint64_t bad, T* out, int n, int m) {
-  if (bad)
-    for (int l = 0; l < n; ++l)
-      if (bad >> l & 1)
-        for (int k = 0; k < m; ++k) out[l * m + k] = std::numeric_limits<T>::quiet_NaN();
-}
-
 // Whole exp of SO3 for a block of n <= kCoeffBlock contiguous elements, in the input's storage
 // type: the tangents are widened to double, the coefficients come from the blocked A, B above,
 // and the matrix entries R = I + A w_x + B w_x^2 (eq 103) are formed lane-wise (structure of
