@@ -603,6 +603,47 @@ def test_blocked_planar_backward_against_matrix_exp(name, dtype):
     assert torch.equal(out[:64], lb[:64]) and torch.equal(out[65], lb[65])
 
 
+def test_blocked_sim2_exp_log_against_mpmath():
+    """The Sim2 exp / log block functions (groups/sim2/sim2_blocks.cpp: lane-wise sin / cos, atan2,
+    e^-lambda and log, V in complex form, series below |lambda + i theta| = 1) against the 40-digit
+    matrix exponential of hat(v) and its inverse, over theta either side of the series switch,
+    near 2 pi and large, lambda up to the lanes' limit |lambda| = 700 and beyond it (the
+    per-element formula): every entry within 4e-15 of max(1, |ref|) (exp, as test_exp_float64),
+    and log(exp(v)) = v within 4e-15 of max(1, |v_i|) for the angle and the dilation, 1e-14 of
+    max(1, |(x, y)|) for the translation (V^-1 is applied to the rounded t)."""
+    G = group("Sim2")
+    ths = [0.0, 1e-9, 0.3, 0.7, 0.999, 1.001, 2.0, 3.0, 2 * math.pi - 1e-3, 12.0]
+    lams = [0.0, 1e-9, -1e-9, 0.5, -0.7, 0.999, -1.001, 5.0, -40.0, 650.0, -699.5, 700.5, -702.0]
+    rng = np.random.default_rng(31)
+    V = np.array([[*rng.standard_normal(2), th, lam] for th in ths for lam in lams])
+    X = G.exp(torch.tensor(V)).numpy()
+    back = G.log(torch.tensor(X)).numpy()
+    with mpmath.workdps(40):
+        for i, v in enumerate(V):
+            ref = mpmath.expm(acc.mp_hat("Sim2", acc.mp_vec(v)))
+            for r in range(3):
+                for c in range(3):
+                    err = abs(mpmath.mpf(float(X[i, r, c])) - ref[r, c]) / max(1, abs(ref[r, c]))
+                    assert err <= 4e-15, (v.tolist(), r, c, float(err))
+            if abs(v[2]) < math.pi:  # the principal angle is v's
+                assert abs(back[i, 2] - v[2]) <= 4e-15 * max(1, abs(v[2])), (v.tolist(), back[i].tolist())
+                assert abs(back[i, 3] - v[3]) <= 4e-15 * max(1, abs(v[3])), (v.tolist(), back[i].tolist())
+                assert np.abs(back[i, :2] - v[:2]).max() <= 1e-14 * max(1, np.abs(v[:2]).max()), (v.tolist(),
+                                                                                               back[i].tolist())
+    for dtype in (torch.float64, torch.float32):
+        vd = torch.tensor(V).to(dtype)
+        Xd, bd = G.exp(vd), G.log(G.exp(vd))
+        same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731
+        for i in (0, 1, 7, 63, 64, len(V) - 1):  # (float32: e^-+650 leaves float32's range, NaN alike)
+            same(G.exp(vd[i:i + 1])[0], Xd[i])
+            same(G.log(Xd[i:i + 1])[0], bd[i])
+        vn, Xn = vd.clone(), Xd.clone()
+        vn[5, 1], Xn[6, 2, 0] = float("nan"), float("inf")
+        out_e, out_l = G.exp(vn), G.log(Xn)
+        assert bool(torch.isnan(out_e[5]).all()) and bool(torch.isnan(out_l[6]).all())
+        same(out_e[:5], Xd[:5]), same(out_e[6:], Xd[6:]), same(out_l[:6], bd[:6]), same(out_l[7:], bd[7:])
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
 def test_block_matrix_exp_lanes(name, dtype):

@@ -11,6 +11,7 @@
 #include "simd/nonfinite.h"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <limits>
 
@@ -95,6 +96,44 @@ struct InvOdd {  // 1 / (2k + 1)
 constexpr InvOdd kInvOddTable{};
 constexpr const double* kInvOdd = kInvOddTable.v;
 }  // namespace
+
+// e^x lane-wise for |x| <= kMaxExpLane (the caller patches other lanes): x = n ln 2 + r by
+// Cody-Waite (ln 2 in two parts, fdlibm's ln2_hi / ln2_lo; n ln2_hi is exact for |n| < 2^21),
+// |r| <= ln 2 / 2, e^r by its Taylor polynomial of degree 13 (first omitted term 4.6e-18
+// relative), times 2^n built from the exponent bits (n + 1023 stays within the normal range).
+// Within about 1 ulp of std::exp. Integer work on 64-bit lanes only (AVX2 has no double <->
+// int64 conversion): n is read from the low bits of n + 1.5 * 2^52.
+constexpr double kMaxExpLane = 700.0;
+__attribute__((always_inline)) inline double exp_lane(double x) {
+  constexpr double kInvLn2 = 1.44269504088896338700e+00, kLn2Hi = 6.93147180369123816490e-01,
+                   kLn2Lo = 1.90821492927058770002e-10;
+  const double shifted = x * kInvLn2 + kRoundMagic, kd = shifted - kRoundMagic;
+  const double r = (x - kd * kLn2Hi) - kd * kLn2Lo;
+  double p = kInvFactorial.v[13];
+#pragma GCC unroll 13
+  for (int k = 12; k >= 0; --k) p = kInvFactorial.v[k] + r * p;
+  const uint64_t n_bits = std::bit_cast<uint64_t>(shifted) - std::bit_cast<uint64_t>(kRoundMagic);
+  return p * std::bit_cast<double>((n_bits + 1023) << 52);
+}
+
+// log(y) lane-wise for a positive normal y (the caller patches other lanes): y = m 2^e with
+// m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(s) = 2 (s + s^3/3 + ...), s = (m - 1)/(m + 1)
+// (|s| <= 0.172: 12 terms leave < 2e-18 relative; m - 1 is exact), plus e ln 2 in the two parts
+// of exp_lane. e is read as a double from the exponent bits OR-ed into 2^52.
+__attribute__((always_inline)) inline double log_lane(double y) {
+  constexpr double kLn2Hi = 6.93147180369123816490e-01, kLn2Lo = 1.90821492927058770002e-10;
+  constexpr double kSqrt2 = 1.41421356237309504880;
+  const uint64_t bits = std::bit_cast<uint64_t>(y);
+  const double m1 = std::bit_cast<double>((bits & 0x000fffffffffffffull) | 0x3ff0000000000000ull);  // [1, 2)
+  const double e1 = std::bit_cast<double>((bits >> 52) | 0x4330000000000000ull) - (4503599627370496.0 + 1023);
+  const bool big = m1 >= kSqrt2;
+  const double m = big ? 0.5 * m1 : m1, e = big ? e1 + 1 : e1;
+  const double s = (m - 1) / (m + 1), z = s * s;
+  double P = 0;
+#pragma GCC unroll 12
+  for (int k = 11; k >= 0; --k) P = kInvOdd[k] + z * P;
+  return e * kLn2Hi + (e * kLn2Lo + 2 * s * P);
+}
 
 // Four elements at a time between storage and the structure-of-arrays staging buffers of the
 // lane bodies (SE3's, groups/se3/se3_blocks.cpp), in two sets of the same functions, passed to the

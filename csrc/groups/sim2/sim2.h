@@ -5,6 +5,14 @@
 
 namespace torchlie {
 
+// Block functions (groups/sim2/sim2_blocks.cpp): the exp of n <= kCoeffBlock contiguous tangents
+// (n x 4 -> n x 3 x 3) and the log of n elements (n x 3 x 3 -> n x 4), lane-wise (SO2's sin / cos
+// and atan2, e^-lambda and log by exp_lane / log_lane, V in the complex form of sim_coeffs)
+void sim2_exp_block(const double* v, double* X, int n);
+void sim2_exp_block(const float* v, float* X, int n);
+void sim2_log_block(const double* X, double* v, int n);
+void sim2_log_block(const float* X, float* v, int n);
+
 struct Sim2 {
   static constexpr int K = 4, N = 3, D = 2;
   static constexpr const char* name = "Sim2";
@@ -21,6 +29,11 @@ struct Sim2 {
     a = W1, b = t * W2;
   }
 
+  // float / double batches: the vectorised blocks (declared above)
+  template <class T>
+  static void exp_block(const T* v, T* X, int n) { sim2_exp_block(v, X, n); }
+  template <class T>
+  static void log_block(const T* X, T* v, int n) { sim2_log_block(X, v, n); }
   static void exp(const real* v, real* X) {  // eq 59-68
     const real t = v[2], lam = v[3], c = std::cos(t), s = std::sin(t);
     real a, b;

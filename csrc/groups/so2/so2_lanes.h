@@ -82,11 +82,35 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
       }
 }
 
+// atan2(y, x) in (-pi, pi] lane-wise: atan on [0, tan(pi/8)] by the Taylor series of
+// so3_log_block_impl after the same reductions, pi/4, pi/2 and pi added as two-part constants (so
+// that the sum is rounded once); y = -0, or a y < 0 so small that the angle rounds to -pi, gives
+// +pi (as SO2::log). x = y = 0 gives 0.
+__attribute__((always_inline)) inline double atan2_lane(double y, double x) {
+  constexpr double kPi4Lo = 3.061616997868383e-17, kPi2Lo = 6.123233995736766e-17, kPiLo = 1.2246467991473532e-16;
+  constexpr double kPi = 3.14159265358979311600e+00;
+  const double ay = std::abs(y), ax = std::abs(x);
+  const double mn = std::min(ay, ax), mx = std::max(ay, ax);
+  const bool red = mn > kTanPi8 * mx;
+  const double den = red ? mn + mx : mx;
+  const double z = (red ? mn - mx : mn) / (den > 0 ? den : 1.0);
+  const double u = z * z, u2 = u * u;
+  double Pe = 0, Po = 0;
+#pragma GCC unroll 11
+  for (int k = 10; k >= 0; --k) Pe = kInvOdd[2 * k] + u2 * Pe;
+#pragma GCC unroll 10
+  for (int k = 9; k >= 0; --k) Po = kInvOdd[2 * k + 1] + u2 * Po;
+  const double zp = z * (Pe - u * Po);                   // atan(z)
+  const double at = red ? kPi4 + (zp + kPi4Lo) : zp;     // atan(mn / mx) in [0, pi/4]
+  const double a = ay <= ax ? at : kPi2 - (at - kPi2Lo);  // atan2(|y|, |x|) in [0, pi/2]
+  const double b = x < 0 ? kPi - (a - kPiLo) : a;        // atan2(|y|, x) in [0, pi]
+  return y < 0 && b < kPi ? -b : b;
+}
+
 // The log of n <= kCoeffBlock contiguous SO2 / SE2 matrices (n x 2 x 2 / n x 3 x 3) into
-// theta in (-pi, pi] / (x, y, theta): theta = atan2(X10 - X01, X00 + X11) lane-wise, atan on
-// [0, tan(pi/8)] by the Taylor series of so3_log_block_impl after the same reductions, pi/4, pi/2
-// and pi added as two-part constants (so that the sum is rounded once); for SE2 the translation
-// part V^-1 t, V^-1 = [[a, b], [-b, a]] / (a^2 + b^2) with a, b of se2_coeffs_lane (eq 52).
+// theta in (-pi, pi] / (x, y, theta): theta = atan2_lane(X10 - X01, X00 + X11); for SE2 the
+// translation part V^-1 t, V^-1 = [[a, b], [-b, a]] / (a^2 + b^2) with a, b of se2_coeffs_lane
+// (eq 52).
 // A matrix with a non-finite entry gives an all-NaN element, as the per-element loop does.
 template <class T, bool kSE2>
 __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* v, int n) {
@@ -105,27 +129,9 @@ __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* 
     bad |= static_cast<uint64_t>(!finite) << l;
   }
   for (int l = n; l < np; ++l) ys[l] = 0, xs[l] = 1, tx[l] = ty[l] = 0;
-  constexpr double kPi4Lo = 3.061616997868383e-17, kPi2Lo = 6.123233995736766e-17, kPiLo = 1.2246467991473532e-16;
-  constexpr double kPi = 3.14159265358979311600e+00;
 #pragma omp simd
   for (int l = 0; l < np; ++l) {
-    const double y = ys[l], x = xs[l], ay = std::abs(y), ax = std::abs(x);
-    const double mn = std::min(ay, ax), mx = std::max(ay, ax);
-    const bool red = mn > kTanPi8 * mx;
-    const double den = red ? mn + mx : mx;
-    const double z = (red ? mn - mx : mn) / (den > 0 ? den : 1.0);  // (x = y = 0: z = 0, theta = 0)
-    const double u = z * z, u2 = u * u;
-    double Pe = 0, Po = 0;
-#pragma GCC unroll 11
-    for (int k = 10; k >= 0; --k) Pe = kInvOdd[2 * k] + u2 * Pe;
-#pragma GCC unroll 10
-    for (int k = 9; k >= 0; --k) Po = kInvOdd[2 * k + 1] + u2 * Po;
-    const double zp = z * (Pe - u * Po);                   // atan(z)
-    const double at = red ? kPi4 + (zp + kPi4Lo) : zp;     // atan(mn / mx) in [0, pi/4]
-    const double a = ay <= ax ? at : kPi2 - (at - kPi2Lo);  // atan2(|y|, |x|) in [0, pi/2]
-    const double b = x < 0 ? kPi - (a - kPiLo) : a;        // atan2(|y|, x) in [0, pi]
-    // (-pi, pi]: y = -0, or a y < 0 so small that the angle rounds to -pi, gives +pi (as SO2::log)
-    const double t = y < 0 && b < kPi ? -b : b;
+    const double t = atan2_lane(ys[l], xs[l]);
     out[K - 1][l] = t;
     if constexpr (kSE2) {
       const SinCosLane sc = sincos_lane(t);
