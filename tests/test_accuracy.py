@@ -644,6 +644,54 @@ def test_blocked_sim2_exp_log_against_mpmath():
         same(out_e[:5], Xd[:5]), same(out_e[6:], Xd[6:]), same(out_l[:6], bd[:6]), same(out_l[7:], bd[7:])
 
 
+def test_blocked_sim3_exp_log_against_mpmath():
+    """The Sim3 exp / log block functions (groups/sim3/sim3_blocks.cpp: SO3's rotation lanes,
+    exp_lane / log_lane, V's coefficients by the series of sim_coeffs for |omega|, |lambda| < 1 and
+    otherwise closed forms in A and B) against the 40-digit matrix exponential of hat(v): theta
+    either side of 1 (with |lambda| either side of 1: the four branch combinations), near pi and
+    2 pi - 1e-3 and 12, lambda up to the lanes' limit |lambda| = 690 and beyond it (the
+    per-element formula): every entry within 4e-15 of max(1, |ref|), and log(exp(v)) = v within
+    4e-15 of max(1, |v_i|) for omega and lambda, 1e-14 of max(1, |u|) for u (V^-1 applied to the
+    rounded translation); position independence and NaN isolation in float64 and float32."""
+    G = group("Sim3")
+    ths = [0.0, 1e-9, 0.4, 0.999, 1.001, 2.5, math.pi - 1e-6, 2 * math.pi - 1e-3, 12.0]
+    lams = [0.0, 1e-9, -0.6, 0.999, -1.001, 1.001, 6.0, -30.0, 689.0, -689.5, 690.5, -691.0]
+    rng = np.random.default_rng(37)
+    rows = []
+    for th in ths:
+        for lam in lams:
+            axis = rng.standard_normal(3)
+            rows.append([*rng.standard_normal(3), *(th * axis / np.linalg.norm(axis)), lam])
+    V = np.array(rows)
+    X = G.exp(torch.tensor(V)).numpy()
+    back = G.log(torch.tensor(X)).numpy()
+    with mpmath.workdps(40):
+        for i, v in enumerate(V):
+            ref = mpmath.expm(acc.mp_hat("Sim3", acc.mp_vec(v)))
+            for r in range(4):
+                for c in range(4):
+                    err = abs(mpmath.mpf(float(X[i, r, c])) - ref[r, c]) / max(1, abs(ref[r, c]))
+                    assert err <= 4e-15, (v.tolist(), r, c, float(err))
+            if np.linalg.norm(v[3:6]) < math.pi - 1e-3:  # the principal rotation is v's (away from pi)
+                assert np.abs(back[i, 3:] - v[3:]).max() <= 4e-15 * max(1, np.abs(v[3:]).max()), (v.tolist(),
+                                                                                              back[i].tolist())
+                assert np.abs(back[i, :3] - v[:3]).max() <= 1e-14 * max(1, np.abs(v[:3]).max()), (v.tolist(),
+                                                                                              back[i].tolist())
+    same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731
+    for dtype in (torch.float64, torch.float32):
+        vd = torch.tensor(V).to(dtype)
+        Xd = G.exp(vd)
+        bd = G.log(Xd)
+        for i in (0, 1, 7, 63, 64, len(V) - 1):  # (float32: e^-+689 leaves float32's range, NaN alike)
+            same(G.exp(vd[i:i + 1])[0], Xd[i])
+            same(G.log(Xd[i:i + 1])[0], bd[i])
+        vn, Xn = vd.clone(), Xd.clone()
+        vn[5, 1], Xn[6, 3, 0] = float("nan"), float("inf")
+        out_e, out_l = G.exp(vn), G.log(Xn)
+        assert bool(torch.isnan(out_e[5]).all()) and bool(torch.isnan(out_l[6]).all())
+        same(out_e[:5], Xd[:5]), same(out_e[6:], Xd[6:]), same(out_l[:6], bd[:6]), same(out_l[7:], bd[7:])
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
 def test_block_matrix_exp_lanes(name, dtype):

@@ -70,7 +70,7 @@ struct Ops {
     const auto v = v_.contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), v.options())};
-    if constexpr (HasExpBlock<G>) {  // SO2, SE2, Sim2, SO3, SE3, SL3, Aff2
+    if constexpr (HasExpBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<1>(kExpBlockGrain, {v}, {K}, out, N * N,
@@ -114,7 +114,7 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
-    if constexpr (HasLogBlock<G>) {  // SO2, SE2, Sim2, SO3, SE3
+    if constexpr (HasLogBlock<G>) {  // all groups but SL3 and Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<1>(kGrainLight, {X}, {N * N}, out, K,

@@ -83,7 +83,7 @@ __attribute__((always_inline)) inline void sim2_exp_block_impl(const T* v, T* X,
 // (or not positive) takes the per-element formula (Sim2::log).
 template <class T>
 __attribute__((always_inline)) inline void sim2_log_block_impl(const T* X, T* v, int n) {
-  constexpr double kMinScale = 9.8597785e-305, kMaxScale = 1.0142320547350045e+304;  // ~e^-+700
+  constexpr double kMinScale = 9.85967654375977e-305, kMaxScale = 1.0142320547350045e+304;  // e^-+700
   const int np = padded_lanes(n);
   alignas(64) double ys[kCoeffBlock], xs[kCoeffBlock], tx[kCoeffBlock], ty[kCoeffBlock], sc[kCoeffBlock],
       out[4][kCoeffBlock];

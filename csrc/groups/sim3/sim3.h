@@ -5,6 +5,14 @@
 
 namespace torchlie {
 
+// Block functions (groups/sim3/sim3_blocks.cpp): the exp of n <= kCoeffBlock contiguous tangents
+// (n x 7 -> n x 4 x 4) and the log of n elements (n x 4 x 4 -> n x 7) lane-wise (SO3's rotation
+// coefficients and logarithm, exp_lane / log_lane, sim_coeffs lane-wise, V^-1 in closed form)
+void sim3_exp_block(const double* v, double* X, int n);
+void sim3_exp_block(const float* v, float* X, int n);
+void sim3_log_block(const double* X, double* v, int n);
+void sim3_log_block(const float* X, float* v, int n);
+
 struct Sim3 {
   static constexpr int K = 7, N = 4, D = 3;
   static constexpr const char* name = "Sim3";
@@ -57,6 +65,11 @@ struct Sim3 {
     poly_skew(1 / F1, -w2 / (n2 * m), (w2 * w2 - re * w3) / (F1 * n2), w, Vi);
   }
 
+  // float / double batches: the vectorised blocks (declared above)
+  template <class T>
+  static void exp_block(const T* v, T* X, int n) { sim3_exp_block(v, X, n); }
+  template <class T>
+  static void log_block(const T* X, T* v, int n) { sim3_log_block(X, v, n); }
   static void exp(const real* v, real* X) {  // eq 136-151
     const real* u = v;
     const real* w = v + 3;
