@@ -100,9 +100,10 @@ constexpr const double* kInvOdd = kInvOddTable.v;
 // e^x lane-wise for |x| <= kMaxExpLane (the caller patches other lanes): x = n ln 2 + r by
 // Cody-Waite (ln 2 in two parts, fdlibm's ln2_hi / ln2_lo; n ln2_hi is exact for |n| < 2^21),
 // |r| <= ln 2 / 2, e^r by its Taylor polynomial of degree 13 (first omitted term 4.6e-18
-// relative), times 2^n built from the exponent bits (n + 1023 stays within the normal range).
-// Within about 1 ulp of std::exp. Integer work on 64-bit lanes only (AVX2 has no double <->
-// int64 conversion): n is read from the low bits of n + 1.5 * 2^52.
+// relative), times 2^n built from the exponent bits (n + 1023 stays within the normal range):
+// within 1 ulp of std::exp (4e6 samples over [-700, 700] and |x| < 1). Integer work on 64-bit
+// lanes only (AVX2 has no double <-> int64 conversion): n is read from the low bits of
+// n + 1.5 * 2^52.
 constexpr double kMaxExpLane = 700.0;
 __attribute__((always_inline)) inline double exp_lane(double x) {
   constexpr double kInvLn2 = 1.44269504088896338700e+00, kLn2Hi = 6.93147180369123816490e-01,
@@ -119,7 +120,9 @@ __attribute__((always_inline)) inline double exp_lane(double x) {
 // log(y) lane-wise for a positive normal y (the caller patches other lanes): y = m 2^e with
 // m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(s) = 2 (s + s^3/3 + ...), s = (m - 1)/(m + 1)
 // (|s| <= 0.172: 12 terms leave < 2e-18 relative; m - 1 is exact), plus e ln 2 in the two parts
-// of exp_lane. e is read as a double from the exponent bits OR-ed into 2^52.
+// of exp_lane: within 3 ulp of std::log (4e6 samples over [e^-700, e^700] and 1 +- 1e-3; the
+// sum e ln 2 + log m cancels where e = -1 and m is near sqrt(2)). e is read as a double from the
+// exponent bits OR-ed into 2^52.
 __attribute__((always_inline)) inline double log_lane(double y) {
   constexpr double kLn2Hi = 6.93147180369123816490e-01, kLn2Lo = 1.90821492927058770002e-10;
   constexpr double kSqrt2 = 1.41421356237309504880;
