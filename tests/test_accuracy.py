@@ -546,9 +546,9 @@ def test_blocked_so3_backward_matches_generic_formula(dtype):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("name", ["SO2", "SE2"])
+@pytest.mark.parametrize("name", ["SO2", "SE2", "Sim2"])
 def test_blocked_planar_backward_against_matrix_exp(name, dtype):
-    """SO2/SE2 exp and log backward block functions against references built on
+    """SO2/SE2/Sim2 exp and log backward block functions against references built on
     torch.linalg.matrix_exp: the exp backward is the vector-Jacobian product of matrix_exp(hat(v))
     (autograd), and the log backward is X^-T vee_star(jr_inv(v)^T gv) with jr(v) = [vee(X^-1
     dX/dv_k)]_k from autograd of matrix_exp, inverted by torch.linalg.inv, and vee_star(w) =
@@ -563,7 +563,8 @@ def test_blocked_planar_backward_against_matrix_exp(name, dtype):
                      dtype=torch.float64)
     B, K, N = 67, G.dof, G.matrix_size
     v = torch.randn(B, K, generator=gen, dtype=torch.float64)
-    v[:, -1] = t.repeat(6)[:B]
+    rot = {"SO2": 0, "SE2": 2, "Sim2": 2}[name]  # the angle's coordinate (Sim2: lambda ~ N(0, 1) after it)
+    v[:, rot] = t.repeat(6)[:B]
     gX = torch.randn(B, N, N, generator=gen, dtype=torch.float64)
     gv = torch.randn(B, K, generator=gen, dtype=torch.float64)
     vr = v.clone().requires_grad_(True)
@@ -582,9 +583,9 @@ def test_blocked_planar_backward_against_matrix_exp(name, dtype):
     eb, lb = exp_bwd(vd, Xd, gXd), log_bwd(Xd, vd, gvd)
     # relative to the element's largest entry (or 1): float64 measured up to 6.6e-15 (SE2 exp
     # backward: the entries of v up to 20 scale the rounding of matrix_exp and of the inversions);
-    # float32 up to 1.3e-7 (one rounding of the float32 result, eps_32 = 1.2e-7)
+    # float32 up to 2.3e-7 (Sim2; the rounding of the float32 inputs and result, eps_32 = 1.2e-7)
     tol = 3e-14 if dtype == torch.float64 else 8 * torch.finfo(torch.float32).eps
-    in_range = v[:, -1].abs() <= math.pi  # the log's range (jr_inv has its pole at 2 pi)
+    in_range = v[:, rot].abs() <= math.pi  # the log's range (jr_inv has its pole at 2 pi)
     for out, ref, rows in ((eb, ref_e, slice(None)), (lb, ref_l, in_range)):
         err = (out.double() - ref)[rows].abs().flatten(1).amax(1) / ref[rows].abs().flatten(1).amax(1).clamp_min(1)
         assert float(err.max()) <= tol, (float(err.max()), int(err.argmax()))

@@ -12,6 +12,11 @@ void sim2_exp_block(const double* v, double* X, int n);
 void sim2_exp_block(const float* v, float* X, int n);
 void sim2_log_block(const double* X, double* v, int n);
 void sim2_log_block(const float* X, float* v, int n);
+// ... and their backward (Generic<Sim2>'s formulas with jr / jr_inv in closed form, lane-wise)
+void sim2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
+void sim2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
+void sim2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
+void sim2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
 
 struct Sim2 {
   static constexpr int K = 4, N = 3, D = 2;
@@ -34,6 +39,14 @@ struct Sim2 {
   static void exp_block(const T* v, T* X, int n) { sim2_exp_block(v, X, n); }
   template <class T>
   static void log_block(const T* X, T* v, int n) { sim2_log_block(X, v, n); }
+  template <class T>
+  static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+    sim2_exp_backward_block(v, X, g, gv, n);
+  }
+  template <class T>
+  static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
+    sim2_log_backward_block(X, v, gv, gX, n);
+  }
   static void exp(const real* v, real* X) {  // eq 59-68
     const real t = v[2], lam = v[3], c = std::cos(t), s = std::sin(t);
     real a, b;

@@ -1,5 +1,5 @@
 // Sim2's block functions (declared in groups/sim2/sim2.h): exp and log of n <= kCoeffBlock
-// contiguous elements lane-wise, compiled for every instruction set through simd_dispatch. The
+// contiguous elements and their backward lane-wise, compiled for every instruction set through simd_dispatch. The
 // rotation part is SO2's (sincos_lane, atan2_lane, groups/so2/so2_lanes.h), the dilation e^-lambda
 // by exp_lane / log_lane (simd/lanes.h), and V by sim2_v_coeffs_lane below.
 #include "groups/so2/so2_lanes.h"
@@ -126,15 +126,168 @@ __attribute__((always_inline)) inline void sim2_log_block_impl(const T* X, T* v,
       }
 }
 
+// phi_1(z) = (e^z - 1)/z = a1 + i b1 and phi_2(z) = (e^z - 1 - z)/z^2 = a2 + i b2 of
+// z = lam + i th lane-wise (Sim2::phi12): the Taylor series (27 terms) for |z| < 2, else the
+// closed forms with e^z - 1 = (e^lam - 1) cos th - 2 sin^2(th/2) + i e^lam sin th (|lam| <= 690:
+// no scaled variant needed); sin and cos from sincos_lane(th / 2), e^lam from exp_lane.
+struct Sim2Phi12 {
+  double a1, b1, a2, b2;
+};
+__attribute__((always_inline)) inline Sim2Phi12 sim2_phi12_lane(double lam, double th) {
+  double p1 = 0, q1 = 0, p2 = 0, q2 = 0;
+#pragma GCC unroll 27
+  for (int n = 26; n >= 0; --n) {
+    double np = p1 * lam - q1 * th + kInvFactorial.v[n + 1];
+    q1 = p1 * th + q1 * lam, p1 = np;
+    np = p2 * lam - q2 * th + kInvFactorial.v[n + 2];
+    q2 = p2 * th + q2 * lam, p2 = np;
+  }
+  const double r2 = lam * lam + th * th;
+  const bool series = r2 < 4;
+  const SinCosLane h = sincos_lane(0.5 * th);
+  const double e = exp_lane(lam), sn = 2 * h.s * h.c, cs = 1 - 2 * h.s * h.s;
+  const double er = (e - 1) * cs - 2 * h.s * h.s, ei = e * sn, ir2 = 1 / (series ? 1.0 : r2);
+  const double a1 = (er * lam + ei * th) * ir2, b1 = (ei * lam - er * th) * ir2;
+  const double fr = a1 - 1, fi = b1;
+  return {series ? p1 : a1, series ? q1 : b1, series ? p2 : (fr * lam + fi * th) * ir2,
+          series ? q2 : (fi * lam - fr * th) * ir2};
+}
+
+// The exp and log backward of n contiguous elements, Generic<Sim2>'s formulas lane-wise:
+// gv = jr(v)^T gamma, gamma_i = <G_i, X^T g>, and gX = X^-T vee_star(jr_inv(v)^T gv), with
+// jr(v) = jl(-v) and jr_inv(v) = jl_inv(-v) in Sim2::jl_closed's / jl_inv_closed's closed forms
+// from sim2_phi12_lane(-lambda, -theta). A non-finite entry of any operand gives an all-NaN
+// element; |theta| >= 2^20 pi or |lambda| > 690 take the per-element formulas.
+template <class T>
+__attribute__((always_inline)) inline void sim2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
+  const int np = padded_lanes(n);
+  alignas(64) double vs[4][kCoeffBlock], xs[9][kCoeffBlock], gs[9][kCoeffBlock], out[4][kCoeffBlock];
+  uint64_t bad = 0, special = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k], z += vs[k][l] * 0;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e], z += xs[e][l] * 0 + gs[e][l] * 0;
+    bad |= static_cast<uint64_t>(z != z) << l;
+    special |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= 690)) << l;
+  }
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < 4; ++k) vs[k][l] = 0;
+    for (int e = 0; e < 9; ++e) xs[e][l] = gs[e][l] = 0;
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const auto M = [&](int a, int b) {  // (X^T g)_ab
+      return xs[a][l] * gs[b][l] + xs[3 + a][l] * gs[3 + b][l] + xs[6 + a][l] * gs[6 + b][l];
+    };
+    const double g0 = M(0, 2), g1 = M(1, 2), g2 = M(1, 0) - M(0, 1), g3 = -M(2, 2);
+    // (the special lanes clamped; NaN compares false)
+    const double th = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0, lam = std::abs(vs[3][l]) <= 690 ? vs[3][l] : 0.0;
+    const double x = vs[0][l], y = vs[1][l];
+    const Sim2Phi12 k = sim2_phi12_lane(-lam, -th);
+    // jr = [[a1, -b1, -(a2 y + b2 x), a2 x - b2 y], [b1, a1, a2 x - b2 y, b2 x + a2 y], [0 0 1 0], [0 0 0 1]]
+    const double c = k.a2 * x - k.b2 * y;
+    out[0][l] = k.a1 * g0 + k.b1 * g1;
+    out[1][l] = -k.b1 * g0 + k.a1 * g1;
+    out[2][l] = -(k.a2 * y + k.b2 * x) * g0 + c * g1 + g2;
+    out[3][l] = c * g0 + (k.b2 * x + k.a2 * y) * g1 + g3;
+  }
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < 4; ++k) gv[4 * l + k] = static_cast<T>(out[k][l]);
+  nan_fill(bad, gv, n, 4);
+  for (int l = 0; l < n; ++l)
+    if (special >> l & 1) {
+      real vb[4], Xb[9], gb[9], o[4];
+      for (int k = 0; k < 4; ++k) vb[k] = vs[k][l];
+      for (int e = 0; e < 9; ++e) Xb[e] = xs[e][l], gb[e] = gs[e][l];
+      Generic<Sim2>::exp_backward(vb, Xb, gb, o);
+      for (int k = 0; k < 4; ++k) gv[4 * l + k] = static_cast<T>(o[k]);
+    }
+}
+
+template <class T>
+__attribute__((always_inline)) inline void sim2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
+  const int np = padded_lanes(n);
+  alignas(64) double vs[4][kCoeffBlock], xs[9][kCoeffBlock], gs[4][kCoeffBlock], out[9][kCoeffBlock];
+  uint64_t bad = 0, special = 0;
+  for (int l = 0; l < n; ++l) {
+    double z = 0;
+    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k], gs[k][l] = gv[4 * l + k], z += vs[k][l] * 0 + gs[k][l] * 0;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], z += xs[e][l] * 0;
+    bad |= static_cast<uint64_t>(z != z) << l;
+    special |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= 690)) << l;
+  }
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < 4; ++k) vs[k][l] = gs[k][l] = 0;
+    for (int e = 0; e < 9; ++e) xs[e][l] = (e % 4 == 0);
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    // (the special lanes clamped; NaN compares false)
+    const double th = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0, lam = std::abs(vs[3][l]) <= 690 ? vs[3][l] : 0.0;
+    const double x = -vs[0][l], y = -vs[1][l];
+    const Sim2Phi12 k = sim2_phi12_lane(-lam, -th);
+    // jl_inv(-v) (Sim2::jl_inv_closed): 1/phi1 with phi1 in units of max(|a1|, |b1|) above 1e100
+    const double m = std::max(std::abs(k.a1), std::abs(k.b1)), sc = m > 1e100 ? m : 1.0;
+    const double as = k.a1 / sc, bs = k.b1 / sc, d = 1 / (as * as + bs * bs) / sc;
+    const double ia = as * d, ib = -bs * d, pa = -(k.a2 * ia - k.b2 * ib), pb = -(k.a2 * ib + k.b2 * ia);
+    const double J02 = pa * y + pb * x, J03 = -pa * x + pb * y, J12 = pb * y - pa * x, J13 = -pb * x - pa * y;
+    const double g0 = gs[0][l], g1 = gs[1][l];
+    // w = Ji^T gv, then gX = Y^T vee_star(w), Y = X^-1 = [R^T, -s R^T t; 0, s], s = 1 / X22
+    const double w0 = ia * g0 + ib * g1, w1 = -ib * g0 + ia * g1;
+    const double h = 0.5 * (J02 * g0 + J12 * g1 + gs[2][l]), w3 = J03 * g0 + J13 * g1 + gs[3][l];
+    const double x00 = xs[0][l], x01 = xs[1][l], x02 = xs[2][l], x10 = xs[3][l], x11 = xs[4][l], x12 = xs[5][l];
+    const double s = 1 / xs[8][l];
+    const double y0[3] = {x00, x10, -s * (x00 * x02 + x10 * x12)}, y1[3] = {x01, x11, -s * (x01 * x02 + x11 * x12)};
+#pragma GCC unroll 3
+    for (int r = 0; r < 3; ++r) {
+      out[3 * r][l] = y1[r] * h;
+      out[3 * r + 1][l] = -y0[r] * h;
+      out[3 * r + 2][l] = y0[r] * w0 + y1[r] * w1 - (r == 2 ? s * w3 : 0.0);
+    }
+  }
+  for (int l = 0; l < n; ++l)
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(out[e][l]);
+  nan_fill(bad, gX, n, 9);
+  for (int l = 0; l < n; ++l)
+    if (special >> l & 1) {
+      real Xb[9], vb[4], gb[4], o[9];
+      for (int e = 0; e < 9; ++e) Xb[e] = xs[e][l];
+      for (int k = 0; k < 4; ++k) vb[k] = vs[k][l], gb[k] = gs[k][l];
+      Generic<Sim2>::log_backward(Xb, vb, gb, o);
+      for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(o[e]);
+    }
+}
+
 template <class T>
 TORCHLIE_LANE_BODY(Sim2ExpLanes, (const T* v, T* X, int n), sim2_exp_block_impl<T>(v, X, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim2LogLanes, (const T* X, T* v, int n), sim2_log_block_impl<T>(X, v, n));
+template <class T>
+TORCHLIE_LANE_BODY(Sim2ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
+                   sim2_exp_backward_impl<T>(v, X, g, gv, n));
+template <class T>
+TORCHLIE_LANE_BODY(Sim2LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
+                   sim2_log_backward_impl<T>(X, v, gv, gX, n));
 }  // namespace
 
 void sim2_exp_block(const double* v, double* X, int n) { simd_dispatch<Sim2ExpLanes<double>>(v, X, n); }
 void sim2_exp_block(const float* v, float* X, int n) { simd_dispatch<Sim2ExpLanes<float>>(v, X, n); }
 void sim2_log_block(const double* X, double* v, int n) { simd_dispatch<Sim2LogLanes<double>>(X, v, n); }
 void sim2_log_block(const float* X, float* v, int n) { simd_dispatch<Sim2LogLanes<float>>(X, v, n); }
+void sim2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
+  simd_dispatch<Sim2ExpBackwardLanes<double>>(v, X, g, gv, n);
+}
+void sim2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
+  simd_dispatch<Sim2ExpBackwardLanes<float>>(v, X, g, gv, n);
+}
+void sim2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
+  simd_dispatch<Sim2LogBackwardLanes<double>>(X, v, gv, gX, n);
+}
+void sim2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
+  simd_dispatch<Sim2LogBackwardLanes<float>>(X, v, gv, gX, n);
+}
 
 }  // namespace torchlie
