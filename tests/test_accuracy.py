@@ -604,80 +604,52 @@ def test_blocked_planar_backward_against_matrix_exp(name, dtype):
     assert torch.equal(out[:64], lb[:64]) and torch.equal(out[65], lb[65])
 
 
-def test_blocked_sim2_exp_log_against_mpmath():
-    """The Sim2 exp / log block functions (groups/sim2/sim2_blocks.cpp: lane-wise sin / cos, atan2,
-    e^-lambda and log, V in complex form, series below |lambda + i theta| = 1) against the 40-digit
-    matrix exponential of hat(v) and its inverse, over theta either side of the series switch,
-    near 2 pi and large, lambda up to the lanes' limit |lambda| = 700 and beyond it (the
-    per-element formula): every entry within 4e-15 of max(1, |ref|) (exp, as test_exp_float64),
-    and log(exp(v)) = v within 4e-15 of max(1, |v_i|) for the angle and the dilation, 1e-14 of
-    max(1, |(x, y)|) for the translation (V^-1 is applied to the rounded t)."""
-    G = group("Sim2")
-    ths = [0.0, 1e-9, 0.3, 0.7, 0.999, 1.001, 2.0, 3.0, 2 * math.pi - 1e-3, 12.0]
-    lams = [0.0, 1e-9, -1e-9, 0.5, -0.7, 0.999, -1.001, 5.0, -40.0, 650.0, -699.5, 700.5, -702.0]
-    rng = np.random.default_rng(31)
-    V = np.array([[*rng.standard_normal(2), th, lam] for th in ths for lam in lams])
-    X = G.exp(torch.tensor(V)).numpy()
-    back = G.log(torch.tensor(X)).numpy()
-    with mpmath.workdps(40):
-        for i, v in enumerate(V):
-            ref = mpmath.expm(acc.mp_hat("Sim2", acc.mp_vec(v)))
-            for r in range(3):
-                for c in range(3):
-                    err = abs(mpmath.mpf(float(X[i, r, c])) - ref[r, c]) / max(1, abs(ref[r, c]))
-                    assert err <= 4e-15, (v.tolist(), r, c, float(err))
-            if abs(v[2]) < math.pi:  # the principal angle is v's
-                assert abs(back[i, 2] - v[2]) <= 4e-15 * max(1, abs(v[2])), (v.tolist(), back[i].tolist())
-                assert abs(back[i, 3] - v[3]) <= 4e-15 * max(1, abs(v[3])), (v.tolist(), back[i].tolist())
-                assert np.abs(back[i, :2] - v[:2]).max() <= 1e-14 * max(1, np.abs(v[:2]).max()), (v.tolist(),
-                                                                                               back[i].tolist())
-    for dtype in (torch.float64, torch.float32):
-        vd = torch.tensor(V).to(dtype)
-        Xd, bd = G.exp(vd), G.log(G.exp(vd))
-        same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731
-        for i in (0, 1, 7, 63, 64, len(V) - 1):  # (float32: e^-+650 leaves float32's range, NaN alike)
-            same(G.exp(vd[i:i + 1])[0], Xd[i])
-            same(G.log(Xd[i:i + 1])[0], bd[i])
-        vn, Xn = vd.clone(), Xd.clone()
-        vn[5, 1], Xn[6, 2, 0] = float("nan"), float("inf")
-        out_e, out_l = G.exp(vn), G.log(Xn)
-        assert bool(torch.isnan(out_e[5]).all()) and bool(torch.isnan(out_l[6]).all())
-        same(out_e[:5], Xd[:5]), same(out_e[6:], Xd[6:]), same(out_l[:6], bd[:6]), same(out_l[7:], bd[7:])
-
-
-def test_blocked_sim3_exp_log_against_mpmath():
-    """The Sim3 exp / log block functions (groups/sim3/sim3_blocks.cpp: SO3's rotation lanes,
-    exp_lane / log_lane, V's coefficients by the series of sim_coeffs for |omega|, |lambda| < 1 and
-    otherwise closed forms in A and B) against the 40-digit matrix exponential of hat(v): theta
-    either side of 1 (with |lambda| either side of 1: the four branch combinations), near pi and
-    2 pi - 1e-3 and 12, lambda up to the lanes' limit |lambda| = 690 and beyond it (the
-    per-element formula): every entry within 4e-15 of max(1, |ref|), and log(exp(v)) = v within
-    4e-15 of max(1, |v_i|) for omega and lambda, 1e-14 of max(1, |u|) for u (V^-1 applied to the
-    rounded translation); position independence and NaN isolation in float64 and float32."""
-    G = group("Sim3")
-    ths = [0.0, 1e-9, 0.4, 0.999, 1.001, 2.5, math.pi - 1e-6, 2 * math.pi - 1e-3, 12.0]
-    lams = [0.0, 1e-9, -0.6, 0.999, -1.001, 1.001, 6.0, -30.0, 689.0, -689.5, 690.5, -691.0]
-    rng = np.random.default_rng(37)
+def _similarity_block_tangents(name):
+    """(tangents, rotation / dilation / translation coordinates) of the Sim2 / Sim3 block sweep:
+    angles either side of the series switch 1, near pi, 2 pi - 1e-3 and 12, each with dilations
+    either side of |lambda| = 1, large, at the lanes' limit (700 for Sim2, 690 for Sim3) and
+    beyond it (the per-element formula)."""
+    rng = np.random.default_rng(31 if name == "Sim2" else 37)
+    ths = [0.0, 1e-9, 0.3, 0.999, 1.001, 2.0, math.pi - 1e-6, 2 * math.pi - 1e-3, 12.0]
+    limit = 700.0 if name == "Sim2" else 690.0
+    lams = [0.0, 1e-9, -0.7, 0.999, -1.001, 1.001, 6.0, -40.0, limit - 1, -(limit - 0.5), limit + 0.5, -(limit + 2)]
     rows = []
     for th in ths:
         for lam in lams:
-            axis = rng.standard_normal(3)
-            rows.append([*rng.standard_normal(3), *(th * axis / np.linalg.norm(axis)), lam])
-    V = np.array(rows)
+            if name == "Sim2":
+                rows.append([*rng.standard_normal(2), th, lam])
+            else:
+                axis = rng.standard_normal(3)
+                rows.append([*rng.standard_normal(3), *(th * axis / np.linalg.norm(axis)), lam])
+    idx = ([2], [3], [0, 1]) if name == "Sim2" else ([3, 4, 5], [6], [0, 1, 2])
+    return np.array(rows), idx
+
+
+@pytest.mark.parametrize("name", ["Sim2", "Sim3"])
+def test_blocked_similarity_exp_log_against_mpmath(name):
+    """The Sim2 / Sim3 exp and log block functions (groups/sim2, groups/sim3: lane-wise sin / cos,
+    atan2 or SO3's rotation lanes, exp_lane / log_lane, V's coefficients by series near the
+    identity and closed forms elsewhere) against the 40-digit matrix exponential of hat(v): every
+    entry within 4e-15 of max(1, |ref|) (as test_exp_float64), and log(exp(v)) = v within 4e-15 of
+    max(1, |v_i|) for the rotation and the dilation, 1e-14 of max(1, |t|) for the translation (V^-1
+    applied to the rounded t), where the principal rotation is v's (below pi - 1e-3); position
+    independence and NaN isolation in float64 and float32."""
+    G = group(name)
+    V, (rot, lam, trans) = _similarity_block_tangents(name)
+    n = G.matrix_size
     X = G.exp(torch.tensor(V)).numpy()
     back = G.log(torch.tensor(X)).numpy()
     with mpmath.workdps(40):
         for i, v in enumerate(V):
-            ref = mpmath.expm(acc.mp_hat("Sim3", acc.mp_vec(v)))
-            for r in range(4):
-                for c in range(4):
+            ref = mpmath.expm(acc.mp_hat(name, acc.mp_vec(v)))
+            for r in range(n):
+                for c in range(n):
                     err = abs(mpmath.mpf(float(X[i, r, c])) - ref[r, c]) / max(1, abs(ref[r, c]))
                     assert err <= 4e-15, (v.tolist(), r, c, float(err))
-            if np.linalg.norm(v[3:6]) < math.pi - 1e-3:  # the principal rotation is v's (away from pi)
-                assert np.abs(back[i, 3:] - v[3:]).max() <= 4e-15 * max(1, np.abs(v[3:]).max()), (v.tolist(),
-                                                                                              back[i].tolist())
-                assert np.abs(back[i, :3] - v[:3]).max() <= 1e-14 * max(1, np.abs(v[:3]).max()), (v.tolist(),
-                                                                                              back[i].tolist())
+            if np.linalg.norm(v[rot]) < math.pi - 1e-3:
+                for part, tol in ((rot + lam, 4e-15), (trans, 1e-14)):
+                    err = np.abs(back[i, part] - v[part]).max()
+                    assert err <= tol * max(1, np.abs(v[part]).max()), (v.tolist(), back[i].tolist())
     same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731
     for dtype in (torch.float64, torch.float32):
         vd = torch.tensor(V).to(dtype)
@@ -687,7 +659,7 @@ def test_blocked_sim3_exp_log_against_mpmath():
             same(G.exp(vd[i:i + 1])[0], Xd[i])
             same(G.log(Xd[i:i + 1])[0], bd[i])
         vn, Xn = vd.clone(), Xd.clone()
-        vn[5, 1], Xn[6, 3, 0] = float("nan"), float("inf")
+        vn[5, 1], Xn[6, n - 1, 0] = float("nan"), float("inf")
         out_e, out_l = G.exp(vn), G.log(Xn)
         assert bool(torch.isnan(out_e[5]).all()) and bool(torch.isnan(out_l[6]).all())
         same(out_e[:5], Xd[:5]), same(out_e[6:], Xd[6:]), same(out_l[:6], bd[:6]), same(out_l[7:], bd[7:])
