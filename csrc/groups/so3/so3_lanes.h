@@ -180,53 +180,44 @@ __attribute__((always_inline)) inline V3 poly_apply(const V3& w, const V3& y, do
 }
 
 // Whole exp of SO3 for a block of n <= kCoeffBlock contiguous elements, in the input's storage
-// type: the tangents are widened to double, the coefficients come from the blocked A, B above,
-// and the matrix entries R = I + A w_x + B w_x^2 (eq 103) are formed lane-wise (structure of
-// arrays, so this loop vectorises too) and rounded once on the store. (SE3's exp, se3_blocks.cpp,
-// forms the same entries four elements at a time.) A non-finite tangent entry makes every entry
-// of that element NaN: bad = sum(w_k * 0) is 0 for finite w and NaN otherwise, and is added to
-// each stored entry.
+// type: the tangents are widened to double into structure-of-arrays buffers, the coefficients come
+// from the blocked A, B above, and the matrix entries R = I + A w_x + B w_x^2 (eq 103) are formed
+// lane-wise into per-entry buffers (a loop that reads and writes the storage directly, with
+// strides 3 and 9, is not vectorised by GCC) and rounded once on the store. (SE3's exp,
+// se3_blocks.cpp, forms the same entries four elements at a time.) A non-finite tangent entry
+// makes every entry of that element NaN: bad = sum(w_k * 0) is 0 for finite w and NaN otherwise,
+// and is added to each stored entry.
 template <class T>
-__attribute__((always_inline)) inline void rot_exp_lanes(const T* w, T* R, int n) {  // n % kLaneStep == 0
-  alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
+__attribute__((always_inline)) inline void rot_exp_block_impl(const T* w, T* R, int n) {
+  const int np = padded_lanes(n);  // (every lane through the same vector code, see padded_lanes)
+  alignas(64) double ws[3][kCoeffBlock], t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock],
+      out[9][kCoeffBlock];
+  for (int l = 0; l < n; ++l) ws[0][l] = w[l * 3], ws[1][l] = w[l * 3 + 1], ws[2][l] = w[l * 3 + 2];
+  for (int l = n; l < np; ++l) ws[0][l] = ws[1][l] = ws[2][l] = 0;
 #pragma omp simd
-  for (int l = 0; l < n; ++l) {
-    const double w0 = w[l * 3], w1 = w[l * 3 + 1], w2 = w[l * 3 + 2];
-    t2[l] = w0 * w0 + w1 * w1 + w2 * w2;
-  }
-  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, n);
+  for (int l = 0; l < np; ++l) t2[l] = ws[0][l] * ws[0][l] + ws[1][l] * ws[1][l] + ws[2][l] * ws[2][l];
+  rot_coeffs_block_impl<false>(t2, A, B, C, nullptr, nullptr, np);
 #pragma omp simd
-  for (int l = 0; l < n; ++l) {
-    const T* wl = w + l * 3;
-    T* Rl = R + l * 9;
-    const double w0 = wl[0], w1 = wl[1], w2 = wl[2];
+  for (int l = 0; l < np; ++l) {
+    const double w0 = ws[0][l], w1 = ws[1][l], w2 = ws[2][l];
     const double bad = w0 * 0 + w1 * 0 + w2 * 0;
     const double a = A[l], b = B[l];
     const double s0 = w0 * w0, s1 = w1 * w1, s2 = w2 * w2;
     const double p01 = b * w0 * w1, p02 = b * w0 * w2, p12 = b * w1 * w2;
     const double a0 = a * w0, a1 = a * w1, a2 = a * w2;
-    Rl[0] = static_cast<T>(1 - b * (s1 + s2) + bad);
-    Rl[1] = static_cast<T>(p01 - a2 + bad);
-    Rl[2] = static_cast<T>(p02 + a1 + bad);
-    Rl[3] = static_cast<T>(p01 + a2 + bad);
-    Rl[4] = static_cast<T>(1 - b * (s0 + s2) + bad);
-    Rl[5] = static_cast<T>(p12 - a0 + bad);
-    Rl[6] = static_cast<T>(p02 - a1 + bad);
-    Rl[7] = static_cast<T>(p12 + a0 + bad);
-    Rl[8] = static_cast<T>(1 - b * (s0 + s1) + bad);
+    out[0][l] = 1 - b * (s1 + s2) + bad;
+    out[1][l] = p01 - a2 + bad;
+    out[2][l] = p02 + a1 + bad;
+    out[3][l] = p01 + a2 + bad;
+    out[4][l] = 1 - b * (s0 + s2) + bad;
+    out[5][l] = p12 - a0 + bad;
+    out[6][l] = p02 - a1 + bad;
+    out[7][l] = p12 + a0 + bad;
+    out[8][l] = 1 - b * (s0 + s1) + bad;
   }
-}
-
-template <class T>
-__attribute__((always_inline)) inline void rot_exp_block_impl(const T* w, T* R, int n) {
-  const int n8 = n & ~(kLaneStep - 1);
-  if (n8) rot_exp_lanes<T>(w, R, n8);
-  if (n8 < n) {  // the last 1..7 elements through zero-padded copies (see padded_lanes)
-    T wp[kLaneStep * 3] = {}, Rp[kLaneStep * 9];
-    for (int k = 0; k < (n - n8) * 3; ++k) wp[k] = w[n8 * 3 + k];
-    rot_exp_lanes<T>(wp, Rp, kLaneStep);
-    for (int k = 0; k < (n - n8) * 9; ++k) R[n8 * 9 + k] = Rp[k];
-  }
+  for (int l = 0; l < n; ++l)
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) R[l * 9 + e] = static_cast<T>(out[e][l]);
 }
 
 }  // namespace torchlie
