@@ -28,10 +28,8 @@ __attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, con
   }
 #pragma omp simd
   for (int l = 0; l < np; ++l) {
-    const auto M = [&](int a, int b) {  // (X^T g)_ab
-      return xs[a][l] * gs[b][l] + xs[3 + a][l] * gs[3 + b][l] + xs[6 + a][l] * gs[6 + b][l];
-    };
-    const double g0 = M(0, 2), g1 = M(1, 2), g2 = M(1, 0) - M(0, 1);
+    const PlanarGamma gm = planar_gamma_lane<false>(xs, gs, l);
+    const double g0 = gm.g0, g1 = gm.g1, g2 = gm.g2;
     const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;
     const SinCosLane sc = sincos_lane(t);
     const auto [A, tB, B, C] = se2_coeffs_lane(t, sc.s, sc.c);
@@ -86,15 +84,7 @@ __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, con
     const double a = A * iD, b = tB * iD, q0 = -(a * p0 - b * p1), q1 = -(b * p0 + a * p1);
     const double g0 = gs[0][l], g1 = gs[1][l];
     const double w0 = a * g0 + b * g1, w1 = -b * g0 + a * g1, h = 0.5 * (q0 * g0 + q1 * g1 + gs[2][l]);
-    // gX = Y^T vee_star(w), Y = X^-1 (SE2::inv): rows 0, 1 of Y are (X00, X10, y02), (X01, X11, y12)
-    const double x00 = xs[0][l], x01 = xs[1][l], x02 = xs[2][l], x10 = xs[3][l], x11 = xs[4][l], x12 = xs[5][l];
-    const double y0[3] = {x00, x10, -(x00 * x02 + x10 * x12)}, y1[3] = {x01, x11, -(x01 * x02 + x11 * x12)};
-#pragma GCC unroll 3
-    for (int r = 0; r < 3; ++r) {
-      out[3 * r][l] = y1[r] * h;
-      out[3 * r + 1][l] = -y0[r] * h;
-      out[3 * r + 2][l] = y0[r] * w0 + y1[r] * w1;
-    }
+    planar_log_backward_store<false>(xs, 1.0, w0, w1, h, 0.0, out, l);  // gX = X^-T vee_star(w)
   }
   for (int l = 0; l < n; ++l)
 #pragma GCC unroll 9

@@ -177,10 +177,7 @@ __attribute__((always_inline)) inline void sim2_exp_backward_impl(const T* v, co
   }
 #pragma omp simd
   for (int l = 0; l < np; ++l) {
-    const auto M = [&](int a, int b) {  // (X^T g)_ab
-      return xs[a][l] * gs[b][l] + xs[3 + a][l] * gs[3 + b][l] + xs[6 + a][l] * gs[6 + b][l];
-    };
-    const double g0 = M(0, 2), g1 = M(1, 2), g2 = M(1, 0) - M(0, 1), g3 = -M(2, 2);
+    const auto [g0, g1, g2, g3] = planar_gamma_lane<true>(xs, gs, l);
     // (the special lanes clamped; NaN compares false)
     const double th = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0, lam = std::abs(vs[3][l]) <= 690 ? vs[3][l] : 0.0;
     const double x = vs[0][l], y = vs[1][l];
@@ -234,18 +231,10 @@ __attribute__((always_inline)) inline void sim2_log_backward_impl(const T* X, co
     const double ia = as * d, ib = -bs * d, pa = -(k.a2 * ia - k.b2 * ib), pb = -(k.a2 * ib + k.b2 * ia);
     const double J02 = pa * y + pb * x, J03 = -pa * x + pb * y, J12 = pb * y - pa * x, J13 = -pb * x - pa * y;
     const double g0 = gs[0][l], g1 = gs[1][l];
-    // w = Ji^T gv, then gX = Y^T vee_star(w), Y = X^-1 = [R^T, -s R^T t; 0, s], s = 1 / X22
+    // w = Ji^T gv, then gX = X^-T vee_star(w)
     const double w0 = ia * g0 + ib * g1, w1 = -ib * g0 + ia * g1;
     const double h = 0.5 * (J02 * g0 + J12 * g1 + gs[2][l]), w3 = J03 * g0 + J13 * g1 + gs[3][l];
-    const double x00 = xs[0][l], x01 = xs[1][l], x02 = xs[2][l], x10 = xs[3][l], x11 = xs[4][l], x12 = xs[5][l];
-    const double s = 1 / xs[8][l];
-    const double y0[3] = {x00, x10, -s * (x00 * x02 + x10 * x12)}, y1[3] = {x01, x11, -s * (x01 * x02 + x11 * x12)};
-#pragma GCC unroll 3
-    for (int r = 0; r < 3; ++r) {
-      out[3 * r][l] = y1[r] * h;
-      out[3 * r + 1][l] = -y0[r] * h;
-      out[3 * r + 2][l] = y0[r] * w0 + y1[r] * w1 - (r == 2 ? s * w3 : 0.0);
-    }
+    planar_log_backward_store<true>(xs, 1 / xs[8][l], w0, w1, h, w3, out, l);
   }
   for (int l = 0; l < n; ++l)
 #pragma GCC unroll 9

@@ -34,6 +34,42 @@ __attribute__((always_inline)) inline Se2Coeffs se2_coeffs_lane(double t, double
           series ? cs : (t - s) * it * it * it};
 }
 
+// The pieces of the planar 3 x 3 groups' (SE2, Sim2) backward lane bodies, on per-entry buffers
+// (xs[e][l] = X_e, gs[e][l] = g_e of lane l).
+// gamma_i = <G_i, X^T g> of the exp backward: (X^T g)_02, (X^T g)_12, (X^T g)_10 - (X^T g)_01, and
+// for Sim2 also -(X^T g)_22.
+struct PlanarGamma {
+  double g0, g1, g2, g3;
+};
+template <bool kSim2>
+__attribute__((always_inline)) inline PlanarGamma planar_gamma_lane(const double (*xs)[kCoeffBlock],
+                                                                   const double (*gs)[kCoeffBlock], int l) {
+  const auto M = [&](int a, int b) {  // (X^T g)_ab
+    return xs[a][l] * gs[b][l] + xs[3 + a][l] * gs[3 + b][l] + xs[6 + a][l] * gs[6 + b][l];
+  };
+  return {M(0, 2), M(1, 2), M(1, 0) - M(0, 1), kSim2 ? -M(2, 2) : 0.0};
+}
+// gX = Y^T vee_star(w) of the log backward, Y = X^-1 = [R^T, -s R^T t; 0, s] (s = 1 / X22; SE2:
+// s = 1): rows 0, 1 of Y are (X00, X10, y02), (X01, X11, y12); h = w_2 / 2 (the rotation
+// generator's norm^2 is 2); for Sim2 w3 the dilation's component (row 2 of Y is (0, 0, s)).
+template <bool kSim2>
+__attribute__((always_inline)) inline void planar_log_backward_store(const double (*xs)[kCoeffBlock], double s, double w0,
+                                                                     double w1, double h, double w3,
+                                                                     double (*out)[kCoeffBlock], int l) {
+  const double x00 = xs[0][l], x01 = xs[1][l], x02 = xs[2][l], x10 = xs[3][l], x11 = xs[4][l], x12 = xs[5][l];
+  const double c0 = x00 * x02 + x10 * x12, c1 = x01 * x02 + x11 * x12;
+  const double y0[3] = {x00, x10, kSim2 ? -s * c0 : -c0}, y1[3] = {x01, x11, kSim2 ? -s * c1 : -c1};
+#pragma GCC unroll 3
+  for (int r = 0; r < 3; ++r) {
+    out[3 * r][l] = y1[r] * h;
+    out[3 * r + 1][l] = -y0[r] * h;
+    if constexpr (kSim2)
+      out[3 * r + 2][l] = y0[r] * w0 + y1[r] * w1 - (r == 2 ? s * w3 : 0.0);
+    else
+      out[3 * r + 2][l] = y0[r] * w0 + y1[r] * w1;
+  }
+}
+
 // The whole exp of n <= kCoeffBlock contiguous SO2 / SE2 tangents (theta / (x, y, theta)) into
 // 2 x 2 / 3 x 3 matrices (eq 39, eq 50-53): cos and sin by sincos_lane, and for SE2 V by
 // se2_coeffs_lane. A non-finite entry gives an all-NaN element; |t| >= 2^20 pi/2 takes the
