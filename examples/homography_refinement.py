@@ -185,17 +185,7 @@ def make_problems(B, N, sigma, outlier_frac, gen, dtype=torch.float64):
 # --------------------------------------------------------------------------------------
 def hartley(p):
     """Similarity T (B,3,3) with T p zero-mean and mean distance sqrt(2); returns (T, T p)."""
-    # coordinates-major (..., 2, N) layout: torch's elementwise kernels are slow on a trailing
-    # dimension of size 2 (and so are reductions over it), so x and y are handled as rows
-    pt = p.transpose(-1, -2).contiguous()
-    mean = pt.mean(dim=-1, keepdim=True)                     # (..., 2, 1)
-    c = pt - mean
-    x, y = c[..., 0, :], c[..., 1, :]
-    s = math.sqrt(2.0) / (x * x + y * y).sqrt().mean(dim=-1).clamp_min(1e-12)
-    z, o = torch.zeros_like(s), torch.ones_like(s)
-    mx, my = mean[..., 0, 0], mean[..., 1, 0]
-    T = torch.stack([s, z, -s * mx, z, s, -s * my, z, z, o], -1).reshape(*s.shape, 3, 3)
-    return T, (c * s[..., None, None]).transpose(-1, -2).contiguous()
+    return torchlie.hartley_normalize(p)
 
 
 def _sim_inv(T):
@@ -243,45 +233,11 @@ class Profile:
         return _Ctx()
 
 
-_DLT_ASSEMBLY = {}
-
-
-def _dlt_assembly(dtype):
-    """Constant (24, 81) matrix taking the 4 x 6 moments to the 9x9 DLT normal matrix
-    [[S0, 0, -S1], [0, S0, -S2], [-S1, -S2, S3]] (S_a the symmetric 3x3 from 6 moments)."""
-    if dtype not in _DLT_ASSEMBLY:
-        sym = [[0, 1, 2], [1, 3, 4], [2, 4, 5]]
-        blocks = {(0, 0): (0, 1), (1, 1): (0, 1), (0, 2): (1, -1), (1, 2): (2, -1),
-                  (2, 0): (1, -1), (2, 1): (2, -1), (2, 2): (3, 1)}
-        A = torch.zeros(24, 81, dtype=dtype)
-        for (bi, bj), (a, sign) in blocks.items():
-            for i in range(3):
-                for j in range(3):
-                    A[a * 6 + sym[i][j], (3 * bi + i) * 9 + 3 * bj + j] = sign
-        _DLT_ASSEMBLY[dtype] = A
-    return _DLT_ASSEMBLY[dtype]
-
-
 def dlt_normalised(s_n, d_n, weights=None):
-    """Batched (optionally weighted) DLT on Hartley-normalised points, h33 = 1 gauge -> (B,3,3).
-
-    The 9x9 normal matrix A^T A of the DLT equations is assembled from four weighted
-    second-moment matrices sum_i w_i p_i p_i^T, p = (x, y, 1), w in {1, u, v, u^2+v^2},
-    and the 8x8 system with h33 = 1 is solved by Cholesky.  ``weights`` (B,N) scale each
-    correspondence's equations.
-    """
-    B, N = s_n.shape[:2]
-    x, y = s_n[..., 0], s_n[..., 1]
-    u, v = d_n[..., 0], d_n[..., 1]
-    mono = torch.stack([x * x, x * y, x, y * y, y, torch.ones_like(x)], 1)   # (B,6,N) entries of p p^T
-    wts = torch.stack([torch.ones_like(u), u, v, u * u + v * v], 1)          # (B,4,N)
-    if weights is not None:
-        wts = wts * weights[:, None, :]
-    m = wts @ mono.transpose(1, 2)                                           # (B,4,6) weighted moments
-    M = (m.reshape(B, 24) @ _dlt_assembly(s_n.dtype)).reshape(B, 9, 9)      # one matmul places them
-    L, _ = torch.linalg.cholesky_ex(M[:, :8, :8])
-    h = torch.cholesky_solve(-M[:, :8, 8:], L)[..., 0]
-    return normalise_det(torch.cat([h, torch.ones_like(h[:, :1])], -1).reshape(B, 3, 3))
+    """Batched (optionally weighted) normalised DLT -> (B,3,3) of det 1 (torchlie.SL3.dlt: the
+    Hartley-normalised smallest-eigenvector DLT, one fused C++ pass over the problems).
+    ``weights`` (B,N) scale each correspondence's squared algebraic residual."""
+    return SL3.dlt(s_n, d_n, weights)
 
 
 def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_start=None,
@@ -345,11 +301,9 @@ def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_sta
             g = g[..., None]
         with prof("solve"):
             damp = lam[:, None] * torch.diagonal(A, dim1=-2, dim2=-1) + 1e-12     # Marquardt: lam diag(A)
-            Ad = A.clone()
-            Ad.diagonal(dim1=-2, dim2=-1).add_(damp)
-            L, info = torch.linalg.cholesky_ex(Ad)
-            delta = -torch.cholesky_solve(g, L)[..., 0]
-            delta = torch.where(((info == 0) & active)[:, None], delta, torch.zeros_like(delta))
+            Ad = A + torch.diag_embed(damp)
+            delta, info = torchlie.solve_spd(Ad, g[..., 0])                      # fused batched Cholesky
+            delta = torch.where(((info == 0) & active)[:, None], -delta, torch.zeros_like(delta))
             # decrease of the quadratic model, relative to the cost: -(g^T d + d^T A d / 2) / cost,
             # with A d = -g - damp * d from the damped system: = (-g^T d + damp d^2) / 2
             gd = (g[..., 0] * delta).sum(-1)
@@ -410,7 +364,7 @@ def refine_homographies(src, dst, init="dlt", H0=None, iters=15, robust="none", 
         return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs]), info
     prof = prof or Profile(False)
     with prof("normalise"):
-        T, n = hartley(torch.stack([src, dst]))     # both point sets in one pass
+        T, n = hartley(torch.stack([src, dst]))     # both point sets in one call
         (T1, T2), (s_n, d_n) = T, n
         T1i, T2i = _sim_inv(T1), _sim_inv(T2)
     with prof("init"):

@@ -10,6 +10,8 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+import torchlie
+
 from conftest import (API_ARGS, GROUP_NAMES, NORMAL_EQUATIONS_OPS, OPTABLE, api_ops, applies, call, group, op_params,
                       random_points, random_tangents, standard_inputs)
 
@@ -109,6 +111,7 @@ def test_every_registered_op_is_exercised_and_opchecked():
         for op in API_OPS:
             if applies(name, op):
                 seen |= {key.split(".")[0] for key in record(name, op)}
+    seen |= set(_record_functions())
     missing = [o for o in ops if o not in seen and o not in _COMPOSITE_ONLY]
     assert not missing, f"registered ops never reached through the public API: {missing}"
     # every group has forward and backward C++ ops
@@ -117,6 +120,47 @@ def test_every_registered_op_is_exercised_and_opchecked():
         for base in ("exp", "log"):
             assert f"torchlie::{key}_{base}" in ops, f"missing torchlie::{key}_{base}"
             assert f"torchlie::{key}_{base}_backward" in ops, f"missing {key}_{base}_backward"
+
+
+def _function_calls():
+    """A public call of each function of no group (csrc/library/functions.def)."""
+    g = torch.Generator().manual_seed(3)
+    src = torch.rand(3, 6, 2, dtype=F64, generator=g)
+    dst = src + 0.1 * torch.rand(3, 6, 2, dtype=F64, generator=g)
+    M = torch.randn(3, 4, 8, dtype=F64, generator=g)
+    return {"torchlie::hartley_normalize": lambda: torchlie.hartley_normalize(src),
+            "torchlie::homography_dlt": lambda: torchlie.SL3.dlt(src, dst),
+            "torchlie::solve_spd": lambda: torchlie.solve_spd(M @ M.mT, M[..., 0])}
+
+
+@functools.lru_cache(maxsize=None)
+def _record_functions():
+    rec = _Recorder()
+    with rec:
+        for call_ in _function_calls().values():
+            call_()
+    return {key.split(".")[0]: v for key, v in rec.calls.items()}
+
+
+def test_every_function_is_opchecked():
+    calls = _record_functions()
+    assert set(calls) == set(_function_calls()), sorted(calls)
+    for key, (func, args, kwargs) in calls.items():
+        torch.library.opcheck(func, args, kwargs, test_utils=OPCHECK_UTILS)
+        torch.library.opcheck(func, tuple(a.float() if isinstance(a, torch.Tensor) else a for a in args), kwargs,
+                              test_utils=OPCHECK_UTILS)
+
+
+def test_functions_def_matches_the_python_table():
+    import os
+
+    from torchlie._optable import FUNCTIONS
+
+    path = os.path.join(os.path.dirname(__file__), "..", "csrc", "library", "functions.def")
+    defs = dict(re.findall(r'^TORCHLIE_FUNCTION\((\w+),\s*"([^"]*)"', open(path).read(), re.M))
+    assert set(defs) == set(FUNCTIONS)
+    for name, schema in defs.items():
+        assert schema.split("->")[0].count("Tensor") == len(FUNCTIONS[name]), name
 
 
 def _profiled_torchlie_ops(fn):

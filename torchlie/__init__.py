@@ -20,6 +20,7 @@ from ._group import LieGroup
 from ._checking import checking, set_checking
 from . import reference
 from ._memory import empty_output_cache, output_cache_info, set_output_cache_limit
+from ._estimation import hartley_normalize, solve_spd
 
 SO2 = LieGroup(GROUPS["SO2"])
 SE2 = LieGroup(GROUPS["SE2"])
@@ -34,4 +35,4 @@ ALL_GROUPS = (SO2, SE2, Sim2, Aff2, SL3, SO3, SE3, Sim3)
 
 __all__ = ["SO2", "SE2", "Sim2", "Aff2", "SL3", "SO3", "SE3", "Sim3", "ALL_GROUPS", "LieGroup", "GroupInfo",
            "checking", "set_checking", "reference", "output_cache_info", "set_output_cache_limit",
-           "empty_output_cache"]
+           "empty_output_cache", "hartley_normalize", "solve_spd"]

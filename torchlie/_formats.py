@@ -13,6 +13,7 @@ import types
 import torch
 
 from . import _autocast
+from . import _estimation
 from ._groups import GroupInfo
 
 _ORDERS = ("xyzw", "wxyz")
@@ -465,6 +466,7 @@ _SPECIFIC = {
     "SO3": (from_quaternion, to_quaternion, from_euler, to_euler, align),
     "SE3": (from_rt, to_rt, from_vec7, to_vec7, align),
     "Sim3": (from_srt, to_srt, from_vec8, to_vec8, align),
+    "SL3": (_estimation.dlt,),
 }
 
 

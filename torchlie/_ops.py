@@ -19,7 +19,7 @@ from . import _C  # noqa: F401  (runs the TORCH_LIBRARY registrations)
 from . import _autocast
 from . import reference as ref
 from ._groups import GROUPS, GroupInfo
-from ._optable import JACOBIAN_KINDS, OPS, Op
+from ._optable import FUNCTIONS, JACOBIAN_KINDS, OPS, Op
 
 _NATIVE_DEVICES = ("cpu", "meta")
 
@@ -188,6 +188,64 @@ def validate_normal_equations(g: GroupInfo, op: Op, args):
         if tuple(t.shape) != expected[kind]:
             raise ValueError(f"{g.name}.{name}: expected {what[kind]} of shape {_shape_of(expected[kind])}, "
                              f"got {_shape(t)}")
+
+
+def validate_function(name, args):
+    """The checks of a function of no group (torchlie::hartley_normalize, homography_dlt,
+    solve_spd; the same as its C++ kernel's, float16 / bfloat16 aside, which the public functions
+    compute in float32): dtypes, one dtype and device, and exact shapes."""
+    fn = f"torchlie.{name}"
+    what = {"hartley_normalize": ("points",), "homography_dlt": ("points", "points", "weights"),
+            "solve_spd": ("matrix", "right-hand side")}[name]
+    for t, w in zip(args, what):
+        if not isinstance(t, torch.Tensor) or t.dtype not in _FLOATS:
+            raise TypeError(f"{fn}: expected float32 or float64 {w}, got "
+                            f"{t.dtype if isinstance(t, torch.Tensor) else type(t).__name__}")
+    for t in args[1:]:
+        if t.dtype != args[0].dtype:
+            raise TypeError(f"{fn}: arguments must have the same dtype, got {args[0].dtype} and {t.dtype}")
+        if t.device != args[0].device:
+            raise ValueError(f"{fn}: arguments must be on the same device, got {args[0].device} and {t.device}")
+    if name == "hartley_normalize":
+        (p,) = args
+        if p.dim() < 2 or not 1 <= p.shape[-1] <= 8 or p.shape[-2] < 1:
+            raise ValueError(f"{fn}: expected points of shape (..., P, d) with P >= 1 and 1 <= d <= 8, got {_shape(p)}")
+    elif name == "homography_dlt":
+        src, dst, w = args
+        if src.dim() < 2 or src.shape[-1] != 2 or src.shape[-2] < 4:
+            raise ValueError(f"{fn}: expected source points of shape (..., P, 2) with P >= 4, got {_shape(src)}")
+        if dst.shape != src.shape:
+            raise ValueError(f"{fn}: expected destination points of the source points' shape {_shape(src)}, "
+                             f"got {_shape(dst)}")
+        if w.shape != src.shape[:-1]:
+            raise ValueError(f"{fn}: expected weights of shape {_shape_of(src.shape[:-1])}, got {_shape(w)}")
+    else:
+        A, b = args
+        if A.dim() < 2 or A.shape[-1] != A.shape[-2] or not 1 <= A.shape[-1] <= 16:
+            raise ValueError(f"{fn}: expected square matrices of shape (..., k, k) with 1 <= k <= 16, got {_shape(A)}")
+        expected = tuple(A.shape[:-1])
+        if tuple(b.shape) != expected:
+            raise ValueError(f"{fn}: expected right-hand sides of shape {_shape_of(expected)}, got {_shape(b)}")
+
+
+def _register_function_fakes():
+    def fake(name):
+        def kernel(*args):
+            validate_function(name, args)
+            for t in args:
+                if t.dtype not in (torch.float32, torch.float64):
+                    raise TypeError(f"torchlie.{name}: expected float32 or float64, got {t.dtype}")
+            a = args[0]
+            if name == "hartley_normalize":
+                d = a.shape[-1]
+                return a.new_empty(a.shape[:-2] + (d + 1, d + 1)), a.new_empty(a.shape)
+            if name == "homography_dlt":
+                return a.new_empty(a.shape[:-2] + (3, 3))
+            return args[1].new_empty(args[1].shape), a.new_empty(a.shape[:-2], dtype=torch.int32)
+        return kernel
+
+    for name in FUNCTIONS:
+        torch.library.register_fake(f"torchlie::{name}")(fake(name))
 
 
 # ------------------------------------------------------------------ fake kernels
@@ -449,6 +507,7 @@ def _register_vmaps(g: GroupInfo):
 for _g in GROUPS.values():
     _register_fakes(_g)
     _register_vmaps(_g)
+_register_function_fakes()
 
 # the autocast policy of the registered ops (torchlie/_autocast.py): forward and backward ops
 _AUTOCAST_LIB = torch.library.Library("torchlie", "IMPL")

@@ -121,6 +121,15 @@ struct NormalMoments {
   }
 };
 
+// The moments of NormalMoments<3, 2> (the planar groups SE2, Sim2, Aff2, SL3) over the P points of
+// one problem: m (4 x 6), gm (3 x 3) and the cost, the same terms as NormalMoments::add summed in
+// another order, by a loop vectorised across points (batch/planar_normal_equations.cpp; a
+// translation unit of its own, so that the groups' kernels are compiled as they are without it).
+void planar_moments(const real* X, const float* p, const float* target, const float* weight, int64_t P, real* m,
+                    real* gm, real* cost);
+void planar_moments(const real* X, const double* p, const double* target, const double* weight, int64_t P, real* m,
+                    real* gm, real* cost);
+
 // Fused Gauss-Newton normal equations of the point action, one problem per batch element:
 // r_i = act(X, p_i) - target_i, J_i = act_jacobian(X, p_i) (d x k),
 //   JtWJ = sum_i w_i J_i^T J_i,  JtWr = sum_i w_i J_i^T r_i,  wrss = sum_i w_i |r_i|^2.
@@ -160,6 +169,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
         real Xe[N * N];
         for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e];
         NormalMoments<N, D> mom;
+        if constexpr (N == 3 && D == 2)
+          planar_moments(Xe, pp + b * P * D, tp + b * P * D, wp + b * P, P, &mom.m[0][0], &mom.gm[0][0], &mom.cost);
+        else
         for (int64_t i = 0; i < P; ++i) {
           const int64_t pi = b * P + i;
           real ph[N], tg[D];

@@ -1,5 +1,6 @@
 // Operator schemas: one TORCH_LIBRARY block for the whole library, from the op table
-// (library/ops.def) for every group (library/groups.def). The CPU kernels are registered per group
+// (library/ops.def) for every group (library/groups.def), and the functions of no group
+// (library/functions.def). The CPU kernels are registered per group
 // (library/cpu_<group>.cpp), the Autograd kernels in library/autograd.cpp, the fake kernels and
 // reference_backward's kernel in torchlie/_ops.py.
 #include <torch/library.h>
@@ -22,6 +23,10 @@ TORCH_LIBRARY(torchlie, m) {
 #undef TORCHLIE_OP
 #undef TORCHLIE_FORWARD_OP
   }
+  // the functions that belong to no group (library/functions.def)
+#define TORCHLIE_FUNCTION(name, schema) m.def(#name schema);
+#include "library/functions.def"
+#undef TORCHLIE_FUNCTION
   // The differentiable backward of any op of any group (group key, op name as in the schemas
   // above, the backward op's tensor arguments, the jacobian kind or 0): what the Autograd
   // kernels (library/autograd.cpp) call when a backward runs with grad mode on. Its one kernel is

@@ -1,0 +1,146 @@
+"""Estimation from point sets, batched: Hartley normalisation, the normalised DLT homography
+(``torchlie.SL3.dlt``) and the small symmetric positive definite solve of a Gauss-Newton or
+Levenberg-Marquardt step. On CPU (and meta) tensors without autograd each is one fused C++ pass
+over the batch (torch.ops.torchlie.<name>, csrc/estimation/estimation.cpp); when gradients are
+required, under a torch.func transform or forward-mode AD, and on other devices the same formulas
+run as torch ops (torchlie.reference.estimation), differentiable like every other op."""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch.autograd import forward_ad
+
+from . import _ops
+from .reference import estimation as ref
+
+_is_functorch_wrapped = torch._C._functorch.is_functorch_wrapped_tensor
+_transforms_active = torch._C._are_functorch_transforms_active
+_compiling = torch.compiler.is_compiling
+_HALF = (torch.float16, torch.bfloat16)
+
+
+def _fused(*ts):
+    """The fused C++ function serves this call: CPU / meta tensors, float32 / float64, no
+    gradient required, no torch.func transform or forward-mode AD."""
+    if _compiling():
+        if _transforms_active():  # (the functions have no batching rule or forward-mode formula)
+            return False
+    elif forward_ad._current_level >= 0 or any(_is_functorch_wrapped(t) for t in ts):
+        return False
+    for t in ts:
+        if not _ops.native(t) or t.dtype not in (torch.float32, torch.float64):
+            return False
+    return not (torch.is_grad_enabled() and any(t.requires_grad for t in ts))
+
+
+def _through_float32(fn, *ts):
+    """float16 / bfloat16 operands computed in float32, the results rounded back."""
+    dtype = ts[0].dtype
+    out = fn(*(t.float() for t in ts))
+    return tuple(o.to(dtype) if o.is_floating_point() else o for o in out) if isinstance(out, tuple) else out.to(dtype)
+
+
+def hartley_normalize(p: torch.Tensor):
+    """Hartley's normalisation of point sets: p (..., P, d) -> (T (..., d+1, d+1), T p (..., P, d)).
+
+    T = [[s I, -s m], [0, 1]] moves each set's centroid m to the origin and scales it by
+    s = sqrt(d) / mean_i |p_i - m|, so that the mean distance from the origin is sqrt(d)
+    (Hartley, "In defense of the eight-point algorithm", 1997). A set whose points coincide has
+    no scale: its T and normalised points are NaN, as are those of a set holding a NaN or Inf.
+    """
+    _ops.validate_function("hartley_normalize", (p,))
+    if p.dtype in _HALF:
+        return _through_float32(hartley_normalize, p)
+    if _fused(p):
+        return torch.ops.torchlie.hartley_normalize.default(p)
+    T, pn = ref.hartley_normalize(p)
+    nonfinite = ~p.isfinite().all(-1).all(-1)
+    return (torch.where(nonfinite[..., None, None], torch.full_like(T, float("nan")), T),
+            torch.where(nonfinite[..., None, None], torch.full_like(pn, float("nan")), pn))
+
+
+def dlt(G, src: torch.Tensor, dst: torch.Tensor, weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """The normalised direct linear transform: the homography H (..., 3, 3), det H = 1, that maps
+    src (..., P, 2) to dst (..., P, 2), P >= 4, in the algebraic least-squares sense.
+
+    Both point sets are Hartley-normalised (x = T1 src, u = T2 dst, ``hartley_normalize``);
+    h = vec(Hn) (row-major) is the unit vector minimising sum_i w_i |A_i h|^2 with the two DLT
+    rows A_i = [[p^T, 0, -u_1 p^T], [0, p^T, -u_2 p^T]] of p = (x_i, 1) (the eigenvector of the
+    smallest eigenvalue of sum_i w_i A_i^T A_i, the smallest right singular vector of the stacked
+    A); H = T2^-1 Hn T1, of positive determinant, scaled to det 1, so it is an element of SL3.
+    weights (..., P), non-negative (default 1), multiply each correspondence's squared residual;
+    the batch dimensions broadcast. The usual start for refining the transfer error with
+    ``SL3.act_normal_equations``. Exact for four or more correspondences of a homography in
+    general position; degenerate configurations (three collinear of four points, coincident
+    points) give one of the minimisers, or NaN where the minimiser is singular (det 0) or a
+    point set has no spread; a NaN or Inf in a problem's operands makes its H NaN.
+    """
+    g, op = G.info, "dlt"
+    for name, t in (("src", src), ("dst", dst)):
+        if not isinstance(t, torch.Tensor) or not t.is_floating_point():
+            raise TypeError(f"{g.name}.{op}: expected a floating-point point set {name}, got "
+                            f"{t.dtype if isinstance(t, torch.Tensor) else type(t).__name__}")
+        if t.dim() < 2 or t.shape[-1] != 2 or t.shape[-2] < 4:
+            raise ValueError(f"{g.name}.{op}: expected a point set {name} of shape (..., P, 2) with P >= 4, "
+                             f"got {_ops._shape(t)}")
+    if dst.shape[-2] != src.shape[-2]:
+        raise ValueError(f"{g.name}.{op}: expected dst of shape (..., {src.shape[-2]}, 2) (as many points as src), "
+                         f"got {_ops._shape(dst)}")
+    if weights is None:
+        weights = torch.ones(src.shape[-2:-1], dtype=src.dtype, device=src.device)
+    if not isinstance(weights, torch.Tensor) or not weights.is_floating_point():
+        raise TypeError(f"{g.name}.{op}: expected floating-point weights")
+    if weights.dim() < 1 or weights.shape[-1] != src.shape[-2]:
+        raise ValueError(f"{g.name}.{op}: expected weights of shape (..., {src.shape[-2]}), got {_ops._shape(weights)}")
+    for t in (dst, weights):
+        if t.dtype != src.dtype:
+            raise TypeError(f"{g.name}.{op}: arguments must have the same dtype, got {src.dtype} and {t.dtype}")
+        if t.device != src.device:
+            raise ValueError(f"{g.name}.{op}: arguments must be on the same device, got {src.device} and {t.device}")
+    try:
+        batch = torch.broadcast_shapes(src.shape[:-2], dst.shape[:-2], weights.shape[:-1])
+    except RuntimeError:
+        raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: {_ops._shape(src)}, {_ops._shape(dst)} and "
+                         f"{_ops._shape(weights)}") from None
+    P = src.shape[-2]
+    src, dst, weights = src.expand(batch + (P, 2)), dst.expand(batch + (P, 2)), weights.expand(batch + (P,))
+    if src.dtype in _HALF:
+        return _through_float32(lambda a, b, c: dlt(G, a, b, c), src, dst, weights)
+    if _fused(src, dst, weights):
+        return torch.ops.torchlie.homography_dlt.default(src, dst, weights)
+    return ref.homography_dlt(src, dst, weights)
+
+
+def solve_spd(A: torch.Tensor, b: torch.Tensor):
+    """x = A^-1 b for symmetric positive definite A (..., k, k), b (..., k), k <= 16, by
+    Cholesky factorisation of A's lower triangle: returns (x (..., k), info (...) int32), info 0
+    where A is positive definite, else the order of the first leading minor that is not (as
+    torch.linalg.cholesky_ex), with x NaN there. The batch dimensions broadcast. The step of a
+    Gauss-Newton or Levenberg-Marquardt solver on normal equations (``act_normal_equations``,
+    ``project_normal_equations``): delta = -solve_spd(JtWJ + damping, JtWr)[0]."""
+    for what, t in (("matrix", A), ("right-hand side", b)):
+        if not isinstance(t, torch.Tensor) or not t.is_floating_point():
+            raise TypeError(f"torchlie.solve_spd: expected a floating-point {what}, got "
+                            f"{t.dtype if isinstance(t, torch.Tensor) else type(t).__name__}")
+    if A.dim() < 2 or A.shape[-1] != A.shape[-2] or not 1 <= A.shape[-1] <= 16:
+        raise ValueError(f"torchlie.solve_spd: expected square matrices of shape (..., k, k) with 1 <= k <= 16, "
+                         f"got {_ops._shape(A)}")
+    k = A.shape[-1]
+    if b.dim() < 1 or b.shape[-1] != k:
+        raise ValueError(f"torchlie.solve_spd: expected right-hand sides of shape (..., {k}), got {_ops._shape(b)}")
+    if A.dtype != b.dtype:
+        raise TypeError(f"torchlie.solve_spd: arguments must have the same dtype, got {A.dtype} and {b.dtype}")
+    if A.device != b.device:
+        raise ValueError(f"torchlie.solve_spd: arguments must be on the same device, got {A.device} and {b.device}")
+    try:
+        batch = torch.broadcast_shapes(A.shape[:-2], b.shape[:-1])
+    except RuntimeError:
+        raise ValueError(f"torchlie.solve_spd: batch shapes do not broadcast: {_ops._shape(A)} and "
+                         f"{_ops._shape(b)}") from None
+    A, b = A.expand(batch + (k, k)), b.expand(batch + (k,))
+    if A.dtype in _HALF:
+        return _through_float32(solve_spd, A, b)
+    if _fused(A, b):
+        return torch.ops.torchlie.solve_spd.default(A, b)
+    return ref.solve_spd(A, b)
