@@ -8,15 +8,16 @@ Levenberg-Marquardt on the group SL(3):
     r  =   act(H, x_src) - x_dst             (torchlie.SL3.act, with dehomogenisation)
     J  =   d act(exp(delta) H, x_src)/d delta (torchlie.SL3.act_jacobian, (..., 2, 8))
 
-with one batched 8x8 Cholesky solve per iteration, in Hartley-normalised
-coordinates (H is conjugated by the two normalising similarities, rescaled to
-det 1, refined, and mapped back).  Steps that do not lower a problem's cost are
+with the normal equations J^T J, J^T r from one fused pass over the points
+(torchlie.SL3.act_normal_equations) and one batched damped 8x8 Cholesky solve
+(torchlie.solve_spd) per iteration, in Hartley-normalised coordinates
+(torchlie.hartley_normalize; H is conjugated by the two normalising similarities,
+rescaled to det 1, refined, and mapped back).  Steps that do not lower a problem's cost are
 rejected per problem; a problem stops when the Gauss-Newton model predicts a
 relative cost decrease below ``--tol``.  The default start is a batched normalised
-DLT written here (``--init kornia`` uses kornia's ``find_homography_dlt`` instead,
-``--init perturbed`` the ground truth perturbed on SL(3)).  Problems are processed
-``--chunk`` (1024) at a time, each chunk fully batched, to keep the Jacobian buffer
-cache-sized.  Gross outliers (``--outliers FRAC``) are handled by robust IRLS
+DLT (``torchlie.SL3.dlt``; ``--init kornia`` uses kornia's ``find_homography_dlt`` instead,
+``--init perturbed`` the ground truth perturbed on SL(3)).  All problems are solved in one
+batch (``--chunk N`` splits them into batches of N).  Gross outliers (``--outliers FRAC``) are handled by robust IRLS
 weights: Cauchy (default; started from three Cauchy-reweighted DLT solves, with the
 kernel scale annealed from 64 px down to 2.5 sigma) or Huber.
 
@@ -301,8 +302,7 @@ def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_sta
             g = g[..., None]
         with prof("solve"):
             damp = lam[:, None] * torch.diagonal(A, dim1=-2, dim2=-1) + 1e-12     # Marquardt: lam diag(A)
-            Ad = A + torch.diag_embed(damp)
-            delta, info = torchlie.solve_spd(Ad, g[..., 0])                      # fused batched Cholesky
+            delta, info = torchlie.solve_spd(A, g[..., 0], damp)      # fused batched Cholesky of A + diag(damp)
             delta = torch.where(((info == 0) & active)[:, None], -delta, torch.zeros_like(delta))
             # decrease of the quadratic model, relative to the cost: -(g^T d + d^T A d / 2) / cost,
             # with A d = -g - damp * d from the damped system: = (-g^T d + damp d^2) / 2
@@ -343,16 +343,17 @@ def lm_sl3_normalised(Hn, s_n, d_n, iters=15, robust="none", scale=None, gnc_sta
 
 
 def refine_homographies(src, dst, init="dlt", H0=None, iters=15, robust="none", scale_px=2.5,
-                        gnc_start_px=None, prof: Profile | None = None, tol=1e-7, chunk=1024):
+                        gnc_start_px=None, prof: Profile | None = None, tol=1e-7, chunk=0):
     """Full torchlie pipeline: Hartley-normalise, initialise, LM on SL(3), map back.
 
     init: "dlt" (batched normalised DLT, in this file), "kornia" (kornia find_homography_dlt
     on pixel coordinates) or "given" (use H0, pixel coordinates).  Returns (H, H_init, info)
     with H_init the initial estimate in pixel coordinates.
 
-    The problems are processed ``chunk`` at a time (each chunk fully batched): this keeps the
-    per-iteration working set (the (chunk, N, 2, 8) Jacobian) cache-sized and below glibc's
-    mmap threshold, so its buffers are reused instead of page-faulted in every iteration.
+    ``chunk`` > 0 processes the problems that many at a time (each chunk fully batched). The
+    default, one batch, is the fastest: the fused passes (Hartley normalisation, DLT, normal
+    equations, the damped Cholesky solve) form no per-point Jacobian buffer, and every torch op
+    of the solver then runs once per iteration instead of once per chunk.
     """
     B = src.shape[0]
     if chunk and B > chunk:
@@ -364,8 +365,7 @@ def refine_homographies(src, dst, init="dlt", H0=None, iters=15, robust="none", 
         return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs]), info
     prof = prof or Profile(False)
     with prof("normalise"):
-        T, n = hartley(torch.stack([src, dst]))     # both point sets in one call
-        (T1, T2), (s_n, d_n) = T, n
+        (T1, s_n), (T2, d_n) = hartley(src), hartley(dst)
         T1i, T2i = _sim_inv(T1), _sim_inv(T2)
     with prof("init"):
         if init == "dlt":
@@ -650,7 +650,7 @@ def main(argv=None):
     ap.add_argument("--init", choices=["dlt", "kornia", "perturbed"], default="dlt",
                     help="dlt: batched normalised DLT (this file); kornia: kornia find_homography_dlt; "
                          "perturbed: ground truth perturbed on SL3")
-    ap.add_argument("--chunk", type=int, default=1024, help="problems per batched LM call (0: all at once)")
+    ap.add_argument("--chunk", type=int, default=0, help="problems per batched LM call (0: all at once)")
     ap.add_argument("--repeat", type=int, default=5, help="timing repeats (the minimum is reported)")
     ap.add_argument("--perturb", type=float, default=0.05,
                     help="--init perturbed: std of the SL3 tangent perturbation (normalised coords)")

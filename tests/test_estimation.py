@@ -240,8 +240,24 @@ def test_solve_spd_against_torch(k, dtype):
     # backward-stable Cholesky: error <= c k eps cond; measured below 2 k eps cond in float64
     err = ((x.double() - expected).norm(dim=-1) / expected.norm(dim=-1) / cond).max().item()
     assert err < 8 * k * (2.2e-16 if dtype == F64 else EPS32)
-    xr, ir = ref.solve_spd(A, b)
+    xr, ir = ref.solve_spd(A, b, torch.zeros_like(b))
     assert torch.equal(ir, info)
+
+
+@pytest.mark.parametrize("dtype", [F64, F32])
+def test_solve_spd_damping_is_added_to_the_diagonal(dtype):
+    A, b = _spd(21, 8, 4, dtype)
+    g = torch.Generator().manual_seed(5)
+    damping = (torch.rand(21, 8, dtype=F64, generator=g) * A.double().diagonal(dim1=-2, dim2=-1)).to(dtype)
+    x, info = torchlie.solve_spd(A, b, damping)
+    expected = torch.linalg.solve(A.double() + torch.diag_embed(damping.double()), b.double())
+    assert (info == 0).all()
+    torch.testing.assert_close(x.double(), expected, rtol=(1e-12 if dtype == F64 else 1e-4), atol=0)
+    # a negative damping that makes the system indefinite: info and NaN as without damping
+    bad = damping.clone()
+    bad[3, 0] = -A[3, 0, 0] * 2
+    x, info = torchlie.solve_spd(A, b, bad)
+    assert info[3] == 1 and x[3].isnan().all() and (info[torch.arange(21) != 3] == 0).all()
 
 
 def test_solve_spd_not_positive_definite_and_nan():
@@ -261,9 +277,12 @@ def test_solve_spd_broadcasts_gradients_errors():
     x, info = torchlie.solve_spd(A[0], b)         # one matrix, three right-hand sides
     torch.testing.assert_close(x, torch.linalg.solve(A[0], b.mT).mT)
     As, bs = A.clone().requires_grad_(), b.clone().requires_grad_()
-    sym = lambda A, b: torchlie.solve_spd((A + A.mT) / 2, b)[0]  # noqa: E731  (the gradient of a symmetric A)
-    assert torch.autograd.gradcheck(sym, (As, bs))
-    assert torch.autograd.gradgradcheck(sym, (As, bs))
+    ds = torch.rand(3, 4, dtype=F64, generator=torch.Generator().manual_seed(2)).requires_grad_()
+    sym = lambda A, b, d: torchlie.solve_spd((A + A.mT) / 2, b, d)[0]  # noqa: E731  (the gradient of a symmetric A)
+    assert torch.autograd.gradcheck(sym, (As, bs, ds))
+    assert torch.autograd.gradgradcheck(sym, (As, bs, ds))
+    with pytest.raises(ValueError, match="damping"):
+        torchlie.solve_spd(A, b, torch.zeros(3, 5, dtype=F64))
     with pytest.raises(ValueError, match="square"):
         torchlie.solve_spd(torch.zeros(2, 3, 4, dtype=F64), torch.zeros(2, 3, dtype=F64))
     with pytest.raises(ValueError, match="square"):
@@ -281,7 +300,8 @@ _VALID = {
     "hartley_normalize": lambda: (torch.rand(3, 6, 2, dtype=F64),),
     "homography_dlt": lambda: (torch.rand(3, 6, 2, dtype=F64), torch.rand(3, 6, 2, dtype=F64),
                                torch.ones(3, 6, dtype=F64)),
-    "solve_spd": lambda: (torch.eye(4, dtype=F64).expand(3, 4, 4).contiguous(), torch.ones(3, 4, dtype=F64)),
+    "solve_spd": lambda: (torch.eye(4, dtype=F64).expand(3, 4, 4).contiguous(), torch.ones(3, 4, dtype=F64),
+                          torch.zeros(3, 4, dtype=F64)),
 }
 
 

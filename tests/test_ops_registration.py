@@ -130,7 +130,7 @@ def _function_calls():
     M = torch.randn(3, 4, 8, dtype=F64, generator=g)
     return {"torchlie::hartley_normalize": lambda: torchlie.hartley_normalize(src),
             "torchlie::homography_dlt": lambda: torchlie.SL3.dlt(src, dst),
-            "torchlie::solve_spd": lambda: torchlie.solve_spd(M @ M.mT, M[..., 0])}
+            "torchlie::solve_spd": lambda: torchlie.solve_spd(M @ M.mT, M[..., 0], M[..., 1].abs())}
 
 
 @functools.lru_cache(maxsize=None)

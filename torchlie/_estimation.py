@@ -112,14 +112,18 @@ def dlt(G, src: torch.Tensor, dst: torch.Tensor, weights: Optional[torch.Tensor]
     return ref.homography_dlt(src, dst, weights)
 
 
-def solve_spd(A: torch.Tensor, b: torch.Tensor):
-    """x = A^-1 b for symmetric positive definite A (..., k, k), b (..., k), k <= 16, by
-    Cholesky factorisation of A's lower triangle: returns (x (..., k), info (...) int32), info 0
-    where A is positive definite, else the order of the first leading minor that is not (as
-    torch.linalg.cholesky_ex), with x NaN there. The batch dimensions broadcast. The step of a
-    Gauss-Newton or Levenberg-Marquardt solver on normal equations (``act_normal_equations``,
-    ``project_normal_equations``): delta = -solve_spd(JtWJ + damping, JtWr)[0]."""
-    for what, t in (("matrix", A), ("right-hand side", b)):
+def solve_spd(A: torch.Tensor, b: torch.Tensor, damping: Optional[torch.Tensor] = None):
+    """x = (A + diag(damping))^-1 b for symmetric positive definite systems, A (..., k, k),
+    b and damping (..., k) (default 0), k <= 16, by Cholesky factorisation of the lower triangle:
+    returns (x (..., k), info (...) int32), info 0 where the matrix is positive definite, else
+    the order of the first leading minor that is not (as torch.linalg.cholesky_ex), with x NaN
+    there. The batch dimensions broadcast. The step of a Gauss-Newton or Levenberg-Marquardt
+    solver on normal equations (``act_normal_equations``, ``project_normal_equations``):
+    delta = -solve_spd(JtWJ, JtWr, lam * diag(JtWJ))[0] (Marquardt's damping), without forming
+    the damped matrix."""
+    if damping is None:
+        damping = torch.zeros_like(b) if isinstance(b, torch.Tensor) else b
+    for what, t in (("matrix", A), ("right-hand side", b), ("damping", damping)):
         if not isinstance(t, torch.Tensor) or not t.is_floating_point():
             raise TypeError(f"torchlie.solve_spd: expected a floating-point {what}, got "
                             f"{t.dtype if isinstance(t, torch.Tensor) else type(t).__name__}")
@@ -129,18 +133,21 @@ def solve_spd(A: torch.Tensor, b: torch.Tensor):
     k = A.shape[-1]
     if b.dim() < 1 or b.shape[-1] != k:
         raise ValueError(f"torchlie.solve_spd: expected right-hand sides of shape (..., {k}), got {_ops._shape(b)}")
-    if A.dtype != b.dtype:
-        raise TypeError(f"torchlie.solve_spd: arguments must have the same dtype, got {A.dtype} and {b.dtype}")
-    if A.device != b.device:
-        raise ValueError(f"torchlie.solve_spd: arguments must be on the same device, got {A.device} and {b.device}")
+    if damping.dim() < 1 or damping.shape[-1] != k:
+        raise ValueError(f"torchlie.solve_spd: expected damping of shape (..., {k}), got {_ops._shape(damping)}")
+    for t in (b, damping):
+        if t.dtype != A.dtype:
+            raise TypeError(f"torchlie.solve_spd: arguments must have the same dtype, got {A.dtype} and {t.dtype}")
+        if t.device != A.device:
+            raise ValueError(f"torchlie.solve_spd: arguments must be on the same device, got {A.device} and {t.device}")
     try:
-        batch = torch.broadcast_shapes(A.shape[:-2], b.shape[:-1])
+        batch = torch.broadcast_shapes(A.shape[:-2], b.shape[:-1], damping.shape[:-1])
     except RuntimeError:
-        raise ValueError(f"torchlie.solve_spd: batch shapes do not broadcast: {_ops._shape(A)} and "
-                         f"{_ops._shape(b)}") from None
-    A, b = A.expand(batch + (k, k)), b.expand(batch + (k,))
+        raise ValueError(f"torchlie.solve_spd: batch shapes do not broadcast: {_ops._shape(A)}, {_ops._shape(b)} "
+                         f"and {_ops._shape(damping)}") from None
+    A, b, damping = A.expand(batch + (k, k)), b.expand(batch + (k,)), damping.expand(batch + (k,))
     if A.dtype in _HALF:
-        return _through_float32(solve_spd, A, b)
-    if _fused(A, b):
-        return torch.ops.torchlie.solve_spd.default(A, b)
-    return ref.solve_spd(A, b)
+        return _through_float32(solve_spd, A, b, damping)
+    if _fused(A, b, damping):
+        return torch.ops.torchlie.solve_spd.default(A, b, damping)
+    return ref.solve_spd(A, b, damping)

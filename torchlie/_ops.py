@@ -196,7 +196,7 @@ def validate_function(name, args):
     compute in float32): dtypes, one dtype and device, and exact shapes."""
     fn = f"torchlie.{name}"
     what = {"hartley_normalize": ("points",), "homography_dlt": ("points", "points", "weights"),
-            "solve_spd": ("matrix", "right-hand side")}[name]
+            "solve_spd": ("matrix", "right-hand side", "damping")}[name]
     for t, w in zip(args, what):
         if not isinstance(t, torch.Tensor) or t.dtype not in _FLOATS:
             raise TypeError(f"{fn}: expected float32 or float64 {w}, got "
@@ -220,12 +220,14 @@ def validate_function(name, args):
         if w.shape != src.shape[:-1]:
             raise ValueError(f"{fn}: expected weights of shape {_shape_of(src.shape[:-1])}, got {_shape(w)}")
     else:
-        A, b = args
+        A, b, d = args
         if A.dim() < 2 or A.shape[-1] != A.shape[-2] or not 1 <= A.shape[-1] <= 16:
             raise ValueError(f"{fn}: expected square matrices of shape (..., k, k) with 1 <= k <= 16, got {_shape(A)}")
         expected = tuple(A.shape[:-1])
         if tuple(b.shape) != expected:
             raise ValueError(f"{fn}: expected right-hand sides of shape {_shape_of(expected)}, got {_shape(b)}")
+        if tuple(d.shape) != expected:
+            raise ValueError(f"{fn}: expected damping of shape {_shape_of(expected)}, got {_shape(d)}")
 
 
 def _register_function_fakes():

@@ -64,5 +64,5 @@ DIFFERENTIABLE = tuple(name for name, op in OPS.items() if op.backward is not No
 FUNCTIONS = {
     "hartley_normalize": ("points",),
     "homography_dlt": ("planar_points", "planar_points", "weights"),
-    "solve_spd": ("spd_matrix", "vector"),
+    "solve_spd": ("spd_matrix", "vector", "vector"),
 }

@@ -4,6 +4,7 @@
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 
+#include <array>
 #include <tuple>
 
 #include "batch/checks.h"
@@ -76,11 +77,11 @@ struct NormalMoments {
     const int a = j < jj ? j : jj, b = j < jj ? jj : j;
     return a * N - a * (a - 1) / 2 + (b - a);
   }
-  // M_{mj,m'j'} from the moments
-  inline real M(int mm, int j, int mm2, int j2) const {
+  // where M_{mj,m'j'} lives in m (flattened: s * NQ + pair), or -1 where it is 0
+  static constexpr int slot(int mm, int j, int mm2, int j2) {
     int s;
     if (D == N || (mm < D && mm2 < D)) {
-      if (mm != mm2) return 0;
+      if (mm != mm2) return -1;
       s = 0;
     } else if (mm < D) {
       s = 1 + mm;
@@ -89,35 +90,57 @@ struct NormalMoments {
     } else {
       s = D + 1;
     }
-    return m[s][pair_index(j, j2)];
+    return s * NQ + pair_index(j, j2);
   }
+
+  // The terms of JtWJ_kl = sum (G_k)_e (G_l)_f M(e, f) over the generators' nonzeros, k <= l, in the
+  // order finish() adds them, as a table computed at compile time (the generators are constants):
+  // A[kl] += c * m[slot].
+  template <class G>
+  struct Terms {
+    struct Term {
+      int kl, slot;
+      real c;
+    };
+    static constexpr int K = G::K;
+    template <bool kCount>
+    static constexpr auto build() {
+      std::array<Term, kCount ? 1 : count()> out{};
+      int n = 0;
+      for (int k = 0; k < K; ++k)
+        for (int l = k; l < K; ++l)
+          for (int e = 0; e < N * N; ++e) {
+            if (G::gens[k][e] == 0) continue;
+            for (int f = 0; f < N * N; ++f) {
+              if (G::gens[l][f] == 0) continue;
+              const int sl = slot(e / N, e % N, f / N, f % N);
+              if (sl < 0) continue;
+              if constexpr (!kCount) out[n] = Term{k * K + l, sl, G::gens[k][e] * G::gens[l][f]};
+              ++n;
+            }
+          }
+      if constexpr (kCount)
+        out[0].kl = n;
+      return out;
+    }
+    static constexpr int count() { return build<true>()[0].kl; }
+    static constexpr auto table = build<false>();
+  };
 
   template <class G>
   inline void finish(real* A, real* g) const {
     constexpr int K = G::K;
-    // nonzeros of each generator (a handful)
-    int nnz[K], idx[K][N * N];
-    for (int k = 0; k < K; ++k) {
-      nnz[k] = 0;
-      for (int e = 0; e < N * N; ++e)
-        if (G::gens[k][e] != 0) idx[k][nnz[k]++] = e;
-    }
     for (int k = 0; k < K; ++k) {
       real gk = 0;
-      for (int a = 0; a < nnz[k]; ++a) gk += G::gens[k][idx[k][a]] * gm[idx[k][a] / N][idx[k][a] % N];
+      for (int e = 0; e < N * N; ++e)
+        if (G::gens[k][e] != 0) gk += G::gens[k][e] * gm[e / N][e % N];
       g[k] = gk;
-      for (int l = k; l < K; ++l) {
-        real akl = 0;
-        for (int a = 0; a < nnz[k]; ++a) {
-          const int e = idx[k][a];
-          for (int c = 0; c < nnz[l]; ++c) {
-            const int f = idx[l][c];
-            akl += G::gens[k][e] * G::gens[l][f] * M(e / N, e % N, f / N, f % N);
-          }
-        }
-        A[k * K + l] = akl, A[l * K + k] = akl;
-      }
     }
+    for (int e = 0; e < K * K; ++e) A[e] = 0;
+    const real* mf = &m[0][0];
+    for (const auto& t : Terms<G>::table) A[t.kl] += t.c * mf[t.slot];
+    for (int k = 0; k < K; ++k)
+      for (int l = k + 1; l < K; ++l) A[l * K + k] = A[k * K + l];
   }
 };
 

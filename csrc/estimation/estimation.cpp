@@ -2,8 +2,8 @@
 //   hartley_normalize  the similarity T that moves a point set to zero mean and mean distance
 //                      sqrt(d) from the origin, and T p (Hartley's normalisation),
 //   homography_dlt     the normalised DLT homography of weighted 2D correspondences (det 1),
-//   solve_spd          x = A^-1 b for small symmetric positive definite A by Cholesky (the step of
-//                      a Gauss-Newton / Levenberg-Marquardt solver, solve(JtWJ + damping, JtWr)).
+//   solve_spd          x = (A + diag(damping))^-1 b for small symmetric positive definite systems
+//                      by Cholesky (the step of a Gauss-Newton / Levenberg-Marquardt solver).
 // Every problem is computed in double (float32 operands are widened on load and the results
 // rounded on store); a non-finite operand entry makes only its own problem's outputs NaN. The
 // Python functions (torchlie/_estimation.py) and their reference (torchlie/reference/estimation.py)
@@ -191,13 +191,19 @@ __attribute__((always_inline)) inline void cholesky_solve(const real* L, const r
 
 // solve_spd over problems [e0, e1) for systems of size K
 template <int K, class T>
-void solve_spd_range(const T* Ap, const T* bp, T* xp, int32_t* ip, int64_t e0, int64_t e1) {
+void solve_spd_range(const T* Ap, const T* bp, const T* dp, T* xp, int32_t* ip, int64_t e0, int64_t e1) {
   real Ae[K * K], L[K * K], d_inv[K], xe[K];
   for (int64_t e = e0; e < e1; ++e) {
     for (int i = 0; i < K * K; ++i) Ae[i] = static_cast<real>(Ap[e * K * K + i]);
-    for (int i = 0; i < K; ++i) xe[i] = static_cast<real>(bp[e * K + i]);
+    real damping[K];
+    for (int i = 0; i < K; ++i) {
+      xe[i] = static_cast<real>(bp[e * K + i]);
+      damping[i] = static_cast<real>(dp[e * K + i]);
+      Ae[i * K + i] += damping[i];
+    }
     int fail = cholesky<K>(Ae, L, d_inv);
-    if (fail == 0 && has_nonfinite(xe, K)) fail = -1;  // a finite A but a non-finite b: NaN, info 0
+    // a finite A + diag(damping) but a non-finite b or damping: NaN, info 0
+    if (fail == 0 && (has_nonfinite(xe, K) || has_nonfinite(damping, K))) fail = -1;
     if (fail == 0) cholesky_solve<K>(L, d_inv, xe);
     for (int i = 0; i < K; ++i) xp[e * K + i] = static_cast<T>(fail == 0 ? xe[i] : kNaN);
     ip[e] = fail > 0 ? fail : 0;
@@ -205,15 +211,16 @@ void solve_spd_range(const T* Ap, const T* bp, T* xp, int32_t* ip, int64_t e0, i
 }
 
 template <class T, int... Ks>
-void solve_spd_sized(int k, const T* Ap, const T* bp, T* xp, int32_t* ip, int64_t e0, int64_t e1,
+void solve_spd_sized(int k, const T* Ap, const T* bp, const T* dp, T* xp, int32_t* ip, int64_t e0, int64_t e1,
                      std::integer_sequence<int, Ks...>) {
-  ((k == Ks + 1 ? solve_spd_range<Ks + 1>(Ap, bp, xp, ip, e0, e1) : void()), ...);
+  ((k == Ks + 1 ? solve_spd_range<Ks + 1>(Ap, bp, dp, xp, ip, e0, e1) : void()), ...);
 }
 
-std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Tensor& b_) {
+std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Tensor& b_, const at::Tensor& d_) {
   const char* fn = "solve_spd";
   check_float(fn, A_, "matrix");
   check_same(fn, A_, b_);
+  check_same(fn, A_, d_);
   TORCH_CHECK_VALUE(A_.dim() >= 2 && A_.size(-1) == A_.size(-2) && A_.size(-1) >= 1 && A_.size(-1) <= kMaxSystem,
                     "torchlie.", fn, ": expected square matrices of shape (..., k, k) with 1 <= k <= ", kMaxSystem,
                     ", got ", shape_str(A_.sizes()));
@@ -222,17 +229,20 @@ std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Ten
   TORCH_CHECK_VALUE(b_.dim() == A_.dim() - 1 && b_.size(-1) == k && batch_of(b_, 1).equals(batch), "torchlie.", fn,
                     ": expected right-hand sides of shape ", shape_str(concat(batch, {k})), ", got ",
                     shape_str(b_.sizes()));
-  const auto A = A_.contiguous(), b = b_.contiguous();
+  TORCH_CHECK_VALUE(d_.sizes().equals(b_.sizes()), "torchlie.", fn, ": expected damping of shape ",
+                    shape_str(b_.sizes()), ", got ", shape_str(d_.sizes()));
+  const auto A = A_.contiguous(), b = b_.contiguous(), d = d_.contiguous();
   const int64_t B = numel_of(batch);
   auto x = new_output(b.sizes(), b.options());
   auto info = new_output(batch, b.options().dtype(at::kInt));
   if (B == 0) return {x, info};
   AT_DISPATCH_FLOATING_TYPES(A.scalar_type(), "solve_spd", [&] {
-    const scalar_t *Ap = A.const_data_ptr<scalar_t>(), *bp = b.const_data_ptr<scalar_t>();
+    const scalar_t *Ap = A.const_data_ptr<scalar_t>(), *bp = b.const_data_ptr<scalar_t>(),
+                   *dp = d.const_data_ptr<scalar_t>();
     scalar_t* xp = x.mutable_data_ptr<scalar_t>();
     int32_t* ip = info.mutable_data_ptr<int32_t>();
     at::parallel_for(0, B, grain_for(k * k * k / 4), [&](int64_t b0, int64_t b1) {
-      solve_spd_sized<scalar_t>(k, Ap, bp, xp, ip, b0, b1, std::make_integer_sequence<int, kMaxSystem>{});
+      solve_spd_sized<scalar_t>(k, Ap, bp, dp, xp, ip, b0, b1, std::make_integer_sequence<int, kMaxSystem>{});
     });
   });
   return {x, info};

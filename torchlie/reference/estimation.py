@@ -69,11 +69,14 @@ def homography_dlt(src, dst, weight):
     return torch.where(ok[..., None, None], H, torch.full_like(H, float("nan")))
 
 
-def solve_spd(A, b):
-    """(x = A^-1 b, info) by Cholesky of A's lower triangle; x NaN where A is not positive
-    definite (info: the order of the first leading minor that is not, 0 if it is)."""
+def solve_spd(A, b, damping):
+    """(x = (A + diag(damping))^-1 b, info) by Cholesky of the lower triangle; x NaN where the
+    matrix is not positive definite (info: the order of the first leading minor that is not, 0 if
+    it is)."""
+    A = A + torch.diag_embed(damping)
     L, info = torch.linalg.cholesky_ex(A)
     ok = info == 0
     Ls = torch.where(ok[..., None, None], L, torch.eye(A.shape[-1], dtype=A.dtype, device=A.device).expand_as(L))
     x = torch.cholesky_solve(b[..., None], Ls)[..., 0]
+    ok = ok & damping.isfinite().all(-1)
     return torch.where(ok[..., None], x, torch.full_like(x, float("nan"))), info
