@@ -3,7 +3,8 @@
 
 Thousands of camera poses are refined at once by Levenberg-Marquardt on SE(3): per iteration one
 call of ``SE3.project_normal_equations`` (the pinhole reprojection error's J^T W J, J^T W r and
-cost, summed over each problem's points in one C++ pass), one batched 6x6 Cholesky solve and one
+cost, summed over each problem's points in one C++ pass), one batched damped 6x6 Cholesky solve
+(``torchlie.solve_spd``) and one
 ``SE3.retract``; a step that does not lower a problem's cost is rejected for that problem and its
 damping raised.
 
@@ -59,11 +60,9 @@ def refine(X, pw, uv, K, iters=10, mu0=1e-4, tol=1e-10):
     Stops when no problem's Gauss-Newton model predicts a relative cost decrease of tol or more."""
     H, g, cost = SE3.project_normal_equations(X, pw, uv, K)
     mu = torch.full(cost.shape, mu0, dtype=X.dtype)
-    eye = torch.eye(6, dtype=X.dtype)
     for _ in range(iters):
-        A = H + mu[:, None, None] * (H.diagonal(dim1=-2, dim2=-1)[..., None] * eye)
-        L, _ = torch.linalg.cholesky_ex(A)
-        delta = -torch.cholesky_solve(g[..., None], L)[..., 0]
+        # (H + mu diag(H)) delta = -g by one fused batched Cholesky solve
+        delta = -torchlie.solve_spd(H, g, mu[:, None] * H.diagonal(dim1=-2, dim2=-1))[0]
         # the model's decrease: cost - (cost + 2 g.delta + delta^T H delta)
         predicted = -(2 * (g * delta).sum(-1) + (delta[:, None, :] @ H @ delta[..., None])[:, 0, 0])
         if not bool((predicted >= tol * cost).any()):

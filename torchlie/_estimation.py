@@ -34,6 +34,22 @@ def _fused(*ts):
     return not (torch.is_grad_enabled() and any(t.requires_grad for t in ts))
 
 
+def _broadcast_batch(fn, operands):
+    """One dtype and device for every operand (TypeError / ValueError naming fn), and the
+    broadcast batch shape of (tensor, number of trailing dims) operands."""
+    first = operands[0][0]
+    for t, _ in operands[1:]:
+        if t.dtype != first.dtype:
+            raise TypeError(f"{fn}: arguments must have the same dtype, got {first.dtype} and {t.dtype}")
+        if t.device != first.device:
+            raise ValueError(f"{fn}: arguments must be on the same device, got {first.device} and {t.device}")
+    try:
+        return torch.broadcast_shapes(*(t.shape[: t.dim() - k] for t, k in operands))
+    except RuntimeError:
+        raise ValueError(f"{fn}: batch shapes do not broadcast: "
+                         + ", ".join(_ops._shape(t) for t, _ in operands)) from None
+
+
 def _through_float32(fn, *ts):
     """float16 / bfloat16 operands computed in float32, the results rounded back."""
     dtype = ts[0].dtype
@@ -93,16 +109,7 @@ def dlt(G, src: torch.Tensor, dst: torch.Tensor, weights: Optional[torch.Tensor]
         raise TypeError(f"{g.name}.{op}: expected floating-point weights")
     if weights.dim() < 1 or weights.shape[-1] != src.shape[-2]:
         raise ValueError(f"{g.name}.{op}: expected weights of shape (..., {src.shape[-2]}), got {_ops._shape(weights)}")
-    for t in (dst, weights):
-        if t.dtype != src.dtype:
-            raise TypeError(f"{g.name}.{op}: arguments must have the same dtype, got {src.dtype} and {t.dtype}")
-        if t.device != src.device:
-            raise ValueError(f"{g.name}.{op}: arguments must be on the same device, got {src.device} and {t.device}")
-    try:
-        batch = torch.broadcast_shapes(src.shape[:-2], dst.shape[:-2], weights.shape[:-1])
-    except RuntimeError:
-        raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: {_ops._shape(src)}, {_ops._shape(dst)} and "
-                         f"{_ops._shape(weights)}") from None
+    batch = _broadcast_batch(f"{g.name}.{op}", ((src, 2), (dst, 2), (weights, 1)))
     P = src.shape[-2]
     src, dst, weights = src.expand(batch + (P, 2)), dst.expand(batch + (P, 2)), weights.expand(batch + (P,))
     if src.dtype in _HALF:
@@ -135,16 +142,7 @@ def solve_spd(A: torch.Tensor, b: torch.Tensor, damping: Optional[torch.Tensor] 
         raise ValueError(f"torchlie.solve_spd: expected right-hand sides of shape (..., {k}), got {_ops._shape(b)}")
     if damping.dim() < 1 or damping.shape[-1] != k:
         raise ValueError(f"torchlie.solve_spd: expected damping of shape (..., {k}), got {_ops._shape(damping)}")
-    for t in (b, damping):
-        if t.dtype != A.dtype:
-            raise TypeError(f"torchlie.solve_spd: arguments must have the same dtype, got {A.dtype} and {t.dtype}")
-        if t.device != A.device:
-            raise ValueError(f"torchlie.solve_spd: arguments must be on the same device, got {A.device} and {t.device}")
-    try:
-        batch = torch.broadcast_shapes(A.shape[:-2], b.shape[:-1], damping.shape[:-1])
-    except RuntimeError:
-        raise ValueError(f"torchlie.solve_spd: batch shapes do not broadcast: {_ops._shape(A)}, {_ops._shape(b)} "
-                         f"and {_ops._shape(damping)}") from None
+    batch = _broadcast_batch("torchlie.solve_spd", ((A, 2), (b, 1), (damping, 1)))
     A, b, damping = A.expand(batch + (k, k)), b.expand(batch + (k,)), damping.expand(batch + (k,))
     if A.dtype in _HALF:
         return _through_float32(solve_spd, A, b, damping)
