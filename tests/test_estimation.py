@@ -76,18 +76,19 @@ def _equations_condition(src, dst):
     return torch.tensor(out, dtype=F64)
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("P", [4, 16, 64])
-def test_dlt_recovers_a_homography_from_exact_correspondences(P):
+def test_dlt_recovers_a_homography_from_exact_correspondences(P, fused):
     src, dst, H = _homography_problems(64, P, noise=0.0, seed=P)
-    est = torchlie.SL3.dlt(src, dst)
-    # The estimate is the eigenvector of the 9 x 9 normal matrix sum A_i^T A_i, whose rounding
-    # moves it by about eps kappa^2 (kappa = sigma_1 / sigma_8 of the stacked equations; an SVD of
-    # the stacked equations gets eps kappa), and T2^-1, T1 carry it to pixel coordinates: measured
-    # at most 49 eps kappa^2 (P = 4, 16, 64; kappa up to 2.6e4 for four points of which three are
-    # nearly collinear), bound 256 eps kappa^2.
+    est = torchlie.SL3.dlt(src, dst) if fused else ref.homography_dlt(src, dst, torch.ones(64, P, dtype=F64))
+    # The accuracy of an SVD of the stacked equations, about eps kappa (kappa = sigma_1 / sigma_8
+    # of the stacked normalised equations), carried to pixel coordinates by T2^-1 and T1: measured
+    # at most 125 eps kappa (P = 4, 16, 64; kappa up to 2.6e4 for four points of which three are
+    # nearly collinear: 4.8e-11 where the SVD of the stacked equations gets 7.7e-11, and the 9 x 9
+    # normal matrix's eigenvector alone 2.3e-7), bound 512 eps kappa.
     err = (est - H).abs().amax((-1, -2)) / H.abs().amax((-1, -2))
     kappa = _equations_condition(src, dst)
-    assert (err <= 256 * 2.2e-16 * kappa**2).all(), (err / (2.2e-16 * kappa**2)).max()
+    assert (err <= 512 * 2.2e-16 * kappa).all(), (err / (2.2e-16 * kappa)).max()
     torch.testing.assert_close(torch.linalg.det(est), torch.ones(64, dtype=F64), rtol=0, atol=1e-13)
     assert torchlie.SL3.is_valid(est).all()
 
@@ -100,9 +101,9 @@ def test_dlt_matches_the_svd_of_the_stacked_equations(weighted):
     est = torchlie.SL3.dlt(src, dst, w)
     expected = torch.stack([torch.from_numpy(_svd_dlt(s.numpy(), d.numpy(), wi.numpy()))
                             for s, d, wi in zip(src, dst, w)])
-    # the eigenvector of sum w A^T A against the singular vector of the stacked A: measured
-    # 1.3e-12 (the normal matrix squares the condition number of the equations)
-    assert _rel(est, expected) < 1e-10
+    # measured 1.2e-13 (unweighted) and 3.7e-13 (weighted): the fit's sensitivity to the rounding
+    # of its inputs (numpy normalises in another order)
+    assert _rel(est, expected) < 1e-11
 
 
 @pytest.mark.parametrize("dtype", [F64, F32])
@@ -111,9 +112,9 @@ def test_dlt_fused_matches_the_torch_path(dtype):
     w = torch.rand(40, 12, dtype=dtype, generator=torch.Generator().manual_seed(2)) + 0.5
     fused = torchlie.SL3.dlt(src, dst, w)
     composed = ref.homography_dlt(src.double(), dst.double(), w.double())
-    # float64 measured 1.7e-13; float32 operands are widened, the result rounded (a few eps32 of
-    # rounding of the inputs moved through the conditioning of the fit)
-    assert _rel(fused.double(), composed) < (1e-11 if dtype == F64 else 2e-4)
+    # float64 measured 4.6e-14; float32 operands are widened exactly and only the result is
+    # rounded: measured 4.6e-8 (0.4 eps32)
+    assert _rel(fused.double(), composed) < (1e-12 if dtype == F64 else 8 * EPS32)
     assert fused.dtype == dtype
 
 

@@ -254,11 +254,34 @@ std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Ten
 // [p^T, 0, -u p^T], [0, p^T, -v p^T] of p = (x, y, 1): the eigenvector of the smallest eigenvalue
 // of M = sum_i w_i A_i^T A_i, found by inverse iteration on M + sigma I (a shift of 64 eps trace(M)
 // keeps the Cholesky factorisation of the positive semi-definite M positive; the iteration
-// converges at the rate (lambda_1 + sigma) / (lambda_2 + sigma) to the same eigenvector). Then
-// H = T2^-1 Hn T1, of positive determinant (h and -h are both minimisers) scaled to det 1.
+// converges at the rate (lambda_1 + sigma) / (lambda_2 + sigma) to the same eigenvector) and two
+// correction steps with residuals from the equations themselves (below). Then H = T2^-1 Hn T1, of
+// positive determinant (h and -h are both minimisers) scaled to det 1.
 //
 // M's 9 x 9 blocks come from four weighted second-moment matrices of p, sum_i c_i w_i p p^T for
 // c in {1, u, v, u^2 + v^2}: M = [[S_1, 0, -S_u], [0, S_1, -S_v], [-S_u, -S_v, S_uu]].
+// g = sum_i w_i A_i^T (A_i h) over the normalised correspondences (the two DLT rows A_i), in one
+// pass vectorised across points: M h from the equations rather than from the stored M.
+template <class T>
+__attribute__((always_inline)) inline void dlt_equation_residual(const T* src, const T* dst, const T* w, int64_t P,
+                                                                 real s1, const real* m1, real s2, const real* m2,
+                                                                 const real* h, real* g) {
+  real g0 = 0, g1 = 0, g2 = 0, g3 = 0, g4 = 0, g5 = 0, g6 = 0, g7 = 0, g8 = 0;
+#pragma omp simd reduction(+ : g0, g1, g2, g3, g4, g5, g6, g7, g8)
+  for (int64_t i = 0; i < P; ++i) {
+    const real x = s1 * (static_cast<real>(src[2 * i]) - m1[0]), y = s1 * (static_cast<real>(src[2 * i + 1]) - m1[1]);
+    const real u = s2 * (static_cast<real>(dst[2 * i]) - m2[0]), v = s2 * (static_cast<real>(dst[2 * i + 1]) - m2[1]);
+    const real wi = static_cast<real>(w[i]);
+    const real a = h[0] * x + h[1] * y + h[2], b = h[3] * x + h[4] * y + h[5], c = h[6] * x + h[7] * y + h[8];
+    const real r1 = wi * (a - u * c), r2 = wi * (b - v * c);  // w (A_i h), row by row
+    const real r3 = -(u * r1 + v * r2);
+    g0 += x * r1, g1 += y * r1, g2 += r1;
+    g3 += x * r2, g4 += y * r2, g5 += r2;
+    g6 += x * r3, g7 += y * r3, g8 += r3;
+  }
+  g[0] = g0, g[1] = g1, g[2] = g2, g[3] = g3, g[4] = g4, g[5] = g5, g[6] = g6, g[7] = g7, g[8] = g8;
+}
+
 template <class T>
 __attribute__((always_inline)) inline void dlt_one(const T* src, const T* dst, const T* w, int64_t P, real* H) {
   if (any_nonfinite(src, 2 * P) || any_nonfinite(dst, 2 * P) || any_nonfinite(w, P)) {
@@ -332,6 +355,29 @@ __attribute__((always_inline)) inline void dlt_one(const T* src, const T* dst, c
       h[i] = y[i];
     }
     if (change <= 4 * std::numeric_limits<real>::epsilon()) break;
+  }
+  // The rounding of M moves its eigenvector by about eps kappa^2 (kappa = sigma_1 / sigma_8 of the
+  // stacked equations). Two correction steps with the residual rho = M h - (h^T M h) h formed from
+  // the equations themselves, g = sum_i w_i A_i^T (A_i h) (accurate to eps |A| |A h|, where the
+  // stored M is accurate to eps |A|^2), and delta = -(M + sigma I)^-1 rho projected off h, bring it
+  // to the accuracy of an SVD of the stacked equations (about eps kappa).
+  for (int step = 0; step < 2; ++step) {
+    real g[9];
+    dlt_equation_residual(src, dst, w, P, s1, m1, s2, m2, h, g);
+    real mu = 0;
+    for (int i = 0; i < 9; ++i) mu += h[i] * g[i];
+    real delta[9];
+    for (int i = 0; i < 9; ++i) delta[i] = -(g[i] - mu * h[i]);
+    cholesky_solve<9>(L, d_inv, delta);
+    real along = 0;
+    for (int i = 0; i < 9; ++i) along += h[i] * delta[i];
+    real nrm = 0;
+    for (int i = 0; i < 9; ++i) {
+      h[i] += delta[i] - along * h[i];
+      nrm += h[i] * h[i];
+    }
+    const real f = 1 / std::sqrt(nrm);
+    for (int i = 0; i < 9; ++i) h[i] *= f;
   }
   // H = T2^-1 Hn T1, T = [[s, 0, -s m_x], [0, s, -s m_y], [0, 0, 1]], T^-1 = [[1/s, 0, m_x], [0, 1/s, m_y], [0, 0, 1]]
   real HT[9];  // Hn T1

@@ -56,8 +56,19 @@ def homography_dlt(src, dst, weight):
     w = weight[..., None]
     M = (w * r1).transpose(-1, -2) @ r1 + (w * r2).transpose(-1, -2) @ r2   # (..., 9, 9)
     solvable = M.isfinite().all(-1).all(-1)   # not so where a point set has no spread
-    M = torch.where(solvable[..., None, None], M, torch.eye(9, dtype=M.dtype, device=M.device))
+    eye = torch.eye(9, dtype=M.dtype, device=M.device)
+    M = torch.where(solvable[..., None, None], M, eye)
     h = torch.linalg.eigh(M)[1][..., :, 0]
+    # two correction steps with the residual M h - (h^T M h) h formed from the equations (as the
+    # C++ kernel): the eigenvector to the accuracy of an SVD of the stacked equations
+    sigma = 64 * torch.finfo(M.dtype).eps * M.diagonal(dim1=-2, dim2=-1).sum(-1)
+    Ms = M + sigma[..., None, None] * eye
+    for _ in range(2):
+        g = ((w * r1).transpose(-1, -2) @ (r1 @ h[..., None]) + (w * r2).transpose(-1, -2) @ (r2 @ h[..., None]))[..., 0]
+        rho = g - (h * g).sum(-1, keepdim=True) * h
+        delta = -torch.linalg.solve(Ms, rho)
+        h = h + delta - (h * delta).sum(-1, keepdim=True) * h
+        h = h / torch.linalg.vector_norm(h, dim=-1, keepdim=True)
     Hn = h.reshape(h.shape[:-1] + (3, 3))
     m2, sc2 = hartley_scale(dst)
     H = _sim_inv(m2, sc2) @ Hn @ T1
