@@ -188,15 +188,19 @@ def test_hartley_normalize_properties(d, dtype):
     p = (torch.randn(7, 30, d, dtype=F64, generator=g) * 50 + 300).to(dtype)
     T, pn = torchlie.hartley_normalize(p)
     assert T.shape == (7, d + 1, d + 1) and pn.shape == p.shape and T.dtype == dtype
-    tol = 1e-13 if dtype == F64 else 8 * EPS32
+    # bounds about 4x the measured worst over d = 1, 2, 3 (points ~ 300 +- 50, so T's translation
+    # column ~ 8): float64 mean 2.5e-15, mean distance 4.4e-16, T p~ - pn 1.7e-15, against the torch
+    # path T 5.3e-15 and pn 4.4e-15; float32 (exact widening, the outputs rounded) 1.1e-8, 1.4e-8,
+    # 5.8e-7, 2.8e-7, 2.1e-7
+    mean_tol, dist_tol, map_tol, ref_tol = (1e-14, 4e-15, 1e-14, 2e-14) if dtype == F64 else (5e-8, 6e-8, 2.4e-6, 1.2e-6)
     # the definition: zero centroid, mean distance sqrt(d), pn = T p~ (homogeneous)
-    assert pn.double().mean(-2).abs().max() < tol * 10
-    assert (pn.double().norm(dim=-1).mean(-1) - math.sqrt(d)).abs().max() < tol * 10
+    assert pn.double().mean(-2).abs().max() < mean_tol
+    assert (pn.double().norm(dim=-1).mean(-1) - math.sqrt(d)).abs().max() < dist_tol
     ph = torch.cat([p.double(), torch.ones(7, 30, 1, dtype=F64)], -1)
-    torch.testing.assert_close((ph @ T.double().mT)[..., :d], pn.double(), rtol=0, atol=tol * 1e3 * 10)
+    torch.testing.assert_close((ph @ T.double().mT)[..., :d], pn.double(), rtol=0, atol=map_tol)
     Tr, pr = ref.hartley_normalize(p.double())
-    torch.testing.assert_close(T.double(), Tr, rtol=tol, atol=tol * 300)
-    torch.testing.assert_close(pn.double(), pr, rtol=tol, atol=tol * 10)
+    torch.testing.assert_close(T.double(), Tr, rtol=0, atol=ref_tol)
+    torch.testing.assert_close(pn.double(), pr, rtol=0, atol=ref_tol)
 
 
 def test_hartley_normalize_nan_and_errors():
@@ -238,7 +242,7 @@ def test_solve_spd_against_torch(k, dtype):
     expected = torch.linalg.solve(A.double(), b.double())
     assert info.dtype == torch.int32 and (info == 0).all() and x.dtype == dtype
     cond = torch.linalg.cond(A.double())
-    # backward-stable Cholesky: error <= c k eps cond; measured below 2 k eps cond in float64
+    # backward-stable Cholesky: error <= c k eps cond; measured 1.9 k eps cond (float64), 0.47 (float32)
     err = ((x.double() - expected).norm(dim=-1) / expected.norm(dim=-1) / cond).max().item()
     assert err < 8 * k * (2.2e-16 if dtype == F64 else EPS32)
     xr, ir = ref.solve_spd(A, b, torch.zeros_like(b))
@@ -253,7 +257,8 @@ def test_solve_spd_damping_is_added_to_the_diagonal(dtype):
     x, info = torchlie.solve_spd(A, b, damping)
     expected = torch.linalg.solve(A.double() + torch.diag_embed(damping.double()), b.double())
     assert (info == 0).all()
-    torch.testing.assert_close(x.double(), expected, rtol=(1e-12 if dtype == F64 else 1e-4), atol=0)
+    # measured 4.2e-14 (float64); float32: exact widening, the solution rounded: 5.7e-8
+    torch.testing.assert_close(x.double(), expected, rtol=(1e-12 if dtype == F64 else 8 * EPS32), atol=0)
     # a negative damping that makes the system indefinite: info and NaN as without damping
     bad = damping.clone()
     bad[3, 0] = -A[3, 0, 0] * 2
