@@ -650,6 +650,8 @@ def test_blocked_similarity_exp_log_against_mpmath(name):
                 for part, tol in ((rot + lam, 4e-15), (trans, 1e-14)):
                     err = np.abs(back[i, part] - v[part]).max()
                     assert err <= tol * max(1, np.abs(v[part]).max()), (v.tolist(), back[i].tolist())
+    # bitwise equality that treats NaN as equal to NaN (torch.equal does not): the float32 sweep
+    # leaves float32's range at |lambda| = 650-700, where both sides are NaN
     same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731
     for dtype in (torch.float64, torch.float32):
         vd = torch.tensor(V).to(dtype)

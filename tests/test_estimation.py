@@ -89,6 +89,7 @@ def test_dlt_recovers_a_homography_from_exact_correspondences(P, fused):
     err = (est - H).abs().amax((-1, -2)) / H.abs().amax((-1, -2))
     kappa = _equations_condition(src, dst)
     assert (err <= 512 * 2.2e-16 * kappa).all(), (err / (2.2e-16 * kappa)).max()
+    # det 1 to rounding: measured |det - 1| <= 1.8e-15 (P = 4, 16, 64)
     torch.testing.assert_close(torch.linalg.det(est), torch.ones(64, dtype=F64), rtol=0, atol=1e-13)
     assert torchlie.SL3.is_valid(est).all()
 
@@ -151,6 +152,8 @@ def test_dlt_gradients():
 def test_dlt_under_transforms_and_compile():
     src, dst, _ = _homography_problems(5, 8, noise=0.5, seed=6)
     H = torchlie.SL3.dlt(src, dst)
+    # vmap takes the torch-op path: against the fused pass measured 2.1e-13 absolute, 1.6e-13
+    # relative per entry (entries up to ~100)
     torch.testing.assert_close(torch.func.vmap(torchlie.SL3.dlt)(src, dst), H, rtol=1e-11, atol=1e-13)
     J = torch.func.jacrev(lambda s: torchlie.SL3.dlt(s, dst[0]))(src[0])
     d = torch.randn(8, 2, dtype=F64, generator=torch.Generator().manual_seed(1)) * 1e-6
