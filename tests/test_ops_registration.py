@@ -90,7 +90,7 @@ def test_opcheck(name, op):
             node = func(*grad_args, **kwargs).grad_fn.name()
             op_name = key.split("::")[1].split("_", 1)[1]
             expected = "".join(w.title() for w in op_name.split("_"))
-            assert node == f"torch::autograd::CppNode<torchlie::autograd::{expected}<torchlie::autograd::{name}> >", node
+            assert node == f"torch::autograd::CppNode<torchlie::autograd::{expected}>", node
 
 
 def _differentiable_forward(key):

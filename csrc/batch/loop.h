@@ -145,6 +145,14 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
 // AVX2 instance). flatten: GCC inlines everything called in the chunk (the per-element formulas
 // and their helpers) whatever its translation-unit growth limits say; without it, how much of a
 // loop was inlined depended on how large the other instances in the same file were.
+// On x86 the baseline instance serves only CPUs without AVX2+FMA: it is compiled without flatten,
+// and float32 runs through it widened (kFloat32ViaFloat64 below), which halves the baseline code
+// of every translation unit; elsewhere it is the only instance and is compiled like the AVX2 one.
+#if TORCHLIE_X86
+#define TORCHLIE_BASELINE_LOOP __attribute__((noinline))
+#else
+#define TORCHLIE_BASELINE_LOOP __attribute__((noinline, flatten))
+#endif
 #if TORCHLIE_X86
 template <int NIN, int NOUT, class F>
 __attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const std::array<Indexer, NIN>& idx,
@@ -156,7 +164,7 @@ __attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const
 }
 #endif
 template <int NIN, int NOUT, class F>
-__attribute__((noinline, flatten)) void run_chunk_base(const std::array<Indexer, NIN>& idx,
+TORCHLIE_BASELINE_LOOP void run_chunk_base(const std::array<Indexer, NIN>& idx,
                                                       const std::array<const void*, NIN>& ip,
                                                       const std::array<void*, NOUT>& op,
                                                       const std::array<int64_t, NOUT>& out_elem, int64_t b0,
@@ -272,7 +280,7 @@ __attribute__((target("avx2,fma"), noinline, flatten)) void run_float32_avx2(
 }
 #endif
 template <Float32Path Path, int NIN, int NOUT, class F>
-__attribute__((noinline, flatten)) void run_float32_base(const std::array<Indexer, NIN>& idx,
+TORCHLIE_BASELINE_LOOP void run_float32_base(const std::array<Indexer, NIN>& idx,
                                                          const std::array<const void*, NIN>& ip,
                                                          const std::array<void*, NOUT>& op,
                                                          const std::array<int64_t, NOUT>& out_elem, int64_t b0,
@@ -298,7 +306,8 @@ void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*
 #if TORCHLIE_X86
       if (avx2) return run_float32_avx2<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 #endif
-      run_float32_base<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+      // (x86: the baseline's float32 always through its float64 instance, see run_chunk_base)
+      run_float32_base<TORCHLIE_X86 ? kFloat32ViaFloat64 : Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
     }
   });
 }

@@ -11,7 +11,6 @@
 #include <ATen/core/Tensor.h>
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
-#include <torch/library.h>
 
 #include <cmath>
 #include <cstring>
@@ -20,6 +19,7 @@
 
 #include "batch/checks.h"
 #include "core/small_matrix.h"
+#include "library/kernel_sink.h"
 #include "memory/output_cache.h"
 #include "simd/dispatch.h"
 #include "simd/lanes.h"
@@ -447,8 +447,8 @@ at::Tensor homography_dlt(const at::Tensor& src_, const at::Tensor& dst_, const 
 }  // namespace torchlie
 
 // the CPU kernels of library/functions.def, each torchlie::<name> above
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) {
-#define TORCHLIE_FUNCTION(name, schema) m.impl(#name, TORCH_FN(torchlie::name));
+void torchlie::add_function_kernels(KernelSink& sink) {
+#define TORCHLIE_FUNCTION(name, schema) sink.add(#name, &torchlie::name);
 #include "library/functions.def"
 #undef TORCHLIE_FUNCTION
 }

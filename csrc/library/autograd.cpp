@@ -1,8 +1,9 @@
-// Autograd kernels of the forward ops, in C++: TORCH_LIBRARY_IMPL(torchlie, Autograd, m).
+// Autograd kernels of the forward ops, in C++ (registered under the Autograd key by
+// library/registration.cpp).
 //
-// Every differentiable forward op torchlie::<key>_<op> gets a torch::autograd::Function whose
-// forward calls the op below autograd and saves its inputs (and, for exp / log, the output),
-// and whose backward calls torchlie::<key>_<op>_backward. Doing this in C++ instead of a Python
+// Every differentiable op of the table has a torch::autograd::Function, one for all groups, whose
+// forward calls torchlie::<key>_<op> below autograd and saves its inputs (and, for exp / log,
+// the output), and whose backward calls torchlie::<key>_<op>_backward. Doing this in C++ instead of a Python
 // torch.autograd.Function removes the Python frames, the ctx object and the saved_tensors
 // unpacking from every differentiable call: at B = 1 the SE3 exp forward + sum + backward
 // costs about what a built-in ATen op costs (README, "Small batches").
@@ -20,29 +21,32 @@
 #include <torch/csrc/autograd/custom_function.h>
 #include <torch/csrc/autograd/forward_grad.h>
 #include <torch/csrc/autograd/variable.h>
-#include <torch/library.h>
 
-#include <array>
 #include <string>
 #include <utility>
+#include <vector>
 
+#include "library/kernel_sink.h"
 
 namespace torchlie {
 namespace autograd {
 
-// Tags naming the groups, so that a graph node reads e.g.
-// torch::autograd::CppNode<torchlie::autograd::Exp<torchlie::autograd::SE3>>.
-#define TORCHLIE_GROUP(Type, group_key)            \
-  struct Type {                                    \
-    static constexpr const char* key = #group_key; \
-  };
+// the groups of the table, by index (library/groups.def)
+enum Group : int64_t {
+#define TORCHLIE_GROUP(Type, key) k_##key,
 #include "library/groups.def"
 #undef TORCHLIE_GROUP
+  kGroups
+};
+constexpr const char* kGroupKeys[] = {
+#define TORCHLIE_GROUP(Type, key) #key,
+#include "library/groups.def"
+#undef TORCHLIE_GROUP
+};
 
 // (a named namespace: the Functions below, of external linkage, derive from these)
 namespace detail {
 
-using at::Tensor;
 using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
@@ -62,32 +66,39 @@ constexpr const char* kOpNames[] = {
 #undef TORCHLIE_FORWARD_OP
 };
 
+inline std::string op_name(int64_t group, int op) { return std::string(kGroupKeys[group]) + "_" + kOpNames[op]; }
+
 template <class Sig>
 c10::TypedOperatorHandle<Sig> find_op(const std::string& name) {
   return c10::Dispatcher::singleton().findSchemaOrThrow(("torchlie::" + name).c_str(), "").typed<Sig>();
 }
 
-// The dispatcher handles of one (group, op): looked up on first use (the schemas are registered
-// by static initialisers of another translation unit, so not at this one's static init).
-template <class G, int O, class FwdSig, class BwdSig>
+// The dispatcher handles of op O (forward and backward) of every group: looked up on first use
+// (the schemas are registered by static initialisers of another translation unit, so not at this
+// one's static init).
+template <int O, class FwdSig, class BwdSig>
 struct Handles {
-  static std::string name() { return std::string(G::key) + "_" + kOpNames[O]; }
-  static const c10::TypedOperatorHandle<FwdSig>& fwd() {
-    static const auto h = find_op<FwdSig>(std::string(G::key) + "_" + kOpNames[O]);
-    return h;
-  }
-  static const c10::TypedOperatorHandle<BwdSig>& bwd() {
-    static const auto h = find_op<BwdSig>(std::string(G::key) + "_" + kOpNames[O] + "_backward");
-    return h;
+  struct Pair {
+    c10::TypedOperatorHandle<FwdSig> fwd;
+    c10::TypedOperatorHandle<BwdSig> bwd;
+  };
+  static const Pair& of(int64_t group) {
+    static const std::vector<Pair> table = [] {
+      std::vector<Pair> t;
+      for (int64_t g = 0; g < kGroups; ++g)
+        t.push_back({find_op<FwdSig>(op_name(g, O)), find_op<BwdSig>(op_name(g, O) + "_backward")});
+      return t;
+    }();
+    return table[group];
   }
 };
 
 // The differentiable backward (grad mode on inside backward): torchlie::reference_backward.
-variable_list reference_backward(const char* group, int op, variable_list args, int64_t kind) {
+variable_list reference_backward(int64_t group, int op, variable_list args, int64_t kind) {
   static const auto h =
       find_op<std::vector<Tensor>(c10::string_view, c10::string_view, at::TensorList, int64_t)>(
           "reference_backward");
-  return h.call(group, kOpNames[op], args, kind);
+  return h.call(kGroupKeys[group], kOpNames[op], args, kind);
 }
 
 // Does t carry a forward-mode tangent at any level (a dual tensor of torch.autograd.forward_ad,
@@ -111,122 +122,149 @@ bool any_forward_grad(const Args&... args) {
   return (has_forward_grad(args) || ...);
 }
 
-// The Autograd kernel of Function Fn. Without grad (grad mode off, or no input requiring grad) it
-// goes straight to the kernel below autograd: no graph node is allocated.
+// The Autograd kernel of Function Fn for a group. Without grad (grad mode off, or no input
+// requiring grad) it goes straight to the kernel below autograd: no graph node is allocated.
 template <class Fn, class... Args>
-Tensor autograd_kernel(Args... args) {
-  TORCH_CHECK_NOT_IMPLEMENTED(!any_forward_grad(args...), "torchlie::", Fn::H::name(),
+Tensor autograd_kernel(int64_t group, Args... args) {
+  TORCH_CHECK_NOT_IMPLEMENTED(!any_forward_grad(args...), "torchlie::", op_name(group, Fn::kOp),
                               ": forward-mode AD (forward_ad dual tensors, torch.func.jvp, jacfwd) is not "
                               "implemented for the registered op; call it through the namespace objects "
                               "(torchlie.SE3.exp, ...), which support it");
   if (!at::GradMode::is_enabled() || !any_requires_grad(args...)) {
     at::AutoDispatchBelowADInplaceOrView below;
-    return Fn::H::fwd().call(args...);
+    return Fn::H::of(group).fwd.call(args...);
   }
-  return Fn::apply(args...);
+  return Fn::apply(group, args...);
 }
 
-// The kinds of Function of the op table (library/ops.def).
+// The kinds of Function of the op table (library/ops.def). One Function per op serves every
+// group: the forward takes the group's index as its first argument and saves it in
+// ctx->saved_data["group"] for the backward (one graph-node type per op, not per (group, op),
+// keeps this translation unit a fraction of the build). Each backward returns an undefined
+// gradient for the group index.
 
 // exp (saves v and X), log (saves X and v): backward(input, output, grad)
-template <class G, int O, class Self>
+template <class Self, int O>
 struct SavesOutputFn : torch::autograd::Function<Self> {
-  using H = Handles<G, O, Tensor(const Tensor&), Tensor(const Tensor&, const Tensor&, const Tensor&)>;
+  static constexpr int kOp = O;
+  using H = Handles<O, Tensor(const Tensor&), Tensor(const Tensor&, const Tensor&, const Tensor&)>;
 
-  static Tensor kernel(const Tensor& x) { return autograd_kernel<Self>(x); }
-  static Tensor forward(AutogradContext* ctx, const Tensor& x) {
+  template <int64_t G>
+  static Tensor kernel(const Tensor& x) {
+    return autograd_kernel<Self>(G, x);
+  }
+  static Tensor forward(AutogradContext* ctx, int64_t group, const Tensor& x) {
     at::AutoDispatchBelowADInplaceOrView below;
-    Tensor y = H::fwd().call(x);
+    Tensor y = H::of(group).fwd.call(x);
     ctx->save_for_backward({x, y});
+    ctx->saved_data["group"] = group;
     return y;
   }
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
     auto s = ctx->get_saved_variables();
-    if (at::GradMode::is_enabled()) return reference_backward(G::key, O, {s[0], s[1], grads[0]}, 0);
+    const int64_t group = ctx->saved_data["group"].toInt();
+    if (at::GradMode::is_enabled()) return {Tensor(), reference_backward(group, O, {s[0], s[1], grads[0]}, 0)[0]};
     at::AutoDispatchBelowADInplaceOrView below;
-    return {H::bwd().call(s[0], s[1], grads[0])};
+    return {Tensor(), H::of(group).bwd.call(s[0], s[1], grads[0])};
   }
 };
 
 // one input, one saved tensor (its input, or with kSavesOutput its output): backward(saved, grad)
-template <class G, int O, class Self, bool kSavesOutput>
+template <class Self, int O, bool kSavesOutput>
 struct UnarySavingFn : torch::autograd::Function<Self> {
-  using H = Handles<G, O, Tensor(const Tensor&), Tensor(const Tensor&, const Tensor&)>;
+  static constexpr int kOp = O;
+  using H = Handles<O, Tensor(const Tensor&), Tensor(const Tensor&, const Tensor&)>;
 
-  static Tensor kernel(const Tensor& x) { return autograd_kernel<Self>(x); }
-  static Tensor forward(AutogradContext* ctx, const Tensor& x) {
+  template <int64_t G>
+  static Tensor kernel(const Tensor& x) {
+    return autograd_kernel<Self>(G, x);
+  }
+  static Tensor forward(AutogradContext* ctx, int64_t group, const Tensor& x) {
     at::AutoDispatchBelowADInplaceOrView below;
-    Tensor y = H::fwd().call(x);
+    Tensor y = H::of(group).fwd.call(x);
     ctx->save_for_backward({kSavesOutput ? y : x});
+    ctx->saved_data["group"] = group;
     return y;
   }
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
     auto s = ctx->get_saved_variables();
-    if (at::GradMode::is_enabled()) return reference_backward(G::key, O, {s[0], grads[0]}, 0);
+    const int64_t group = ctx->saved_data["group"].toInt();
+    if (at::GradMode::is_enabled()) return {Tensor(), reference_backward(group, O, {s[0], grads[0]}, 0)[0]};
     at::AutoDispatchBelowADInplaceOrView below;
-    return {H::bwd().call(s[0], grads[0])};
+    return {Tensor(), H::of(group).bwd.call(s[0], grads[0])};
   }
 };
 // inv saves its output Y (the gradient is -Y^T g Y^T); adjoint saves X
-template <class G, int O, class Self>
-using InvFn = UnarySavingFn<G, O, Self, true>;
-template <class G, int O, class Self>
-using UnaryFn = UnarySavingFn<G, O, Self, false>;
+template <class Self, int O>
+using InvFn = UnarySavingFn<Self, O, true>;
+template <class Self, int O>
+using UnaryFn = UnarySavingFn<Self, O, false>;
 
 // compose, act, act_jacobian, adjoint_apply, adjoint_transpose_apply: backward(X, b, grad) -> (gX, gb)
-template <class G, int O, class Self>
+template <class Self, int O>
 struct BinaryFn : torch::autograd::Function<Self> {
-  using H = Handles<G, O, Tensor(const Tensor&, const Tensor&),
+  static constexpr int kOp = O;
+  using H = Handles<O, Tensor(const Tensor&, const Tensor&),
                     std::tuple<Tensor, Tensor>(const Tensor&, const Tensor&, const Tensor&)>;
 
-  static Tensor kernel(const Tensor& X, const Tensor& b) { return autograd_kernel<Self>(X, b); }
-  static Tensor forward(AutogradContext* ctx, const Tensor& X, const Tensor& b) {
+  template <int64_t G>
+  static Tensor kernel(const Tensor& X, const Tensor& b) {
+    return autograd_kernel<Self>(G, X, b);
+  }
+  static Tensor forward(AutogradContext* ctx, int64_t group, const Tensor& X, const Tensor& b) {
     at::AutoDispatchBelowADInplaceOrView below;
-    Tensor y = H::fwd().call(X, b);
+    Tensor y = H::of(group).fwd.call(X, b);
     ctx->save_for_backward({X, b});
+    ctx->saved_data["group"] = group;
     return y;
   }
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
     auto s = ctx->get_saved_variables();
-    if (at::GradMode::is_enabled()) return reference_backward(G::key, O, {s[0], s[1], grads[0]}, 0);
+    const int64_t group = ctx->saved_data["group"].toInt();
+    if (at::GradMode::is_enabled()) {
+      auto r = reference_backward(group, O, {s[0], s[1], grads[0]}, 0);
+      return {Tensor(), r[0], r[1]};
+    }
     at::AutoDispatchBelowADInplaceOrView below;
-    auto [gX, gb] = H::bwd().call(s[0], s[1], grads[0]);
-    return {gX, gb};
+    auto [gX, gb] = H::of(group).bwd.call(s[0], s[1], grads[0]);
+    return {Tensor(), gX, gb};
   }
 };
 
 // jacobian(v, kind): backward(v, grad, kind)
-template <class G, int O, class Self>
+template <class Self, int O>
 struct JacobianFn : torch::autograd::Function<Self> {
-  using H = Handles<G, O, Tensor(const Tensor&, int64_t), Tensor(const Tensor&, const Tensor&, int64_t)>;
+  static constexpr int kOp = O;
+  using H = Handles<O, Tensor(const Tensor&, int64_t), Tensor(const Tensor&, const Tensor&, int64_t)>;
 
-  static Tensor kernel(const Tensor& v, int64_t kind) { return autograd_kernel<Self>(v, kind); }
-  static Tensor forward(AutogradContext* ctx, const Tensor& v, int64_t kind) {
+  template <int64_t G>
+  static Tensor kernel(const Tensor& v, int64_t kind) {
+    return autograd_kernel<Self>(G, v, kind);
+  }
+  static Tensor forward(AutogradContext* ctx, int64_t group, const Tensor& v, int64_t kind) {
     at::AutoDispatchBelowADInplaceOrView below;
-    Tensor J = H::fwd().call(v, kind);
+    Tensor J = H::of(group).fwd.call(v, kind);
     ctx->save_for_backward({v});
+    ctx->saved_data["group"] = group;
     ctx->saved_data["kind"] = kind;
     return J;
   }
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
     auto s = ctx->get_saved_variables();
+    const int64_t group = ctx->saved_data["group"].toInt();
     const int64_t kind = ctx->saved_data["kind"].toInt();
-    if (at::GradMode::is_enabled()) {
-      auto r = reference_backward(G::key, O, {s[0], grads[0]}, kind);
-      return {r[0], Tensor()};
-    }
+    if (at::GradMode::is_enabled()) return {Tensor(), reference_backward(group, O, {s[0], grads[0]}, kind)[0], Tensor()};
     at::AutoDispatchBelowADInplaceOrView below;
-    return {H::bwd().call(s[0], grads[0], kind), Tensor()};
+    return {Tensor(), H::of(group).bwd.call(s[0], grads[0], kind), Tensor()};
   }
 };
 
 }  // namespace detail
 
 // The Functions by name (the name of a graph node, e.g. in a grad_fn or an anomaly trace:
-// torch::autograd::CppNode<torchlie::autograd::Exp<torchlie::autograd::SE3>>).
+// torch::autograd::CppNode<torchlie::autograd::Exp>).
 #define TORCHLIE_OP(op, Fn, kind, fwd, bwd) \
-  template <class G>                        \
-  struct Fn : detail::kind<G, detail::k_##op, Fn<G>> {};
+  struct Fn : detail::kind<Fn, detail::k_##op> {};
 #define TORCHLIE_FORWARD_OP(op, fwd)
 #include "library/ops.def"
 #undef TORCHLIE_OP
@@ -234,10 +272,11 @@ struct JacobianFn : torch::autograd::Function<Self> {
 
 namespace {
 
-template <class G>
-void register_group(torch::Library& m) {
-  // m.impl takes the name as const char*: each std::string lives until its impl() returns
-#define TORCHLIE_OP(op, Fn, kind, fwd, bwd) m.impl((std::string(G::key) + "_" #op).c_str(), TORCH_FN(Fn<G>::kernel));
+template <int64_t G>
+void add_group(KernelSink& sink) {
+  const std::string key = kGroupKeys[G];
+  // add() takes the name as const char*: each std::string lives until its add() returns
+#define TORCHLIE_OP(op, Fn, kind, fwd, bwd) sink.add((key + "_" #op).c_str(), &Fn::kernel<G>);
 #define TORCHLIE_FORWARD_OP(op, fwd)
 #include "library/ops.def"
 #undef TORCHLIE_OP
@@ -246,14 +285,14 @@ void register_group(torch::Library& m) {
 
 }  // namespace
 }  // namespace autograd
-}  // namespace torchlie
 
-// The Autograd alias key: CPU tensors and meta / fake tensors (torch.compile) take the same
-// path. Other devices are served by the Python reference (torchlie/_group.py never sends them
-// to these ops).
-TORCH_LIBRARY_IMPL(torchlie, Autograd, m) {
-  using namespace torchlie::autograd;
-#define TORCHLIE_GROUP(Type, key) register_group<Type>(m);
+// Registered under the Autograd alias key by library/registration.cpp: CPU tensors and meta /
+// fake tensors (torch.compile) take the same path. Other devices are served by the Python
+// reference (torchlie/_group.py never sends them to these ops).
+void add_autograd_kernels(KernelSink& sink) {
+#define TORCHLIE_GROUP(Type, key) autograd::add_group<autograd::k_##key>(sink);
 #include "library/groups.def"
 #undef TORCHLIE_GROUP
 }
+
+}  // namespace torchlie

@@ -1,5 +1,5 @@
-// The CPU kernels of Aff2 (library/register_cpu.h).
+// The CPU kernels of Aff2 (library/cpu_kernels.h).
 #include "groups/aff2/aff2.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::Aff2>(m, "aff2"); }
+void torchlie::add_cpu_kernels_aff2(KernelSink& sink) { add_cpu_kernels<Aff2>(sink, "aff2"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of SE2 (library/register_cpu.h).
+// The CPU kernels of SE2 (library/cpu_kernels.h).
 #include "groups/se2/se2.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::SE2>(m, "se2"); }
+void torchlie::add_cpu_kernels_se2(KernelSink& sink) { add_cpu_kernels<SE2>(sink, "se2"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of SE3 (library/register_cpu.h).
+// The CPU kernels of SE3 (library/cpu_kernels.h).
 #include "groups/se3/se3.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::SE3>(m, "se3"); }
+void torchlie::add_cpu_kernels_se3(KernelSink& sink) { add_cpu_kernels<SE3>(sink, "se3"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of Sim2 (library/register_cpu.h).
+// The CPU kernels of Sim2 (library/cpu_kernels.h).
 #include "groups/sim2/sim2.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::Sim2>(m, "sim2"); }
+void torchlie::add_cpu_kernels_sim2(KernelSink& sink) { add_cpu_kernels<Sim2>(sink, "sim2"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of Sim3 (library/register_cpu.h).
+// The CPU kernels of Sim3 (library/cpu_kernels.h).
 #include "groups/sim3/sim3.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::Sim3>(m, "sim3"); }
+void torchlie::add_cpu_kernels_sim3(KernelSink& sink) { add_cpu_kernels<Sim3>(sink, "sim3"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of SL3 (library/register_cpu.h).
+// The CPU kernels of SL3 (library/cpu_kernels.h).
 #include "groups/sl3/sl3.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::SL3>(m, "sl3"); }
+void torchlie::add_cpu_kernels_sl3(KernelSink& sink) { add_cpu_kernels<SL3>(sink, "sl3"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of SO2 (library/register_cpu.h).
+// The CPU kernels of SO2 (library/cpu_kernels.h).
 #include "groups/so2/so2.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::SO2>(m, "so2"); }
+void torchlie::add_cpu_kernels_so2(KernelSink& sink) { add_cpu_kernels<SO2>(sink, "so2"); }

@@ -1,5 +1,5 @@
-// The CPU kernels of SO3 (library/register_cpu.h).
+// The CPU kernels of SO3 (library/cpu_kernels.h).
 #include "groups/so3/so3.h"
-#include "library/register_cpu.h"
+#include "library/cpu_kernels.h"
 
-TORCH_LIBRARY_IMPL(torchlie, CPU, m) { torchlie::register_cpu_kernels<torchlie::SO3>(m, "so3"); }
+void torchlie::add_cpu_kernels_so3(KernelSink& sink) { add_cpu_kernels<SO3>(sink, "so3"); }
