@@ -97,6 +97,16 @@ def _outputs(G, dtype):
         with torch.no_grad():
             for i, t in enumerate(G.act_normal_equations(Xn, pn, tn, wn)):
                 out[f"act_normal_equations.{i}"] = t
+            # a pinhole camera looking down the last axis: most points in front, some behind
+            d = pn.shape[-1]
+            pc = pn.clone()
+            pc[..., -1] += 2
+            K = torch.eye(d, dtype=dtype) * 300
+            K[-1, -1] = 1
+            K[:-1, -1] = 20
+            uv = 300 * pn[..., :-1] + 3
+            for i, t in enumerate(G.project_normal_equations(Xn, pc, uv, K, wn, return_count=True)):
+                out[f"project_normal_equations.{i}"] = t
     return out
 
 

@@ -202,6 +202,15 @@ def slow_params(values, slow):
 # --------------------------------------------------------------------------------------
 # Curated hard tangents (Sophus-style)
 # --------------------------------------------------------------------------------------
+def normal_equations_output_gradients(G, B, seed=5):
+    """Random float64 gradients of a normal-equations op's three sums (JtWJ (B, k, k), JtWr
+    (B, k), cost (B,)) for B problems; JtWJ's is not symmetric."""
+    gen = torch.Generator().manual_seed(seed)
+    k = G.dof
+    return (torch.randn(B, k, k, generator=gen, dtype=torch.float64),
+            torch.randn(B, k, generator=gen, dtype=torch.float64), torch.randn(B, generator=gen, dtype=torch.float64))
+
+
 def _rng(seed):
     g = torch.Generator().manual_seed(seed)
     return g

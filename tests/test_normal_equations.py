@@ -1,12 +1,13 @@
 """act_normal_equations: the fused C++ Gauss-Newton accumulation against its definition
-(sum over points of w J^T J, w J^T r, w |r|^2 with J from act_jacobian), and gradients of its
-differentiable (composed) path."""
+(sum over points of w J^T J, w J^T r, w |r|^2 with J from act_jacobian), gradients of its
+differentiable (composed) path, and forward-mode AD and torch.func transforms."""
 from __future__ import annotations
 
 import pytest
 import torch
 
-from conftest import GROUP_NAMES, exp_ref, group, random_points, random_tangents
+from conftest import (GROUP_NAMES, exp_ref, group, normal_equations_output_gradients, random_points,
+                      random_tangents)
 
 F64 = torch.float64
 
@@ -64,23 +65,51 @@ def test_fused_equals_composed_path(name):
     G = group(name)
     X, p, t, w = _problem(name)
     fused = G.act_normal_equations(X, p, t, w)
-    composed = G.act_normal_equations(X.clone().requires_grad_(), p, t, w)
+    composed = G._act_normal_equations_composed(X, p, t, w)
     for a, b in zip(fused, composed):
-        assert torch.allclose(a, b.detach(), rtol=1e-12, atol=1e-12)
+        assert torch.allclose(a, b, rtol=1e-12, atol=1e-12)
+    # with gradients required the public function runs the fused pass in an autograd.Function
+    out = G.act_normal_equations(X.clone().requires_grad_(), p, t, w)
+    assert out[0].grad_fn.name() == "_FusedNormalEquationsBackward"
+    for a, b in zip(out, fused):
+        assert torch.equal(a.detach(), b)
 
 
-@pytest.mark.parametrize("name", ["SE3", "SL3", "Sim3", "SE2"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fused_backward_equals_composed_gradients(name, dtype):
+    """The C++ backward (X's n x n entries, p, target, weights) against autograd of the composed
+    path, with an unsymmetric gH."""
+    G = group(name)
+    inputs = _problem(name, dtype=dtype)
+    grads = normal_equations_output_gradients(G, inputs[0].shape[0])
+    args = [a.clone().requires_grad_() for a in inputs]
+    got = torch.autograd.grad(G.act_normal_equations(*args), args, tuple(g.to(dtype) for g in grads))
+    ref_args = [a.detach().double().requires_grad_() for a in inputs]
+    ref = torch.autograd.grad(G._act_normal_equations_composed(*ref_args), ref_args, grads)
+    # measured: float64 <= 5.2e-16, float32 <= 1.3e-7 relative to each gradient's largest entry
+    # (float32 operands are computed in double, the gradients rounded to float32)
+    tol = 2e-15 if dtype == F64 else 5e-7
+    for what, a, b in zip(("X", "p", "target", "weight"), got, ref):
+        assert a.dtype == dtype and a.shape == b.shape
+        err = ((a.double() - b).abs().amax() / b.abs().amax()).item()
+        assert err < tol, (name, what, err)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
 def test_gradients_along_the_group(name):
+    """gradcheck / gradgradcheck of the differentiable path (the fused backward; with
+    create_graph, the composed formulas): X = retract(X0, delta), the points, targets, weights."""
     G = group(name)
     X0, p, t, w = _problem(name, B=2, P=3)
-    pr = p.clone().requires_grad_()
+    args = [a.clone().requires_grad_() for a in (p, t, w)]
     delta = torch.zeros(2, G.dof, dtype=F64, requires_grad=True)
 
-    def f(delta, pr):
-        A, g, c = G.act_normal_equations(G.retract(X0, delta), pr, t, w)
-        return A, g, c
+    def f(delta, p, t, w):
+        return G.act_normal_equations(G.retract(X0, delta), p, t, w)
 
-    assert torch.autograd.gradcheck(f, (delta, pr))
+    assert torch.autograd.gradcheck(f, (delta, *args))
+    assert torch.autograd.gradgradcheck(f, (delta, *args))
 
 
 def test_default_weight_and_errors():
@@ -96,8 +125,8 @@ def test_default_weight_and_errors():
 
 
 def _composed(G, X, p, t, w):
-    # the differentiable path: the same function with X requiring a gradient
-    return tuple(a.detach() for a in G.act_normal_equations(X.clone().requires_grad_(), p, t, w))
+    # the differentiable path
+    return G._act_normal_equations_composed(X, p, t, w)
 
 
 @pytest.mark.parametrize("name", GROUP_NAMES)
@@ -147,3 +176,32 @@ def test_both_paths_reject_the_same_shapes(requires_grad):
         G.act_normal_equations(X, p, t, w.float())
     with pytest.raises(TypeError, match="floating-point weight"):
         G.act_normal_equations(X, p, t, (w > 0).long())
+
+
+@pytest.mark.parametrize("name", ["SE3", "SL3", "SO2"])
+def test_forward_mode_and_transforms_are_exact(name):
+    """forward-mode AD (torch.func.jvp, forward_ad dual tensors), torch.func.grad and vmap take the
+    composed path (the fused op has no tangent formula or batching rule): their results equal the
+    reverse-mode gradient and the unbatched call."""
+    G = group(name)
+    X, p, t, w = _problem(name, B=2, P=5)
+    cost = lambda p: G.act_normal_equations(X, p, t, w)[2].sum()  # noqa: E731
+    pg = p.clone().requires_grad_()
+    (grad,) = torch.autograd.grad(cost(pg), pg)
+    tangent = torch.randn(p.shape, dtype=F64, generator=torch.Generator().manual_seed(2))
+    expected = (grad * tangent).sum()
+    _, jvp = torch.func.jvp(cost, (p,), (tangent,))
+    with torch.autograd.forward_ad.dual_level():
+        dual = torch.autograd.forward_ad.make_dual(p, tangent)
+        fwd = torch.autograd.forward_ad.unpack_dual(cost(dual)).tangent
+    # measured <= 4.1e-15 relative (tangents pushed forward vs gradients pulled back)
+    for got in (jvp, fwd):
+        assert torch.allclose(got, expected, rtol=1.6e-14, atol=0)
+    # torch.func.grad composes act / act_jacobian, reverse mode runs the fused C++ backward: measured
+    # <= 4.0e-16 relative to the largest entry
+    assert (torch.func.grad(cost)(p) - grad).abs().amax() <= 1.6e-15 * grad.abs().amax()
+    # vmap composes act / act_jacobian, the unbatched call is the fused pass: measured <= 2.0e-16
+    # relative to the largest entry
+    batched = torch.func.vmap(lambda p: G.act_normal_equations(X, p, t, w))(p[None])
+    for a, b in zip(batched, G.act_normal_equations(X, p, t, w)):
+        assert (a[0] - b).abs().amax() <= 8e-16 * b.abs().amax()

@@ -47,6 +47,9 @@ def _backward_args(name, op_name):
     args = _forward_args(name, op_name)
     with torch.no_grad():
         out = fwd(*args)
+    if op.fused_backward:  # (inputs..., a gradient of each floating output)
+        return tuple(args) + tuple(torch.linspace(-1, 1, o.numel(), dtype=F64).reshape(o.shape)
+                                   for o in out if o.dtype.is_floating_point)
     grad = torch.linspace(-1, 1, out.numel(), dtype=F64).reshape(out.shape)
     if op.backward == "saves_output":
         return (args[0], out, grad)
@@ -77,7 +80,7 @@ def _cases():
     for name in GROUP_NAMES:
         for op_name, op in OPS.items():
             yield pytest.param(name, op_name, False, id=f"{name}-{op_name}")
-            if op.backward is not None:
+            if op.backward is not None or op.fused_backward:
                 yield pytest.param(name, op_name, True, id=f"{name}-{op_name}_backward")
 
 
@@ -94,14 +97,20 @@ def test_every_operand_is_validated(name, op_name, backward, device):
     args = tuple(a.to(device) if isinstance(a, torch.Tensor) else a for a in args)
     fn(*args)  # the valid call runs
     tensor_positions = [i for i, a in enumerate(args) if isinstance(a, torch.Tensor)]
-    grad_index = _GRADIENT_INDEX[OPS[op_name].backward] if backward else None
+    op = OPS[op_name]
+    if not backward:
+        grad_indices = ()
+    elif op.fused_backward:  # the gradients follow the forward's inputs
+        grad_indices = tuple(range(len(op.args), len(args)))
+    else:
+        grad_indices = (_GRADIENT_INDEX[op.backward],)
     for i in tensor_positions:
-        is_gradient = i == grad_index
+        is_gradient = i in grad_indices
         for label, bad in _variants(args[i], is_gradient):
             bad_args = args[:i] + (bad,) + args[i + 1:]
             # a lone forward operand may have any batch shape and floating dtype; a lone saved
             # tensor any floating dtype (the gradient is converted to it)
-            saved = [j for j in tensor_positions if j != grad_index]
+            saved = [j for j in tensor_positions if j not in grad_indices]
             if not backward and len(saved) == 1 and label in ("shrunk", "grown", "float32"):
                 continue
             if backward and len(saved) == 1 and label == "float32":

@@ -49,16 +49,16 @@ class _Recorder(TorchDispatchMode):
 def record(name, op):
     """Run op forward and first-order backward; return {op_name: (overload, args, kwargs)}."""
     G = group(name)
-    # the normal equations are forward-only fused ops (a solver's inner loop): without autograd
-    # they dispatch torchlie::<key>_<op>, with autograd they compose act/act_jacobian
-    fused = op in NORMAL_EQUATIONS_OPS
-    args = [a.clone() if fused else a.clone().requires_grad_() for a in standard_inputs(name, op)]
+    # the normal equations dispatch their fused op and, in the backward, its fused backward op
+    grad = op not in NORMAL_EQUATIONS_OPS or OPTABLE.OPS[op].fused_backward
+    args = [a.clone().requires_grad_() if grad else a.clone() for a in standard_inputs(name, op)]
     rec = _Recorder()
     with rec:
         out = call(G, op, *args)
-        if isinstance(out, torch.Tensor) and out.dtype.is_floating_point and out.requires_grad:
-            g = torch.ones_like(out)
-            torch.autograd.grad(out, [a for a in args], g, allow_unused=True)
+        outs = [o for o in (out if isinstance(out, tuple) else (out,))
+                if isinstance(o, torch.Tensor) and o.dtype.is_floating_point and o.requires_grad]
+        if outs:
+            torch.autograd.grad(outs, [a for a in args], [torch.ones_like(o) for o in outs], allow_unused=True)
     # float32 and a second batch shape so the fake kernels see more than one case
     return rec.calls
 
@@ -279,11 +279,13 @@ def _ops_def():
         ops[m.group(1)] = (m.group(2), m.group(3))
     for m in re.finditer(r'^TORCHLIE_FORWARD_OP\((\w+),\s*"([^"]*)"', text, re.M):
         ops[m.group(1)] = (None, m.group(2))
+    for m in re.finditer(r'^TORCHLIE_FUSED_OP\((\w+),\s*"([^"]*)"', text, re.M):
+        ops[m.group(1)] = ("fused", m.group(2))
     return ops
 
 
 _KIND_OF_FUNCTION = {"SavesOutputFn": "saves_output", "InvFn": "inv", "UnaryFn": "unary",
-                     "BinaryFn": "binary", "JacobianFn": "jacobian", None: None}
+                     "BinaryFn": "binary", "JacobianFn": "jacobian", None: None, "fused": None}
 
 
 # the argument names of the C++ schemas and the kinds of the op table
@@ -308,6 +310,7 @@ def test_op_table_matches_ops_def():
     for name, (fn_kind, schema) in ops_def.items():
         op = OPS[name]
         assert _KIND_OF_FUNCTION[fn_kind] == op.backward, name
+        assert op.fused_backward == (fn_kind == "fused"), name
         # one schema argument per table argument
         n_args = schema.split("->")[0].count("Tensor") + schema.split("->")[0].count("int ")
         assert n_args == len(op.args), name
@@ -342,6 +345,6 @@ def test_every_table_op_is_registered(name):
     ops = set(registered_ops())
     for op_name, op in OPS.items():
         assert f"torchlie::{key}_{op_name}" in ops
-        assert (f"torchlie::{key}_{op_name}_backward" in ops) == (op.backward is not None)
+        assert (f"torchlie::{key}_{op_name}_backward" in ops) == (op.backward is not None or op.fused_backward)
         schema = getattr(torch.ops.torchlie, f"{key}_{op_name}").default._schema
         assert len(schema.arguments) == len(op.args)

@@ -1,7 +1,8 @@
 """project_normal_equations: the fused C++ Gauss-Newton accumulation of the pinhole reprojection
 error against its definition (J from autograd of pi(K act(exp(delta) X, p)) through
-torch.linalg.matrix_exp), the points behind the camera, non-finite inputs, broadcasting, the
-gradients of its differentiable (composed) path, and PnP refinement against OpenCV."""
+torch.linalg.matrix_exp), the points behind the camera, non-finite inputs, broadcasting, its
+fused C++ backward against autograd of the composed path, gradcheck / gradgradcheck, and PnP
+refinement against OpenCV."""
 from __future__ import annotations
 
 
@@ -10,7 +11,7 @@ import pytest
 import torch
 
 import torchlie
-from conftest import GROUP_NAMES, exp_ref, group, random_tangents
+from conftest import GROUP_NAMES, exp_ref, group, normal_equations_output_gradients, random_tangents
 
 F64 = torch.float64
 
@@ -109,18 +110,106 @@ def test_fused_equals_composed_path(name):
     for a, b in zip(fused[:3], composed[:3]):
         assert _close(a, b, 1e-12)  # measured <= 8.4e-14
     assert torch.equal(fused[3], composed[3])
-    # with gradients required the public function takes the composed path
+    # with gradients required the public function runs the fused pass in an autograd.Function
     Xg = X.clone().requires_grad_()
     out = G.project_normal_equations(Xg, p, uv, K, w)
-    assert len(out) == 3 and out[0].requires_grad
+    assert len(out) == 3 and out[0].requires_grad and out[0].grad_fn.name() == "_FusedNormalEquationsBackward"
     for a, b in zip(out, fused[:3]):
         assert _close(a.detach(), b, 1e-12)
 
 
-@pytest.mark.parametrize("name", ["SE3", "SO3", "Sim3", "SE2", "SL3"])
+def _composed_gradients(G, inputs, grads):
+    """autograd of the composed path (act / act_jacobian and torch ops) in float64."""
+    args = [t.detach().double().requires_grad_() for t in inputs]
+    out = G._project_normal_equations_composed(*args)
+    return torch.autograd.grad(out[:3], args, grads)
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fused_backward_equals_composed_gradients(name, dtype):
+    """The C++ backward (every operand: X's n x n entries, p, uv, K, weights) against autograd of
+    the composed path, with points behind the camera (zero gradients) and an unsymmetric gH."""
+    G = group(name)
+    inputs = _problem(name, B=4, P=9, dtype=dtype, behind=2)
+    grads = normal_equations_output_gradients(G, 4)
+    args = [t.clone().requires_grad_() for t in inputs]
+    out = G.project_normal_equations(*args)
+    assert out[0].grad_fn.name() == "_FusedNormalEquationsBackward"
+    got = torch.autograd.grad(out, args, tuple(g.to(dtype) for g in grads))
+    ref = _composed_gradients(G, inputs, grads)
+    # measured: float64 <= 3.5e-15, float32 <= 1.2e-7 relative to each gradient's largest entry
+    # (float32 operands are computed in double, the gradients rounded to float32)
+    tol = 1.5e-14 if dtype == F64 else 5e-7
+    for what, a, b in zip(("X", "p", "uv", "K", "weight"), got, ref):
+        assert a.dtype == dtype and a.shape == b.shape
+        err = ((a.double() - b).abs().amax() / b.abs().amax()).item()
+        assert err < tol, (name, what, err)
+    # the points behind the camera: no gradient
+    for t in got[1:3] + (got[4],):
+        assert torch.equal(t[:, :2], torch.zeros_like(t[:, :2]))
+
+
+@pytest.mark.parametrize("name", ["SE3", "SL3", "SO2"])
+def test_fused_backward_of_a_nonfinite_problem_is_nan(name):
+    """A NaN operand makes its problem's sums NaN and every gradient of that problem NaN; the
+    other problems' gradients are those of the clean batch, bit for bit."""
+    G = group(name)
+    inputs = list(_problem(name, B=3, P=6))
+    grads = normal_equations_output_gradients(G, 3)
+
+    def gradients(inputs):
+        args = [t.clone().requires_grad_() for t in inputs]
+        return torch.autograd.grad(G.project_normal_equations(*args), args, grads)
+
+    clean = gradients(inputs)
+    inputs[1] = inputs[1].clone()
+    inputs[1][1, 3, 0] = float("nan")
+    dirty = gradients(inputs)
+    for a, b in zip(dirty, clean):
+        assert torch.isnan(a[1]).all()
+        assert torch.equal(a[0::2], b[0::2])
+
+
+def test_fused_backward_broadcast_operands():
+    """One pose and one K for a batch of point sets: the gradients of the broadcast operands are
+    summed back to their shapes, equal to the composed path's."""
+    G = group("SE3")
+    X, p, uv, K, w = _problem("SE3", B=3, P=5)
+    inputs = (X[0], p, uv, K[0], w)
+    grads = normal_equations_output_gradients(G, 3)
+    args = [t.clone().requires_grad_() for t in inputs]
+    got = torch.autograd.grad(G.project_normal_equations(*args), args, grads)
+    ref = _composed_gradients(G, inputs, grads)
+    for a, b in zip(got, ref):
+        assert a.shape == b.shape
+        # measured <= 2.0e-15 relative
+        assert ((a - b).abs().amax() / b.abs().amax()).item() < 8e-15
+
+
+def test_transforms_and_forward_mode_compose_the_differentiable_path():
+    """torch.func.grad, jacrev and forward-mode AD (which compose act / act_jacobian) agree with the
+    fused backward."""
+    G = group("SE3")
+    X, p, uv, K, w = _problem("SE3", B=2, P=5, behind=1)
+    pg = p.clone().requires_grad_()
+    (fused,) = torch.autograd.grad(G.project_normal_equations(X, pg, uv, K, w)[2].sum(), pg)
+    cost = lambda p: G.project_normal_equations(X, p, uv, K, w)[2].sum()  # noqa: E731
+    # the cost's gradient is a sum of r * dr/dp with residuals r = pi - uv of about 1 px from
+    # projections of about 300 px: one rounding of pi (pi = h / z on the composed path, h * (1 / z)
+    # fused) moves r by ~6e-14 relative; measured 3.3e-14 relative to the largest entry
+    for got in (torch.func.grad(cost)(p), torch.func.jacrev(cost)(p)):
+        assert ((got - fused).abs().amax() / fused.abs().amax()).item() < 1.5e-13
+    t = torch.randn(p.shape, dtype=F64, generator=torch.Generator().manual_seed(1))
+    _, jvp = torch.func.jvp(cost, (p,), (t,))  # measured 1.2e-14 relative to sum |fused * t|
+    assert abs(jvp.item() - (fused * t).sum().item()) < 5e-14 * (fused.abs() * t.abs()).sum().item()
+
+
+@pytest.mark.parametrize("name", GROUP_NAMES)
 def test_gradients_along_the_group(name):
-    """gradcheck / gradgradcheck of the differentiable path: the pose perturbed along the group
-    (X = exp(v) X0), and the points, observations, intrinsics and weights."""
+    """gradcheck / gradgradcheck of the differentiable path (the fused backward; with
+    create_graph, the composed formulas): the pose perturbed along the group (X = exp(v) X0), and
+    the points, observations, intrinsics and weights."""
     G = group(name)
     X0, p, uv, K, w = _problem(name, B=2, P=4, behind=1)
     # image units of 1/100 pixel (the rows of K and uv scaled alike): entries of order 1, so that

@@ -132,9 +132,13 @@ class LieGroup:
         returns (sum w_i J_i^T J_i (..., k, k), sum w_i J_i^T r_i (..., k), sum w_i |r_i|^2 (...)).
         The step delta = -solve(JtWJ, JtWr) is applied as retract(X, delta).
 
-        On CPU without autograd this is one fused C++ pass (no (..., P, d, k) Jacobian
-        buffer); when gradients are required it is composed of act/act_jacobian, so it is
-        differentiable like every other op.
+        On CPU this is one fused C++ pass (no (..., P, d, k) Jacobian buffer), and so is its
+        first-order backward (the C++ op torchlie::<key>_act_normal_equations_backward); under
+        vmap without gradients the fused pass runs through its batching kernel. A backward that
+        must itself be differentiable (create_graph=True), torch.func.grad / jacrev / jvp,
+        forward-mode AD, homogeneous points, torch.compile traces that require gradients and
+        other devices compose act / act_jacobian instead, so it is differentiable like every
+        other op.
         """
         if weight is None:
             weight = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device)
@@ -142,13 +146,21 @@ class LieGroup:
         if _checking.enabled and _checking.is_enabled():
             _checking.check_elements(self.info, "act_normal_equations", X)
         euclidean = p.shape[-1] == self.info.point_dim
-        if (euclidean and native(X) and not _needs_grad(X, p, target, weight)
-                and X.dtype in (torch.float32, torch.float64)):
-            # the fused kernel takes one batch shape: broadcast operands are expanded to it
+        grad = _needs_grad(X, p, target, weight)
+        if (euclidean and native(X) and X.dtype in (torch.float32, torch.float64)
+                and _fused_serves(grad, X, p, target, weight)):
+            # the fused kernel takes one batch shape: broadcast operands are expanded to it (and
+            # their gradients summed back by autograd)
             n, d = self.info.matrix_size, self.info.point_dim
-            return self._ops.act_normal_equations(X.expand(batch + (n, n)), p.expand(batch + points + (d,)),
-                                                  target.expand(batch + points + (d,)),
-                                                  weight.expand(batch + points))
+            args = (X.expand(batch + (n, n)), p.expand(batch + points + (d,)), target.expand(batch + points + (d,)),
+                    weight.expand(batch + points))
+            if grad:
+                return _FusedNormalEquations.apply(self, "act_normal_equations", *args)
+            return self._ops.act_normal_equations(*args)
+        return self._act_normal_equations_composed(X, p, target, weight)
+
+    def _act_normal_equations_composed(self, X, p, target, weight):
+        """act_normal_equations from differentiable ops (autograd, transforms, other devices)."""
         Xb = X.unsqueeze(-3)
         r = self.act(Xb, p) - target
         J = self.act_jacobian(Xb, p)
@@ -202,8 +214,12 @@ class LieGroup:
         one, makes its sums NaN. The step
         delta = -solve(JtWJ, JtWr) is applied as retract(X, delta).
 
-        On CPU without autograd this is one fused C++ pass; when gradients are required it is
-        composed of act / act_jacobian, so it is differentiable like every other op.
+        On CPU this is one fused C++ pass, and so is its first-order backward (the C++ op
+        torchlie::<key>_project_normal_equations_backward): gradients with respect to X (its
+        n x n entries), p, uv, K and weight. A backward that must itself be differentiable
+        (create_graph=True), torch.func.grad / jacrev / jvp, forward-mode AD, torch.compile
+        traces that require gradients and other devices compose act / act_jacobian instead, so
+        it is differentiable like every other op.
         """
         if weight is None:
             weight = torch.ones(p.shape[:-1], dtype=p.dtype, device=p.device)
@@ -211,11 +227,16 @@ class LieGroup:
         if _checking.enabled and _checking.is_enabled():
             _checking.check_elements(self.info, "project_normal_equations", X)
         d, n = self.info.point_dim, self.info.matrix_size
-        if native(X) and not _needs_grad(X, p, uv, K, weight) and X.dtype in (torch.float32, torch.float64):
-            # the fused kernel takes one batch shape: broadcast operands are expanded to it
-            out = self._ops.project_normal_equations(
-                X.expand(batch + (n, n)), p.expand(batch + points + (d,)), uv.expand(batch + points + (d - 1,)),
-                K.expand(batch + (d, d)), weight.expand(batch + points))
+        grad = _needs_grad(X, p, uv, K, weight)
+        if native(X) and X.dtype in (torch.float32, torch.float64) and _fused_serves(grad, X, p, uv, K, weight):
+            # the fused kernel takes one batch shape: broadcast operands are expanded to it (and
+            # their gradients summed back by autograd)
+            args = (X.expand(batch + (n, n)), p.expand(batch + points + (d,)),
+                    uv.expand(batch + points + (d - 1,)), K.expand(batch + (d, d)), weight.expand(batch + points))
+            if grad:
+                out = _FusedNormalEquations.apply(self, "project_normal_equations", *args)
+            else:
+                out = self._ops.project_normal_equations(*args)
         else:
             out = self._project_normal_equations_composed(X, p, uv, K, weight)
         return out if return_count else out[:3]
@@ -342,6 +363,46 @@ _peek_interpreter = torch._C._functorch.peek_interpreter_stack
 _coerce_interpreter = torch._functorch.pyfunctorch.coerce_cinterpreter
 _VMAP = torch._C._functorch.TransformType.Vmap
 _any_autocast = _autocast.any_enabled
+
+
+def _fused_serves(grad, *ts):
+    """A fused op (the normal equations) serves this call. Without gradients: wherever a
+    registered op does (_registered_op_serves: under vmap through its batching kernel). With
+    gradients (its autograd.Function): outside torch.func transforms, forward-mode AD and
+    torch.compile, which it has no formulas for; those calls compose differentiable ops."""
+    if not grad:
+        return _registered_op_serves(*ts)
+    if _compiling() or forward_ad._current_level >= 0:
+        return False
+    return not any(_is_functorch_wrapped(t) for t in ts)
+
+
+class _FusedNormalEquations(torch.autograd.Function):
+    """A fused normal-equations op (act_normal_equations, project_normal_equations: the op
+    table's fused_backward ops) and its C++ first-order backward, from the gradients of the three
+    sums (JtWJ, JtWr, cost; project's count has none). A backward that must itself be
+    differentiable (grad mode on inside it: create_graph=True) differentiates the composed
+    formulas instead, recomputed from the saved inputs."""
+
+    @staticmethod
+    def forward(ctx, group, name, *inputs):
+        out = getattr(group._ops, name)(*inputs)
+        ctx.group, ctx.op_name = group, name
+        ctx.save_for_backward(*inputs)
+        ctx.mark_non_differentiable(*out[3:])
+        return out
+
+    @staticmethod
+    def backward(ctx, gH, gg, gc, *_count):
+        inputs = ctx.saved_tensors
+        group, needs = ctx.group, ctx.needs_input_grad[2:]
+        if not torch.is_grad_enabled():
+            return (None, None) + tuple(getattr(group._ops, ctx.op_name + "_backward")(*inputs, gH, gg, gc))
+        wanted = [t for t, need in zip(inputs, needs) if need]
+        with torch.enable_grad():
+            out = getattr(group, f"_{ctx.op_name}_composed")(*inputs)
+        grads = iter(torch.autograd.grad(out[:3], wanted, (gH, gg, gc), create_graph=True, allow_unused=True))
+        return (None, None) + tuple(next(grads) if need else None for need in needs)
 
 
 def _registered_op_serves(*ts):

@@ -190,6 +190,20 @@ def validate_normal_equations(g: GroupInfo, op: Op, args):
                              f"got {_shape(t)}")
 
 
+def validate_normal_equations_backward(g: GroupInfo, op: Op, args):
+    """The checks of a fused op's backward torchlie::<key>_<op>_backward (the same as its C++
+    kernel's): the forward op's inputs as validate_normal_equations checks them, then one gradient
+    of exactly each differentiable output's shape (of any floating dtype: the kernel converts
+    it)."""
+    n_in = len(op.args)
+    fwd, grads = args[:n_in], args[n_in:]
+    validate_normal_equations(g, Op(op.name + "_backward", op.args, op.out, None), fwd)
+    X = fwd[0]
+    batch, k = tuple(X.shape[:-2]), g.dof
+    for grad, shape in zip(grads, (batch + (k, k), batch + (k,), batch)):
+        check_gradient(g, op.name + "_backward", X, grad, shape)
+
+
 def validate_function(name, args):
     """The checks of a function of no group (torchlie::hartley_normalize, homography_dlt,
     solve_spd; the same as its C++ kernel's, float16 / bfloat16 aside, which the public functions
@@ -285,20 +299,32 @@ def _register_fakes(g: GroupInfo):
             return args[0].new_empty(args[0].shape)
         return fake
 
+    def fused_backward_fake(op):
+        # the gradient of each input has that input's shape
+        def fake(*args):
+            validate_normal_equations_backward(g, op, args)
+            return tuple(t.new_empty(t.shape) for t in args[:len(op.args)])
+        return fake
+
     for op in OPS.values():
         torch.library.register_fake(lib + op.name)(forward_fake(op))
         if op.backward is not None:
             torch.library.register_fake(lib + op.name + "_backward")(backward_fake(op))
+        if op.fused_backward:
+            torch.library.register_fake(lib + op.name + "_backward")(fused_backward_fake(op))
 
 
 class OpTable:
     """The registered forward OpOverloads of one group, looked up once (no per-call attribute
-    walk). The backward ops are called by the C++ Autograd kernels, not from Python."""
+    walk), and the backward ops of the fused ops (their autograd.Functions call them); the other
+    backward ops are called by the C++ Autograd kernels, not from Python."""
 
     def __init__(self, g: GroupInfo):
         ns = torch.ops.torchlie
-        for name in OPS:
+        for name, op in OPS.items():
             setattr(self, name, getattr(ns, f"{g.key}_{name}").default)
+            if op.fused_backward:
+                setattr(self, name + "_backward", getattr(ns, f"{g.key}_{name}_backward").default)
 
 
 def native(t: torch.Tensor) -> bool:

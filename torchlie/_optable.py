@@ -16,8 +16,10 @@ front of the camera).
 
 Backward kinds (csrc/library/autograd.cpp's Function kinds): ``saves_output`` backward(input,
 output, grad) -> grad of input; ``inv`` backward(output, grad); ``unary`` backward(input, grad);
-``binary`` backward(X, b, grad) -> (gX, gb); ``jacobian`` backward(v, grad, kind); None: forward
-only.
+``binary`` backward(X, b, grad) -> (gX, gb); ``jacobian`` backward(v, grad, kind); None: no C++
+Autograd kernel. ``fused_backward``: a fused op (TORCHLIE_FUSED_OP) with a first-order backward op
+torchlie::<key>_<op>_backward(inputs..., gradients of the differentiable outputs) -> gradients of
+the inputs, which the Python wrapper's autograd.Function calls.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ class Op:
     args: Tuple[str, ...]
     out: str
     backward: Optional[str]
+    fused_backward: bool = False
 
     @property
     def elements(self) -> Tuple[int, ...]:
@@ -51,9 +54,10 @@ OPS = {op.name: op for op in (
     Op("adjoint_apply", ("element", "tangent"), "tangent", "binary"),
     Op("adjoint_transpose_apply", ("element", "tangent"), "tangent", "binary"),
     Op("jacobian", ("tangent", "jacobian_kind"), "tangent_matrix", "jacobian"),
-    Op("act_normal_equations", ("element", "points", "points", "weights"), "normal_equations", None),
+    Op("act_normal_equations", ("element", "points", "points", "weights"), "normal_equations", None,
+       fused_backward=True),
     Op("project_normal_equations", ("element", "points", "image_points", "intrinsics", "weights"),
-       "projected_normal_equations", None),
+       "projected_normal_equations", None, fused_backward=True),
 )}
 
 DIFFERENTIABLE = tuple(name for name, op in OPS.items() if op.backward is not None)

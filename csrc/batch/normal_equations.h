@@ -10,6 +10,7 @@
 #include "batch/checks.h"
 #include "core/generic.h"
 #include "memory/output_cache.h"
+#include "simd/dispatch.h"
 #include "simd/nonfinite.h"
 
 namespace torchlie {
@@ -156,13 +157,13 @@ void planar_moments(const real* X, const double* p, const double* target, const 
 // Fused Gauss-Newton normal equations of the point action, one problem per batch element:
 // r_i = act(X, p_i) - target_i, J_i = act_jacobian(X, p_i) (d x k),
 //   JtWJ = sum_i w_i J_i^T J_i,  JtWr = sum_i w_i J_i^T r_i,  wrss = sum_i w_i |r_i|^2.
-// X (..., n, n), p and target (..., P, d), weight (..., P). Forward only (a solver's inner
-// loop); the Python wrapper composes differentiable ops when gradients are required.
+// X (..., n, n), p and target (..., P, d), weight (..., P). Its first-order backward is
+// act_normal_equations_backward (below).
+// act_normal_equations' operand checks (also its backward's, named op)
 template <class G>
-std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Tensor& X_, const at::Tensor& p_,
-                                                                    const at::Tensor& t_, const at::Tensor& w_) {
-  constexpr int K = G::K, N = G::N, D = G::D;
-  const char* op = "act_normal_equations";
+void check_normal_equations_operands(const char* op, const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& t_,
+                                     const at::Tensor& w_) {
+  constexpr int D = G::D;
   check_matrix<G>(op, X_);
   TORCH_CHECK_TYPE(X_.scalar_type() == at::kFloat || X_.scalar_type() == at::kDouble, G::name, ".", op,
                    ": expected float32 or float64, got ", X_.scalar_type());
@@ -176,6 +177,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
   TORCH_CHECK_VALUE(w_.sizes().equals(p_.sizes().slice(0, p_.dim() - 1)), G::name, ".", op,
                     ": weights must have shape ", shape_str(p_.sizes().slice(0, p_.dim() - 1)), ", got ",
                     shape_str(w_.sizes()));
+}
+
+template <class G>
+std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Tensor& X_, const at::Tensor& p_,
+                                                                    const at::Tensor& t_, const at::Tensor& w_) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  check_normal_equations_operands<G>("act_normal_equations", X_, p_, t_, w_);
+  const auto batch = batch_of(X_, 2);
   const auto X = X_.contiguous(), p = p_.contiguous(), t = t_.contiguous(), w = w_.contiguous();
   const int64_t B = numel_of(batch), P = p.size(-2);
   auto A = new_output(concat(batch, {K, K}), X.options());
@@ -213,6 +222,91 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
   return {A, g, c};
 }
 
+// One problem's gradients of JtWJ (k x k, row-major gH) and JtWr (gg) as the backward passes use
+// them: S = gH + gH^T (JtWJ is a symmetric function of J) and gg, in double.
+template <int K, class T>
+__attribute__((always_inline)) inline void load_sum_gradients(const T* gH, const T* gg, real (*S)[K], real* gge) {
+  for (int k = 0; k < K; ++k) {
+    gge[k] = gg[k];
+    for (int l = 0; l < K; ++l) S[k][l] = real(gH[k * K + l]) + real(gH[l * K + k]);
+  }
+}
+
+// The backward of act_normal_equations (a first-order backward, as project_normal_equations'):
+// from the gradients gH (..., k, k), gg (..., k), gc (...) of its three sums, with S = gH + gH^T,
+// per point Jbar = w (J S + r gg^T) (d x k), rbar = w (J gg + 2 gc r) and
+// wbar = sum_a (J_a . S J_a / 2 + r_a J_a . gg + gc r_a^2), then through r = act(X, p) - target
+// and J = act_jacobian(X, p) by the generic backward formulas (Generic<G>::act_backward,
+// act_jacobian_backward): the gradients of X (its n x n entries), p, target and the weights.
+template <class G>
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> act_normal_equations_backward(
+    const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& t_, const at::Tensor& w_, const at::Tensor& gH_,
+    const at::Tensor& gg_, const at::Tensor& gc_) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  using Gen = Generic<G>;
+  const char* op = "act_normal_equations_backward";
+  check_normal_equations_operands<G>(op, X_, p_, t_, w_);
+  const auto batch = batch_of(X_, 2);
+  check_gradient(G::name, op, X_, gH_, concat(batch, {K, K}));
+  check_gradient(G::name, op, X_, gg_, concat(batch, {K}));
+  check_gradient(G::name, op, X_, gc_, batch);
+  const auto X = X_.contiguous(), p = p_.contiguous(), t = t_.contiguous(), w = w_.contiguous();
+  const auto gH = gH_.to(X.scalar_type()).contiguous(), gg = gg_.to(X.scalar_type()).contiguous(),
+             gc = gc_.to(X.scalar_type()).contiguous();
+  const int64_t B = numel_of(batch), P = p.size(-2);
+  auto gX = new_output(X.sizes(), X.options());
+  auto gp = new_output(p.sizes(), X.options());
+  auto gt = new_output(t.sizes(), X.options());
+  auto gw = new_output(w.sizes(), X.options());
+  if (B == 0) return {gX, gp, gt, gw};
+  AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "act_normal_equations_backward", [&] {
+    const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *pp = p.const_data_ptr<scalar_t>(),
+                   *tp = t.const_data_ptr<scalar_t>(), *wp = w.const_data_ptr<scalar_t>(),
+                   *gHp = gH.const_data_ptr<scalar_t>(), *ggp = gg.const_data_ptr<scalar_t>(),
+                   *gcp = gc.const_data_ptr<scalar_t>();
+    scalar_t *gXp = gX.mutable_data_ptr<scalar_t>(), *gpp = gp.mutable_data_ptr<scalar_t>(),
+             *gtp = gt.mutable_data_ptr<scalar_t>(), *gwp = gw.mutable_data_ptr<scalar_t>();
+    at::parallel_for(0, B, std::max<int64_t>(1, 4096 / std::max<int64_t>(P, 1)), [&](int64_t b0, int64_t b1) {
+      for (int64_t b = b0; b < b1; ++b) {
+        real Xe[N * N], S[K][K], gge[K], gXe[N * N] = {};
+        for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e];
+        load_sum_gradients<K>(gHp + b * K * K, ggp + b * K, S, gge);
+        const real gce = gcp[b];
+        for (int64_t i = 0; i < P; ++i) {
+          const int64_t pi = b * P + i;
+          real pe[D], x[D], J[D * K], Jbar[D * K], rbar[D], gXa[N * N], gpa[D], gXj[N * N], gpj[D];
+          for (int a = 0; a < D; ++a) pe[a] = pp[pi * D + a];
+          Gen::act(Xe, pe, D, x);
+          Gen::act_jacobian(Xe, pe, D, J);
+          const real wi = wp[pi];
+          real gwe = 0;
+          for (int a = 0; a < D; ++a) {
+            const real r = x[a] - real(tp[pi * D + a]);
+            real Jg = 0, JSJ = 0;
+            for (int k = 0; k < K; ++k) {
+              real SJ = 0;
+              for (int l = 0; l < K; ++l) SJ += S[k][l] * J[a * K + l];
+              Jg += J[a * K + k] * gge[k];
+              JSJ += J[a * K + k] * SJ;
+              Jbar[a * K + k] = wi * (SJ + r * gge[k]);
+            }
+            rbar[a] = wi * (Jg + 2 * gce * r);
+            gwe += JSJ / 2 + r * Jg + gce * r * r;
+            gtp[pi * D + a] = static_cast<scalar_t>(-rbar[a]);
+          }
+          Gen::act_backward(Xe, pe, rbar, D, gXa, gpa);
+          Gen::act_jacobian_backward(Xe, pe, Jbar, D, gXj, gpj);
+          for (int e = 0; e < N * N; ++e) gXe[e] += gXa[e] + gXj[e];
+          for (int a = 0; a < D; ++a) gpp[pi * D + a] = static_cast<scalar_t>(gpa[a] + gpj[a]);
+          gwp[pi] = static_cast<scalar_t>(gwe);
+        }
+        for (int e = 0; e < N * N; ++e) gXp[b * N * N + e] = static_cast<scalar_t>(gXe[e]);
+      }
+    });
+  });
+  return {gX, gp, gt, gw};
+}
+
 // One point's term of project_normal_equations, added to the upper triangle of H, to g and to the
 // cost; returns whether the point is in front of the camera, and ORs the non-finite bits of its
 // depth into `bad` (a depth that overflowed to Inf or NaN poisons the problem instead of passing
@@ -230,58 +324,169 @@ struct ProjectedPoint {
       if (G::gens[k][m * N + j] != 0) return true;
     return false;
   }
-  static inline bool add(const real* X, const real* C, const real* p, const real* target, real w, real (*H)[K],
-                         real* g, real& cost, uint64_t& bad) {
-    real ph[N], q[N];
-    for (int a = 0; a < D; ++a) ph[a] = p[a];
-    if constexpr (D < N) ph[D] = 1;
-    matmul<N, N, 1>(X, ph, q);
-    const real iw = D < N ? 1 / q[N - 1] : real(1);
-    real x[D], h[D];
-    for (int a = 0; a < D; ++a) x[a] = q[a] * iw;
-    matmul<D, D, 1>(C, x, h);
-    const real z = h[D - 1];
+  // one point's intermediate values (the backward differentiates through them)
+  struct Values {
+    real ph[N], q[N], iw, x[D], h[D], iz, pa[D - 1], r[D - 1], M[D - 1][D], xm[D - 1], Mq[D - 1][N], J[D - 1][K];
+  };
+  // v from the point; false behind the camera (and v past h, iz unset), ORing the non-finite bits
+  // of the depth into `bad`
+  __attribute__((always_inline)) static inline bool evaluate(const real* X, const real* C, const real* p,
+                                                             const real* target, Values& v, uint64_t& bad) {
+    for (int a = 0; a < D; ++a) v.ph[a] = p[a];
+    if constexpr (D < N) v.ph[D] = 1;
+    matmul<N, N, 1>(X, v.ph, v.q);
+    v.iw = D < N ? 1 / v.q[N - 1] : real(1);
+    for (int a = 0; a < D; ++a) v.x[a] = v.q[a] * v.iw;
+    matmul<D, D, 1>(C, v.x, v.h);
+    const real z = v.h[D - 1];
     bad |= nonfinite_bits(z);
     if (!(z > 0)) return false;  // behind the camera or on its plane
-    const real iz = 1 / z;
-    real r[D - 1], Mq[D - 1][N];
+    v.iz = 1 / z;
     for (int a = 0; a < D - 1; ++a) {
-      const real pa = h[a] * iz;
-      r[a] = pa - target[a];
+      v.pa[a] = v.h[a] * v.iz;
+      v.r[a] = v.pa[a] - target[a];
       real xm = 0;
       for (int m = 0; m < D; ++m) {
-        const real M = (C[a * D + m] - pa * C[(D - 1) * D + m]) * iz;
-        Mq[a][m] = M * iw;
-        xm += M * x[m];
+        v.M[a][m] = (C[a * D + m] - v.pa[a] * C[(D - 1) * D + m]) * v.iz;
+        v.Mq[a][m] = v.M[a][m] * v.iw;
+        xm += v.M[a][m] * v.x[m];
       }
-      if constexpr (D < N) Mq[a][D] = -xm * iw;
+      v.xm[a] = xm;
+      if constexpr (D < N) v.Mq[a][D] = -xm * v.iw;
     }
-    real J[D - 1][K];
 #pragma GCC unroll 16
     for (int k = 0; k < K; ++k) {
       real Gq[N] = {};
 #pragma GCC unroll 16
       for (int e = 0; e < N * N; ++e)
-        if (G::gens[k][e] != 0) Gq[e / N] += G::gens[k][e] * q[e % N];  // the test folds at compile time
+        if (G::gens[k][e] != 0) Gq[e / N] += G::gens[k][e] * v.q[e % N];  // the test folds at compile time
       for (int a = 0; a < D - 1; ++a) {
         real s = 0;
 #pragma GCC unroll 16
         for (int m = 0; m < N; ++m)
-          if (row_used(k, m)) s += Mq[a][m] * Gq[m];  // only the rows where G_k has an entry
-        J[a][k] = s;
-      }
-    }
-    for (int a = 0; a < D - 1; ++a) {
-      cost += w * r[a] * r[a];
-#pragma GCC unroll 16
-      for (int k = 0; k < K; ++k) {
-        const real wJ = w * J[a][k];
-        g[k] += wJ * r[a];
-#pragma GCC unroll 16
-        for (int l = k; l < K; ++l) H[k][l] += wJ * J[a][l];
+          if (row_used(k, m)) s += v.Mq[a][m] * Gq[m];  // only the rows where G_k has an entry
+        v.J[a][k] = s;
       }
     }
     return true;
+  }
+  static inline bool add(const real* X, const real* C, const real* p, const real* target, real w, real (*H)[K],
+                         real* g, real& cost, uint64_t& bad) {
+    Values v;
+    if (!evaluate(X, C, p, target, v, bad)) return false;
+    for (int a = 0; a < D - 1; ++a) {
+      cost += w * v.r[a] * v.r[a];
+#pragma GCC unroll 16
+      for (int k = 0; k < K; ++k) {
+        const real wJ = w * v.J[a][k];
+        g[k] += wJ * v.r[a];
+#pragma GCC unroll 16
+        for (int l = k; l < K; ++l) H[k][l] += wJ * v.J[a][l];
+      }
+    }
+    return true;
+  }
+
+  // The backward of one point's term: with S = gH + gH^T, the gradients of
+  // L = <gH, w J^T J> + <gg, w J^T r> + gc w |r|^2 with respect to J, r and w are
+  //   Jbar_a = w (S J_a + r_a gg),  rbar_a = w (J_a . gg + 2 gc r_a),
+  //   wbar = sum_a (J_a . S J_a / 2 + r_a J_a . gg + gc r_a^2),
+  // taken back through the forward's intermediate values (evaluate) to X (added to gX, the n x n
+  // entries), C (added to gC), the point (gp), its target (gt) and its weight (gw). Behind the
+  // camera every gradient is 0 (the point has weight 0). ORs the depth's non-finite bits into `bad`
+  // as the forward does.
+  __attribute__((always_inline)) static inline void backward(const real* X, const real* C, const real* p,
+                                                             const real* target, real w, const real (*S)[K],
+                                                             const real* gg, real gc, real* gX, real* gC, real* gp,
+                                                             real* gt, real& gw, uint64_t& bad) {
+    Values v;
+    for (int a = 0; a < D; ++a) gp[a] = 0;
+    for (int a = 0; a < D - 1; ++a) gt[a] = 0;
+    gw = 0;
+    if (!evaluate(X, C, p, target, v, bad)) return;
+    real Jbar[D - 1][K], rbar[D - 1];
+    for (int a = 0; a < D - 1; ++a) {
+      real Jg = 0, JSJ = 0;
+      for (int k = 0; k < K; ++k) {
+        real SJ = 0;
+        for (int l = 0; l < K; ++l) SJ += S[k][l] * v.J[a][l];
+        Jg += v.J[a][k] * gg[k];
+        JSJ += v.J[a][k] * SJ;
+        Jbar[a][k] = w * (SJ + v.r[a] * gg[k]);
+      }
+      rbar[a] = w * (Jg + 2 * gc * v.r[a]);
+      gw += JSJ / 2 + v.r[a] * Jg + gc * v.r[a] * v.r[a];
+    }
+    // J_ak = sum_m Mq_am (G_k q)_m
+    real Mqbar[D - 1][N] = {}, qbar[N] = {};
+#pragma GCC unroll 16
+    for (int k = 0; k < K; ++k) {
+      real Gq[N] = {}, Gqbar[N] = {};
+#pragma GCC unroll 16
+      for (int e = 0; e < N * N; ++e)
+        if (G::gens[k][e] != 0) Gq[e / N] += G::gens[k][e] * v.q[e % N];
+      for (int a = 0; a < D - 1; ++a)
+#pragma GCC unroll 16
+        for (int m = 0; m < N; ++m)
+          if (row_used(k, m)) {
+            Mqbar[a][m] += Jbar[a][k] * Gq[m];
+            Gqbar[m] += Jbar[a][k] * v.Mq[a][m];
+          }
+#pragma GCC unroll 16
+      for (int e = 0; e < N * N; ++e)
+        if (G::gens[k][e] != 0) qbar[e % N] += G::gens[k][e] * Gqbar[e / N];
+    }
+    // Mq_am = M_am iw (m < d), Mq_ad = -xm_a iw (d < n), xm_a = sum_m M_am x_m
+    real Mbar[D - 1][D], xbar[D] = {}, iwbar = 0;
+    for (int a = 0; a < D - 1; ++a)
+      for (int m = 0; m < D; ++m) {
+        Mbar[a][m] = Mqbar[a][m] * v.iw;
+        iwbar += Mqbar[a][m] * v.M[a][m];
+      }
+    if constexpr (D < N)
+      for (int a = 0; a < D - 1; ++a) {
+        const real xmbar = -Mqbar[a][D] * v.iw;
+        iwbar -= Mqbar[a][D] * v.xm[a];
+        for (int m = 0; m < D; ++m) {
+          Mbar[a][m] += xmbar * v.x[m];
+          xbar[m] += xmbar * v.M[a][m];
+        }
+      }
+    // M_am = (C_am - pa_a C_{d-1,m}) iz, r = pa - target, pa = h_{0..d-2} iz, iz = 1 / h_{d-1}
+    real hbar[D] = {}, izbar = 0;
+    for (int a = 0; a < D - 1; ++a) {
+      real pabar = rbar[a];
+      for (int m = 0; m < D; ++m) {
+        gC[a * D + m] += Mbar[a][m] * v.iz;
+        gC[(D - 1) * D + m] -= Mbar[a][m] * v.pa[a] * v.iz;
+        pabar -= Mbar[a][m] * C[(D - 1) * D + m] * v.iz;
+        izbar += Mbar[a][m] * (C[a * D + m] - v.pa[a] * C[(D - 1) * D + m]);
+      }
+      gt[a] = -rbar[a];
+      hbar[a] = pabar * v.iz;
+      izbar += pabar * v.h[a];
+    }
+    hbar[D - 1] = -izbar * v.iz * v.iz;
+    // h = C x
+    for (int i = 0; i < D; ++i)
+      for (int m = 0; m < D; ++m) {
+        gC[i * D + m] += hbar[i] * v.x[m];
+        xbar[m] += C[i * D + m] * hbar[i];
+      }
+    // x = q_{0..d-1} iw, iw = 1 / q_d (d < n)
+    for (int m = 0; m < D; ++m) qbar[m] += xbar[m] * v.iw;
+    if constexpr (D < N) {
+      for (int m = 0; m < D; ++m) iwbar += xbar[m] * v.q[m];
+      qbar[N - 1] -= iwbar * v.iw * v.iw;
+    }
+    // q = X p~
+    for (int i = 0; i < N; ++i)
+      for (int j = 0; j < N; ++j) gX[i * N + j] += qbar[i] * v.ph[j];
+    for (int j = 0; j < D; ++j) {
+      real s = 0;
+      for (int i = 0; i < N; ++i) s += X[i * N + j] * qbar[i];
+      gp[j] = s;
+    }
   }
 };
 
@@ -294,11 +499,11 @@ struct ProjectedPoint {
 // and the number of points in front. A NaN or Inf in any operand of a problem, or a depth h_{d-1}
 // that is not finite, makes its three sums NaN: nothing non-finite is hidden by the in-front test.
 // X (..., n, n), p (..., P, d), uv (..., P, d-1), C (..., d, d), weight (..., P), one batch shape.
+// project_normal_equations' operand checks (also its backward's, named op)
 template <class G>
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations(
-    const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_, const at::Tensor& C_, const at::Tensor& w_) {
-  constexpr int K = G::K, N = G::N, D = G::D;
-  const char* op = "project_normal_equations";
+void check_projection_operands(const char* op, const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_,
+                               const at::Tensor& C_, const at::Tensor& w_) {
+  constexpr int D = G::D;
   check_matrix<G>(op, X_);
   TORCH_CHECK_TYPE(X_.scalar_type() == at::kFloat || X_.scalar_type() == at::kDouble, G::name, ".", op,
                    ": expected float32 or float64, got ", X_.scalar_type());
@@ -315,6 +520,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equati
                     shape_str(concat(batch, {D, D})), ", got ", shape_str(C_.sizes()));
   TORCH_CHECK_VALUE(w_.sizes().equals(per_point), G::name, ".", op, ": weights must have shape ",
                     shape_str(per_point), ", got ", shape_str(w_.sizes()));
+}
+
+template <class G>
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations(
+    const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_, const at::Tensor& C_, const at::Tensor& w_) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  check_projection_operands<G>("project_normal_equations", X_, p_, uv_, C_, w_);
+  const auto batch = batch_of(X_, 2);
   const auto X = X_.contiguous(), p = p_.contiguous(), uv = uv_.contiguous(), C = C_.contiguous(),
              w = w_.contiguous();
   const int64_t B = numel_of(batch), P = p.size(-2);
@@ -362,6 +575,102 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equati
     });
   });
   return {A, g, c, count};
+}
+
+// project_normal_equations_backward over problems [b0, b1) (P points each), compiled for each
+// instruction set through simd_dispatch (ProjectionBackwardBody)
+template <class G, class T>
+__attribute__((always_inline)) inline void projection_backward_range(
+    const T* Xp, const T* pp, const T* up, const T* Cp, const T* wp, const T* gHp, const T* ggp, const T* gcp, T* gXp,
+    T* gpp, T* guvp, T* gCp, T* gwp, int64_t P, int64_t b0, int64_t b1) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  using scalar_t = T;
+  for (int64_t b = b0; b < b1; ++b) {
+    real Xe[N * N], Ce[D * D], S[K][K], gge[K], gXe[N * N] = {}, gCe[D * D] = {};
+    uint64_t bad = 0;
+    for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e], bad |= nonfinite_bits(Xe[e]);
+    for (int e = 0; e < D * D; ++e) Ce[e] = Cp[b * D * D + e], bad |= nonfinite_bits(Ce[e]);
+    load_sum_gradients<K>(gHp + b * K * K, ggp + b * K, S, gge);
+    const real gce = gcp[b];
+    for (int64_t i = 0; i < P; ++i) {
+      const int64_t pi = b * P + i;
+      real pe[D], target[D - 1], gpe[D], gte[D - 1], gwe;
+      for (int a = 0; a < D; ++a) pe[a] = pp[pi * D + a], bad |= nonfinite_bits(pe[a]);
+      for (int a = 0; a < D - 1; ++a) target[a] = up[pi * (D - 1) + a], bad |= nonfinite_bits(target[a]);
+      const real wi = wp[pi];
+      bad |= nonfinite_bits(wi);
+      ProjectedPoint<G>::backward(Xe, Ce, pe, target, wi, S, gge, gce, gXe, gCe, gpe, gte, gwe, bad);
+      for (int a = 0; a < D; ++a) gpp[pi * D + a] = static_cast<scalar_t>(gpe[a]);
+      for (int a = 0; a < D - 1; ++a) guvp[pi * (D - 1) + a] = static_cast<scalar_t>(gte[a]);
+      gwp[pi] = static_cast<scalar_t>(gwe);
+    }
+    const bool nonfinite = (bad >> 63) != 0;
+    const real nan = std::numeric_limits<real>::quiet_NaN();
+    for (int e = 0; e < N * N; ++e) gXp[b * N * N + e] = static_cast<scalar_t>(nonfinite ? nan : gXe[e]);
+    for (int e = 0; e < D * D; ++e) gCp[b * D * D + e] = static_cast<scalar_t>(nonfinite ? nan : gCe[e]);
+    if (nonfinite)
+      for (int64_t i = 0; i < P; ++i) {
+        const int64_t pi = b * P + i;
+        for (int a = 0; a < D; ++a) gpp[pi * D + a] = static_cast<scalar_t>(nan);
+        for (int a = 0; a < D - 1; ++a) guvp[pi * (D - 1) + a] = static_cast<scalar_t>(nan);
+        gwp[pi] = static_cast<scalar_t>(nan);
+      }
+  }
+}
+template <class G, class T>
+struct ProjectionBackwardBody {
+  template <class... A>
+  TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd(A... a) {
+    projection_backward_range<G, T>(a...);
+  }
+  template <class... A>
+  __attribute__((always_inline)) static void baseline(A... a) {
+    projection_backward_range<G, T>(a...);
+  }
+};
+
+// The backward of project_normal_equations (a first-order backward: the Python wrapper's
+// autograd.Function calls it; a backward that must itself be differentiable composes torch ops):
+// from the gradients gH (..., k, k), gg (..., k), gc (...) of its three sums, the gradients of
+// X (the n x n entries), p, uv, C and the weights, one pass over each problem's points
+// (ProjectedPoint::backward). The number of points in front has no gradient. A problem whose
+// sums are NaN (a non-finite operand or depth) gets NaN gradients.
+template <class G>
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations_backward(
+    const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_, const at::Tensor& C_, const at::Tensor& w_,
+    const at::Tensor& gH_, const at::Tensor& gg_, const at::Tensor& gc_) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  const char* op = "project_normal_equations_backward";
+  check_projection_operands<G>(op, X_, p_, uv_, C_, w_);
+  const auto batch = batch_of(X_, 2);
+  check_gradient(G::name, op, X_, gH_, concat(batch, {K, K}));
+  check_gradient(G::name, op, X_, gg_, concat(batch, {K}));
+  check_gradient(G::name, op, X_, gc_, batch);
+  const auto X = X_.contiguous(), p = p_.contiguous(), uv = uv_.contiguous(), C = C_.contiguous(),
+             w = w_.contiguous();
+  const auto gH = gH_.to(X.scalar_type()).contiguous(), gg = gg_.to(X.scalar_type()).contiguous(),
+             gc = gc_.to(X.scalar_type()).contiguous();
+  const int64_t B = numel_of(batch), P = p.size(-2);
+  auto gX = new_output(X.sizes(), X.options());
+  auto gp = new_output(p.sizes(), X.options());
+  auto guv = new_output(uv.sizes(), X.options());
+  auto gC = new_output(C.sizes(), X.options());
+  auto gw = new_output(w.sizes(), X.options());
+  if (B == 0) return {gX, gp, guv, gC, gw};
+  AT_DISPATCH_FLOATING_TYPES(X.scalar_type(), "project_normal_equations_backward", [&] {
+    const scalar_t *Xp = X.const_data_ptr<scalar_t>(), *pp = p.const_data_ptr<scalar_t>(),
+                   *up = uv.const_data_ptr<scalar_t>(), *Cp = C.const_data_ptr<scalar_t>(),
+                   *wp = w.const_data_ptr<scalar_t>(), *gHp = gH.const_data_ptr<scalar_t>(),
+                   *ggp = gg.const_data_ptr<scalar_t>(), *gcp = gc.const_data_ptr<scalar_t>();
+    scalar_t *gXp = gX.mutable_data_ptr<scalar_t>(), *gpp = gp.mutable_data_ptr<scalar_t>(),
+             *guvp = guv.mutable_data_ptr<scalar_t>(), *gCp = gC.mutable_data_ptr<scalar_t>(),
+             *gwp = gw.mutable_data_ptr<scalar_t>();
+    at::parallel_for(0, B, std::max<int64_t>(1, 4096 / std::max<int64_t>(P, 1)), [&](int64_t b0, int64_t b1) {
+      simd_dispatch<ProjectionBackwardBody<G, scalar_t>>(Xp, pp, up, Cp, wp, gHp, ggp, gcp, gXp, gpp, guvp, gCp, gwp, P,
+                                                          b0, b1);
+    });
+  });
+  return {gX, gp, guv, gC, gw};
 }
 
 }  // namespace torchlie

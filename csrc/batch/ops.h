@@ -405,10 +405,20 @@ struct Ops {
                                                                             const at::Tensor& weight) {
     return torchlie::act_normal_equations<G>(X, p, target, weight);
   }
+  static std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> act_normal_equations_backward(
+      const at::Tensor& X, const at::Tensor& p, const at::Tensor& target, const at::Tensor& weight,
+      const at::Tensor& grad_H, const at::Tensor& grad_g, const at::Tensor& grad_cost) {
+    return torchlie::act_normal_equations_backward<G>(X, p, target, weight, grad_H, grad_g, grad_cost);
+  }
 
   static std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations(
       const at::Tensor& X, const at::Tensor& p, const at::Tensor& uv, const at::Tensor& K, const at::Tensor& weight) {
     return torchlie::project_normal_equations<G>(X, p, uv, K, weight);
+  }
+  static std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations_backward(
+      const at::Tensor& X, const at::Tensor& p, const at::Tensor& uv, const at::Tensor& K, const at::Tensor& weight,
+      const at::Tensor& grad_H, const at::Tensor& grad_g, const at::Tensor& grad_cost) {
+    return torchlie::project_normal_equations_backward<G>(X, p, uv, K, weight, grad_H, grad_g, grad_cost);
   }
 };
 

@@ -23,6 +23,7 @@
 #include <torch/csrc/autograd/variable.h>
 
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -96,7 +97,7 @@ struct Handles {
 // The differentiable backward (grad mode on inside backward): torchlie::reference_backward.
 variable_list reference_backward(int64_t group, int op, variable_list args, int64_t kind) {
   static const auto h =
-      find_op<std::vector<Tensor>(c10::string_view, c10::string_view, at::TensorList, int64_t)>(
+      find_op<std::vector<Tensor>(std::string_view, std::string_view, at::TensorList, int64_t)>(
           "reference_backward");
   return h.call(kGroupKeys[group], kOpNames[op], args, kind);
 }

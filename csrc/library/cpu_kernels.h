@@ -18,9 +18,13 @@ void add_cpu_kernels(KernelSink& sink, const std::string& key) {
   sink.add((key + "_" #op).c_str(), &O::op);          \
   sink.add((key + "_" #op "_backward").c_str(), &O::op##_backward);
 #define TORCHLIE_FORWARD_OP(op, fwd) sink.add((key + "_" #op).c_str(), &O::op);
+#define TORCHLIE_FUSED_OP(op, fwd, bwd)              \
+  sink.add((key + "_" #op).c_str(), &O::op);          \
+  sink.add((key + "_" #op "_backward").c_str(), &O::op##_backward);
 #include "library/ops.def"
 #undef TORCHLIE_OP
 #undef TORCHLIE_FORWARD_OP
+#undef TORCHLIE_FUSED_OP
 }
 
 }  // namespace torchlie

@@ -17,6 +17,7 @@ using at::Tensor;
 using Tensor2 = std::tuple<Tensor, Tensor>;
 using Tensor3 = std::tuple<Tensor, Tensor, Tensor>;
 using Tensor4 = std::tuple<Tensor, Tensor, Tensor, Tensor>;
+using Tensor5 = std::tuple<Tensor, Tensor, Tensor, Tensor, Tensor>;
 
 // X(return type, parameter types...): every kernel signature of the library (a kernel of a new
 // signature is a compile error in its translation unit until the signature is listed here)
@@ -29,7 +30,11 @@ using Tensor4 = std::tuple<Tensor, Tensor, Tensor, Tensor>;
   X(Tensor2, const Tensor&)                                                       \
   X(Tensor2, const Tensor&, const Tensor&, const Tensor&)                         \
   X(Tensor3, const Tensor&, const Tensor&, const Tensor&, const Tensor&)          \
-  X(Tensor4, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&)
+  X(Tensor4, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&)           \
+  X(Tensor4, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, \
+    const Tensor&)                                                                                \
+  X(Tensor5, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, \
+    const Tensor&, const Tensor&)
 
 class KernelSink {
  public:

@@ -42,9 +42,13 @@ TORCH_LIBRARY(torchlie, m) {
   m.def((k + "_" #op fwd).c_str());         \
   m.def((k + "_" #op "_backward" bwd).c_str());
 #define TORCHLIE_FORWARD_OP(op, fwd) m.def((k + "_" #op fwd).c_str());
+#define TORCHLIE_FUSED_OP(op, fwd, bwd) \
+  m.def((k + "_" #op fwd).c_str());     \
+  m.def((k + "_" #op "_backward" bwd).c_str());
 #include "library/ops.def"
 #undef TORCHLIE_OP
 #undef TORCHLIE_FORWARD_OP
+#undef TORCHLIE_FUSED_OP
   }
   // the functions that belong to no group (library/functions.def)
 #define TORCHLIE_FUNCTION(name, schema) m.def(#name schema);
