@@ -639,7 +639,7 @@ template <class G>
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations_backward(
     const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_, const at::Tensor& C_, const at::Tensor& w_,
     const at::Tensor& gH_, const at::Tensor& gg_, const at::Tensor& gc_) {
-  constexpr int K = G::K, N = G::N, D = G::D;
+  constexpr int K = G::K;
   const char* op = "project_normal_equations_backward";
   check_projection_operands<G>(op, X_, p_, uv_, C_, w_);
   const auto batch = batch_of(X_, 2);

@@ -121,6 +121,19 @@ struct Logm3 {
     const R m = std::max(std::abs(z.real()), std::abs(z.imag()));
     return (m < 1e150 && m > 1e-150) ? std::sqrt(z.real() * z.real() + z.imag() * z.imag()) : std::abs(z);
   }
+  // a b and a conj(b) by the plain formula, for extended precision: without the NaN test after
+  // every product and the call to libgcc's __mulxc3 behind it (C's recovery of an infinite product
+  // that came out NaN: the logarithm of a matrix with such entries fails anyway), with the same
+  // roundings, as x87 arithmetic has no fused multiply-add (13 % of the time of an SL3 log). In
+  // double the code below keeps the complex operators: the compiler contracts their products into
+  // fused multiply-adds, and the way an expression is written decides which.
+  static constexpr bool kExtended = !std::is_same_v<R, real>;
+  static cplx mul(cplx a, cplx b) {
+    return {a.real() * b.real() - a.imag() * b.imag(), a.real() * b.imag() + a.imag() * b.real()};
+  }
+  static cplx mul_conj(cplx a, cplx b) {
+    return {a.real() * b.real() + a.imag() * b.imag(), a.imag() * b.real() - a.real() * b.imag()};
+  }
   // |re| + |im|: within a factor sqrt(2) of |z|, enough for the deflation test and the shift choice
   // (LAPACK's cabs1)
   static R cabs1(cplx z) { return std::abs(z.real()) + std::abs(z.imag()); }
@@ -131,20 +144,33 @@ struct Logm3 {
     if (a == cplx(0)) { c = 0, s = std::conj(b) / modulus(b); return; }
     const R na = modulus(a), nr = modulus(cplx(na, modulus(b)));
     c = na / nr;
-    s = (a / na) * std::conj(b) / nr;
+    if constexpr (kExtended)
+      s = mul_conj(a / na, b) / nr;
+    else
+      s = (a / na) * std::conj(b) / nr;
   }
   static void rotate_rows(cplx (*H)[3], int i, R c, cplx s) {
     for (int j = 0; j < 3; ++j) {
       const cplx x = H[i][j], y = H[i + 1][j];
-      H[i][j] = c * x + s * y;
-      H[i + 1][j] = -std::conj(s) * x + c * y;
+      if constexpr (kExtended) {
+        H[i][j] = c * x + mul(s, y);
+        H[i + 1][j] = c * y - mul_conj(x, s);
+      } else {
+        H[i][j] = c * x + s * y;
+        H[i + 1][j] = -std::conj(s) * x + c * y;
+      }
     }
   }
   static void rotate_cols(cplx (*H)[3], int i, R c, cplx s) {  // H <- H G^H
     for (int k = 0; k < 3; ++k) {
       const cplx x = H[k][i], y = H[k][i + 1];
-      H[k][i] = c * x + std::conj(s) * y;
-      H[k][i + 1] = -s * x + c * y;
+      if constexpr (kExtended) {
+        H[k][i] = c * x + mul_conj(y, s);
+        H[k][i + 1] = c * y - mul(s, x);
+      } else {
+        H[k][i] = c * x + std::conj(s) * y;
+        H[k][i + 1] = -s * x + c * y;
+      }
     }
   }
 
@@ -272,13 +298,21 @@ struct Logm3 {
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) {
         cplx acc = 0;
-        for (int k = 0; k <= j; ++k) acc += Q[i][k] * F[k][j];
+        for (int k = 0; k <= j; ++k)
+          if constexpr (kExtended)
+            acc += mul(Q[i][k], F[k][j]);
+          else
+            acc += Q[i][k] * F[k][j];
         QF[i][j] = acc;
       }
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) {
         cplx acc = 0;
-        for (int k = 0; k < 3; ++k) acc += QF[i][k] * std::conj(Q[j][k]);
+        for (int k = 0; k < 3; ++k)
+          if constexpr (kExtended)
+            acc += mul_conj(QF[i][k], Q[j][k]);
+          else
+            acc += QF[i][k] * std::conj(Q[j][k]);
         L[i * 3 + j] = acc.real();
       }
     for (int i = 0; i < 9; ++i)
