@@ -180,9 +180,10 @@ def test_both_paths_reject_the_same_shapes(requires_grad):
 
 @pytest.mark.parametrize("name", ["SE3", "SL3", "SO2"])
 def test_forward_mode_and_transforms_are_exact(name):
-    """forward-mode AD (torch.func.jvp, forward_ad dual tensors), torch.func.grad and vmap take the
-    composed path (the fused op has no tangent formula or batching rule): their results equal the
-    reverse-mode gradient and the unbatched call."""
+    """forward-mode AD (torch.func.jvp, forward_ad dual tensors) and torch.func.grad take the
+    composed path (the fused op has no tangent formula), vmap without gradients the fused op's
+    batching rule: their results equal the reverse-mode gradient (the fused backward) and the
+    unbatched call."""
     G = group(name)
     X, p, t, w = _problem(name, B=2, P=5)
     cost = lambda p: G.act_normal_equations(X, p, t, w)[2].sum()  # noqa: E731
@@ -194,14 +195,14 @@ def test_forward_mode_and_transforms_are_exact(name):
     with torch.autograd.forward_ad.dual_level():
         dual = torch.autograd.forward_ad.make_dual(p, tangent)
         fwd = torch.autograd.forward_ad.unpack_dual(cost(dual)).tangent
-    # measured <= 4.1e-15 relative (tangents pushed forward vs gradients pulled back)
+    # measured <= 8.1e-15 relative (tangents pushed forward through the composed ops vs gradients
+    # pulled back through the fused backward)
     for got in (jvp, fwd):
         assert torch.allclose(got, expected, rtol=1.6e-14, atol=0)
     # torch.func.grad composes act / act_jacobian, reverse mode runs the fused C++ backward: measured
     # <= 4.0e-16 relative to the largest entry
     assert (torch.func.grad(cost)(p) - grad).abs().amax() <= 1.6e-15 * grad.abs().amax()
-    # vmap composes act / act_jacobian, the unbatched call is the fused pass: measured <= 2.0e-16
-    # relative to the largest entry
+    # vmap runs the fused pass through its batching rule: measured equal to the unbatched call
     batched = torch.func.vmap(lambda p: G.act_normal_equations(X, p, t, w))(p[None])
     for a, b in zip(batched, G.act_normal_equations(X, p, t, w)):
         assert (a[0] - b).abs().amax() <= 8e-16 * b.abs().amax()

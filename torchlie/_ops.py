@@ -164,12 +164,18 @@ def validate_backward(g: GroupInfo, op: Op, args):
         check_gradient(g, name, fwd_args[0], grad, output_shape(g, op, batch, pd))
 
 
-def validate_normal_equations(g: GroupInfo, op: Op, args):
+def normal_equations_shapes(g: GroupInfo, batch):
+    """The shapes of a normal-equations op's three sums JtWJ, JtWr and the cost."""
+    batch, k = tuple(batch), g.dof
+    return batch + (k, k), batch + (k,), batch
+
+
+def validate_normal_equations(g: GroupInfo, op: Op, args, name=None):
     """The checks of a fused normal-equations op's arguments (the same as its C++ kernel's): X a
     float32 / float64 group element, every operand of X's dtype and device, points (..., P, d) with
     X's batch shape, targets of the points' shape, image points (..., P, d - 1), intrinsics
-    (..., d, d) and weights (..., P) exactly."""
-    name, d = op.name, g.point_dim
+    (..., d, d) and weights (..., P) exactly. name: the op named in the messages (default op's)."""
+    name, d = name or op.name, g.point_dim
     X, p = args[0], args[1]
     check_matrix(g, name, X)
     if X.dtype not in (torch.float32, torch.float64):
@@ -195,13 +201,12 @@ def validate_normal_equations_backward(g: GroupInfo, op: Op, args):
     kernel's): the forward op's inputs as validate_normal_equations checks them, then one gradient
     of exactly each differentiable output's shape (of any floating dtype: the kernel converts
     it)."""
-    n_in = len(op.args)
+    n_in, name = len(op.args), op.name + "_backward"
     fwd, grads = args[:n_in], args[n_in:]
-    validate_normal_equations(g, Op(op.name + "_backward", op.args, op.out, None), fwd)
+    validate_normal_equations(g, op, fwd, name)
     X = fwd[0]
-    batch, k = tuple(X.shape[:-2]), g.dof
-    for grad, shape in zip(grads, (batch + (k, k), batch + (k,), batch)):
-        check_gradient(g, op.name + "_backward", X, grad, shape)
+    for grad, shape in zip(grads, normal_equations_shapes(g, X.shape[:-2])):
+        check_gradient(g, name, X, grad, shape)
 
 
 def validate_function(name, args):
@@ -273,11 +278,9 @@ def _register_fakes(g: GroupInfo):
             if op.out in _NORMAL_EQUATIONS:
                 validate_normal_equations(g, op, args)
                 X = args[0]
-                batch = X.shape[:-2]
-                k = g.dof
-                out = X.new_empty(batch + (k, k)), X.new_empty(batch + (k,)), X.new_empty(batch)
+                out = tuple(X.new_empty(shape) for shape in normal_equations_shapes(g, X.shape[:-2]))
                 if op.out == "projected_normal_equations":
-                    out += (X.new_empty(batch, dtype=torch.int64),)
+                    out += (X.new_empty(X.shape[:-2], dtype=torch.int64),)
                 return out
             name = op.name
             if op.backward == "jacobian":

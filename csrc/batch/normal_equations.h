@@ -222,6 +222,20 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> act_normal_equations(const at::Te
   return {A, g, c};
 }
 
+// The gradients of a normal-equations op's three sums (JtWJ (..., k, k), JtWr (..., k), cost
+// (...)), checked against X's batch shape and device and converted to X's dtype, contiguous.
+template <class G>
+std::array<at::Tensor, 3> sum_gradients(const char* op, const at::Tensor& X, const at::Tensor& gH,
+                                        const at::Tensor& gg, const at::Tensor& gc) {
+  constexpr int K = G::K;
+  const auto batch = batch_of(X, 2);
+  check_gradient(G::name, op, X, gH, concat(batch, {K, K}));
+  check_gradient(G::name, op, X, gg, concat(batch, {K}));
+  check_gradient(G::name, op, X, gc, batch);
+  const auto dtype = X.scalar_type();
+  return {gH.to(dtype).contiguous(), gg.to(dtype).contiguous(), gc.to(dtype).contiguous()};
+}
+
 // One problem's gradients of JtWJ (k x k, row-major gH) and JtWr (gg) as the backward passes use
 // them: S = gH + gH^T (JtWJ is a symmetric function of J) and gg, in double.
 template <int K, class T>
@@ -247,12 +261,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> act_normal_equations_
   const char* op = "act_normal_equations_backward";
   check_normal_equations_operands<G>(op, X_, p_, t_, w_);
   const auto batch = batch_of(X_, 2);
-  check_gradient(G::name, op, X_, gH_, concat(batch, {K, K}));
-  check_gradient(G::name, op, X_, gg_, concat(batch, {K}));
-  check_gradient(G::name, op, X_, gc_, batch);
+  const auto sums = sum_gradients<G>(op, X_, gH_, gg_, gc_);
+  const at::Tensor &gH = sums[0], &gg = sums[1], &gc = sums[2];
   const auto X = X_.contiguous(), p = p_.contiguous(), t = t_.contiguous(), w = w_.contiguous();
-  const auto gH = gH_.to(X.scalar_type()).contiguous(), gg = gg_.to(X.scalar_type()).contiguous(),
-             gc = gc_.to(X.scalar_type()).contiguous();
   const int64_t B = numel_of(batch), P = p.size(-2);
   auto gX = new_output(X.sizes(), X.options());
   auto gp = new_output(p.sizes(), X.options());
@@ -639,17 +650,13 @@ template <class G>
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equations_backward(
     const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& uv_, const at::Tensor& C_, const at::Tensor& w_,
     const at::Tensor& gH_, const at::Tensor& gg_, const at::Tensor& gc_) {
-  constexpr int K = G::K;
   const char* op = "project_normal_equations_backward";
   check_projection_operands<G>(op, X_, p_, uv_, C_, w_);
   const auto batch = batch_of(X_, 2);
-  check_gradient(G::name, op, X_, gH_, concat(batch, {K, K}));
-  check_gradient(G::name, op, X_, gg_, concat(batch, {K}));
-  check_gradient(G::name, op, X_, gc_, batch);
+  const auto sums = sum_gradients<G>(op, X_, gH_, gg_, gc_);
+  const at::Tensor &gH = sums[0], &gg = sums[1], &gc = sums[2];
   const auto X = X_.contiguous(), p = p_.contiguous(), uv = uv_.contiguous(), C = C_.contiguous(),
              w = w_.contiguous();
-  const auto gH = gH_.to(X.scalar_type()).contiguous(), gg = gg_.to(X.scalar_type()).contiguous(),
-             gc = gc_.to(X.scalar_type()).contiguous();
   const int64_t B = numel_of(batch), P = p.size(-2);
   auto gX = new_output(X.sizes(), X.options());
   auto gp = new_output(p.sizes(), X.options());
