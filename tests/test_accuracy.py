@@ -604,6 +604,74 @@ def test_blocked_planar_backward_against_matrix_exp(name, dtype):
     assert torch.equal(out[:64], lb[:64]) and torch.equal(out[65], lb[65])
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_blocked_sim3_backward_against_matrix_exp(dtype):
+    """Sim3 exp and log backward block functions (groups/sim3/sim3_blocks.cpp: jr(v) = jl(-v) and
+    its inverse applied transposed as 3-vector products, sim_coeffs_d's series and closed form
+    lane-wise) against references built on torch.linalg.matrix_exp, as for the planar groups: the
+    exp backward is the vector-Jacobian product of matrix_exp(hat(v)), the log backward X^-T
+    vee_star(jr_inv(v)^T gv) with jr(v) = [vee(X^-1 dX/dv_k)]_k from autograd of matrix_exp.
+    Angles and dilations sweep the series lanes, the closed-form lanes and the lanes left to the
+    per-element formula (theta^2 < 1 with |lambda| >= 1, |lambda| > 690); each element's result
+    equals the one computed alone, and a non-finite input entry poisons its own element."""
+    G = group("Sim3")
+    ops = torch.ops.torchlie
+    V, (rot, lam, trans) = _similarity_block_tangents("Sim3")
+    v = torch.tensor(V)
+    B = v.shape[0]
+    gen = torch.Generator().manual_seed(41)
+    gX = torch.randn(B, 4, 4, generator=gen, dtype=torch.float64)
+    gv = torch.randn(B, 7, generator=gen, dtype=torch.float64)
+    X = G.exp(v)
+    # the references where matrix_exp and a 7 x 7 inverse are accurate: |lambda| <= 40, and for
+    # the log theta below the pole of jr_inv at 2 pi
+    theta = v[:, 3:6].norm(dim=1)
+    ok = v[:, 6].abs() <= 40
+    vr = v[ok].clone().requires_grad_(True)
+    Xr = torch.linalg.matrix_exp(G.hat(vr))
+    ref_e, = torch.autograd.grad(Xr, vr, gX[ok])
+    dX = torch.autograd.functional.jacobian(lambda u: torch.linalg.matrix_exp(G.hat(u)).sum(0), v[ok],
+                                            vectorize=True)  # (4, 4, b, 7)
+    Xo = Xr.detach()
+    M = torch.linalg.inv(Xo)[:, None] @ dX.permute(2, 3, 0, 1)  # (b, 7, 4, 4)
+    jr = G.vee(M).transpose(-1, -2)
+    w = (torch.linalg.inv(jr).transpose(-1, -2) @ gv[ok][..., None])[..., 0]
+    gens = G.generators(dtype=torch.float64)
+    W = torch.einsum("bk,kij->bij", w / gens.flatten(1).square().sum(1), gens)
+    ref_l = torch.linalg.inv(Xo).transpose(-1, -2) @ W
+    vd, Xd, gXd, gvd = (a.to(dtype) for a in (v, X, gX, gv))
+    eb, lb = ops.sim3_exp_backward(vd, Xd, gXd), ops.sim3_log_backward(Xd, vd, gvd)
+    # relative to the element's largest entry (or 1); measured float64 up to 1.1e-14 (the log
+    # backward; the references' matrix_exp and inversions at e^40 carry their own rounding, and the
+    # 7 x 7 generic formula measured the same), float32 up to 2.5e-7
+    tol = 4e-14 if dtype == torch.float64 else 8 * torch.finfo(torch.float32).eps
+    log_rows = theta[ok] < 2 * math.pi - 0.1
+    for out, ref, rows in ((eb[ok], ref_e, slice(None)), (lb[ok], ref_l, log_rows)):
+        err = (out.double() - ref)[rows].abs().flatten(1).amax(1) / ref[rows].abs().flatten(1).amax(1).clamp_min(1)
+        assert float(err.max()) <= tol, (float(err.max()), int(err.argmax()))
+    # finite wherever the element and its gradient are representable (float32: e^|lambda| < 3e38)
+    rep = v[:, 6].abs() <= (700 if dtype == torch.float64 else 80)
+    assert bool(torch.isfinite(eb[rep]).all()) and bool(torch.isfinite(lb[rep & (theta < 2 * math.pi - 0.1)]).all())
+    for i in (0, 1, 7, 30, 63, 64, B - 1):  # (float32: the last element's e^692 overflows, NaN alone too)
+        sl = slice(i, i + 1)
+        torch.testing.assert_close(ops.sim3_exp_backward(vd[sl], Xd[sl], gXd[sl])[0], eb[i], rtol=0, atol=0,
+                                   equal_nan=True)
+        torch.testing.assert_close(ops.sim3_log_backward(Xd[sl], vd[sl], gvd[sl])[0], lb[i], rtol=0, atol=0,
+                                   equal_nan=True)
+    Xn, gn, vn = Xd.clone(), gXd.clone(), vd.clone()
+    Xn[B - 1, 3, 0] = float("nan")
+    gn[B - 2, 1, 1] = float("inf")
+    vn[B - 3, 6] = float("nan")
+    same = lambda a, b: torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # noqa: E731
+    out = ops.sim3_exp_backward(vn, Xn, gn)
+    assert bool(torch.isnan(out[B - 3:]).all())
+    same(out[:B - 3], eb[:B - 3])
+    out = ops.sim3_log_backward(Xn, vn, gvd)
+    assert bool(torch.isnan(out[B - 3]).all()) and bool(torch.isnan(out[B - 1]).all())
+    same(out[:B - 3], lb[:B - 3])
+    same(out[B - 2], lb[B - 2])
+
+
 def _similarity_block_tangents(name):
     """(tangents, rotation / dilation / translation coordinates) of the Sim2 / Sim3 block sweep:
     angles either side of the series switch 1, near pi, 2 pi - 1e-3 and 12, each with dilations

@@ -92,7 +92,7 @@ struct Ops {
     const auto v = v_.contiguous(), X = X_.contiguous(), g = g_.to(v.scalar_type()).contiguous();
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), v.options())};
-    if constexpr (HasExpBackwardBlock<G>) {  // all groups but Sim3
+    if constexpr (HasExpBackwardBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<3>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, K,
@@ -136,7 +136,7 @@ struct Ops {
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
-    if constexpr (HasLogBackwardBlock<G>) {  // SO2, SE2, Sim2, SO3, SE3
+    if constexpr (HasLogBackwardBlock<G>) {  // all groups but SL3 and Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       // the block loops need dense operands (no broadcasting of v / g)

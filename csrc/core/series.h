@@ -145,6 +145,7 @@ inline void sim_coeffs(real t2, real t, real lam, real& W1, real& W2, real& W3) 
 // differentiated in closed form: f_lambda = (e^-lambda - f)/z, f_theta = i (e^{i theta} - f)/z.
 struct SimCoeffsD {
   real F1, W2, W3;     // V = F1 I + W2 w_x + W3 w_x^2
+  real W1;             // Re mu = F1 - theta^2 W3 without cancellation (V^-1, Sim3::v_matrix_inv)
   real F1l, W2l, W3l;  // d/dlambda
   real W2t, W3t;       // d/d(theta^2)
 };
@@ -175,8 +176,9 @@ inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
       G[1] = sim_g1(lam);
       for (int k = 1; k < KG; ++k) G[k + 1] = (inv_factorial(k + 1) - G[k]) / lam - F[k + 2];
     }
-    real w2 = 0, w3 = 0, w2l = 0, w3l = 0, w2t = 0, w3t = 0;
+    real w1 = 0, w2 = 0, w3 = 0, w2l = 0, w3l = 0, w2t = 0, w3t = 0;
     for (int j = J - 1; j >= 0; --j) {
+      w1 = F[2 * j + 1] - t2 * w1;
       w2 = F[2 * j + 2] - t2 * w2;
       w3 = F[2 * j + 3] - t2 * w3;
       w2l = G[2 * j + 2] - t2 * w2l;
@@ -184,7 +186,7 @@ inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
       w2t = (j + 1) * F[2 * j + 4] - t2 * w2t;
       w3t = (j + 1) * F[2 * j + 5] - t2 * w3t;
     }
-    r.F1 = F[1], r.W2 = w2, r.W3 = w3;
+    r.F1 = F[1], r.W2 = w2, r.W3 = w3, r.W1 = w1;
     r.F1l = -G[1], r.W2l = -w2l, r.W3l = -w3l;
     r.W2t = -w2t, r.W3t = -w3t;
     return r;
@@ -204,6 +206,7 @@ inline SimCoeffsD sim_coeffs_d(real t2, real t, real lam) {
   div_z(el - fr, -fi, flr, fli);
   div_z(fi - s, c - fr, ftr, fti);  // i (e^{i theta} - f)
   r.F1 = expm_rem1(lam);
+  r.W1 = fr;
   r.F1l = -sim_g1(lam);
   r.W2 = fi / t;
   r.W3 = (r.F1 - fr) / t2;

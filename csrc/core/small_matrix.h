@@ -183,5 +183,19 @@ inline void poly_skew(real a, real b, real c, const real* w, real* out) {
   out[6] -= b * w[1], out[7] += b * w[0];
 }
 
+// 3-vectors by value, for the lane loops (a pointer into a lane-private array would keep a loop
+// from vectorising) and the per-element formulas that share their code
+struct V3 {
+  double x, y, z;
+};
+__attribute__((always_inline)) inline V3 cr(const V3& a, const V3& b) {
+  return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
+}
+__attribute__((always_inline)) inline double dot(const V3& a, const V3& b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+// (I + b W + c W^2) y = y + b (w x y) + c (w x (w x y)), W = w_x
+__attribute__((always_inline)) inline V3 poly_apply(const V3& w, const V3& y, double b, double c) {
+  const V3 x = cr(w, y), z = cr(w, x);
+  return {y.x + b * x.x + c * z.x, y.y + b * x.y + c * z.y, y.z + b * x.z + c * z.z};
+}
 
 }  // namespace torchlie

@@ -177,6 +177,218 @@ __attribute__((always_inline)) inline void sim3_log_block_impl(const T* X, T* v,
       }
 }
 
+// ------------------------------------------------------------------ backward
+// Sim3JlCoeffs (groups/sim3/sim3.h) lane-wise at ln = -lambda, from t^2 and SO3's rB, rC, vinv
+// (rot_coeffs_block_impl): for t^2 < 1 (where the caller guarantees |ln| < 1) sim_coeffs_d's
+// series, with its recurrences run in one downward pass that feeds each Horner sum the F_k /
+// G_k it needs in turn (the same operations as sim_coeffs_d's arrays); for t^2 >= 1 its closed
+// form f = W_1 + i t W_2 = (e^(i t) - e^-ln) / (ln + i t), differentiated in closed form, with
+// sin t and cos t from sincos_lane, e^-+ln from exp_lane (|ln| <= 690 here) and F_1, G_1 from the
+// recurrences where |ln| < 1, else (1 - e^-ln) / ln and (1 - e^-ln (1 + ln)) / ln^2. Both are
+// evaluated and the lane's selected. Returned by value (see se2_coeffs_lane).
+struct Complex {
+  double re, im;
+};
+// (a + i b) / (ln + i t), id = 1 / (ln^2 + t^2)
+__attribute__((always_inline)) inline Complex div_z(double a, double b, double ln, double t, double id) {
+  return {(a * ln + b * t) * id, (b * ln - a * t) * id};
+}
+__attribute__((always_inline)) inline Sim3JlCoeffs sim3_jl_coeffs_lane(double t2, double ln, double rB, double rC,
+                                                                      double vinv) {
+  constexpr int KF = 27, KG = 25;  // sim_coeffs_d's 2J + 3 and 2J + 1, J = 12
+  const double al = std::abs(ln);
+  const double ls = al < kExpSeriesX ? ln : 0.0;  // the recurrences' argument
+  double f = 0;  // F_(KF+1) = remainder_series(ls, KF + 1, 1)
+#pragma GCC unroll 20
+  for (int j = 19; j >= 0; --j) f = kInvFactorial.v[j + KF + 1] - ls * f;
+  double g = 0;  // G_KG
+#pragma GCC unroll 20
+  for (int m = 19; m >= 0; --m) g = (m + 1) * kInvFactorial.v[m + KG + 1] - ls * g;
+  double w1 = 0, w2 = 0, w3 = 0, w2t = 0, w3t = 0, w2l = 0, w3l = g;  // (w3l: its first term, G_25)
+  double fk1 = f, fk = 0;  // F_(k+1), F_k
+#pragma GCC unroll 27
+  for (int k = KF; k >= 1; --k) {
+    fk = kInvFactorial.v[k] - ls * fk1;
+    if (k % 2 == 1 && k <= 23) w1 = fk - t2 * w1;
+    if (k % 2 == 0 && k <= 24) w2 = fk - t2 * w2;
+    if (k % 2 == 1 && k >= 3 && k <= 25) w3 = fk - t2 * w3;
+    if (k % 2 == 0 && k >= 4) w2t = ((k - 2) / 2) * fk - t2 * w2t;
+    if (k % 2 == 1 && k >= 5) w3t = ((k - 3) / 2) * fk - t2 * w3t;
+    if (k >= 3 && k <= KG + 1) {  // G_(k-2) = 1/(k-1)! - ls (G_(k-1) + F_k)
+      const int m = k - 2;
+      g = kInvFactorial.v[m + 1] - ls * (g + fk);
+      if (m % 2 == 0 && m >= 2) w2l = g - t2 * w2l;
+      if (m % 2 == 1 && m >= 3) w3l = g - t2 * w3l;
+    }
+    fk1 = fk;
+  }
+  // (fk = F_1, g = G_1)
+  const bool series = t2 < kTrigSeriesT2;
+  const double tt = series ? 1.0 : t2, t = std::sqrt(tt), it = 1 / t, it2 = 1 / tt;
+  const SinCosLane sc = sincos_lane(t);
+  const double el = exp_lane(-ln), s = exp_lane(ln);
+  const double id = 1 / (ln * ln + tt);
+  const Complex fz = div_z(sc.c - el, sc.s, ln, t, id), fl = div_z(el - fz.re, -fz.im, ln, t, id),
+                ft = div_z(fz.im - sc.s, sc.c - fz.re, ln, t, id);
+  const double fr = fz.re, fi = fz.im, flr = fl.re, fli = fl.im, ftr = ft.re, fti = ft.im;
+  const double lc = al < kExpSeriesX ? 1.0 : ln;
+  const double F1 = al < kExpSeriesX ? fk : (1 - el) / lc;
+  const double F1l = al < kExpSeriesX ? -g : -(1 - el * (1 + ln)) / (lc * lc);
+  const double W2 = fi * it, W3 = (F1 - fr) * it2;
+  Sim3JlCoeffs r;
+  r.s = s, r.s_inv = el, r.rB = rB, r.rC = rC, r.vinv = vinv;
+  r.F1 = F1, r.F1l = F1l;
+  r.W1 = series ? w1 : fr;
+  r.W2 = series ? w2 : W2;
+  r.W3 = series ? w3 : W3;
+  r.W2l = series ? -w2l : fli * it;
+  r.W3l = series ? -w3l : (F1l - flr) * it2;
+  r.W2t = series ? -w2t : (fti - W2) * (0.5 * it2);
+  r.W3t = series ? -w3t : -(ftr * (0.5 * it) + W3) * it2;
+  return r;
+}
+
+// The lanes the blocks compute (the others take Sim3's per-element formula): finite entries,
+// |omega| < 1e6 (sincos_lane's range), |lambda| <= 690 (exp_lane's, and the unscaled closed
+// form's), and not (theta^2 < 1 and |lambda| >= 1), where sim_coeffs_d's series runs its
+// recurrences upwards.
+inline bool sim3_backward_lane_ok(double t2, double lam) {
+  const double al = std::abs(lam);
+  return t2 < 1e12 && al <= -kSimScaledLambda && (t2 >= kTrigSeriesT2 || al < kExpSeriesX);
+}
+
+struct Sim3BwdStage {
+  alignas(64) double v[7][kCoeffBlock], X[16][kCoeffBlock], g[16][kCoeffBlock], out[16][kCoeffBlock];
+  alignas(64) double t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock], Vi[kCoeffBlock];
+  alignas(64) double k[14][kCoeffBlock];  // Sim3JlCoeffs, in its order
+};
+
+// Sim3JlCoeffs of every lane into S.k, in a loop of its own (one loop with the products after it
+// is too large for GCC to vectorise)
+__attribute__((always_inline)) inline void sim3_bwd_coeffs(Sim3BwdStage& S, int np) {
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const Sim3JlCoeffs k = sim3_jl_coeffs_lane(S.t2[l], -S.v[6][l], S.B[l], S.C[l], S.Vi[l]);
+    S.k[0][l] = k.s, S.k[1][l] = k.s_inv, S.k[2][l] = k.F1, S.k[3][l] = k.W1, S.k[4][l] = k.W2;
+    S.k[5][l] = k.W3, S.k[6][l] = k.F1l, S.k[7][l] = k.W2l, S.k[8][l] = k.W3l, S.k[9][l] = k.W2t;
+    S.k[10][l] = k.W3t, S.k[11][l] = k.rB, S.k[12][l] = k.rC, S.k[13][l] = k.vinv;
+  }
+}
+__attribute__((always_inline)) inline Sim3JlCoeffs sim3_bwd_coeffs_of(const Sim3BwdStage& S, int l) {
+  return {S.k[0][l], S.k[1][l], S.k[2][l],  S.k[3][l],  S.k[4][l],  S.k[5][l],  S.k[6][l],
+          S.k[7][l], S.k[8][l], S.k[9][l], S.k[10][l], S.k[11][l], S.k[12][l], S.k[13][l]};
+}
+
+// Stage n elements (v: 7 entries, X: 16, g: gsize), padding to padded_lanes(n) lanes; an element
+// outside sim3_backward_lane_ok gets v = 0 (its lane computes harmless numbers, replaced by the
+// caller). bad: non-finite elements, special: the others the lanes leave.
+template <class T>
+__attribute__((always_inline)) inline int sim3_bwd_stage(Sim3BwdStage& S, const T* v, const T* X, const T* g,
+                                                        int gsize, int n, uint64_t& bad, uint64_t& special) {
+  bad = special = 0;
+  for (int l = 0; l < n; ++l) {
+    uint64_t acc = 0;
+    for (int k = 0; k < 7; ++k) S.v[k][l] = v[7 * l + k], acc |= nonfinite_bits(S.v[k][l]);
+    for (int k = 0; k < 16; ++k) S.X[k][l] = X[16 * l + k], acc |= nonfinite_bits(S.X[k][l]);
+    for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k], acc |= nonfinite_bits(S.g[k][l]);
+    const double t2 = S.v[3][l] * S.v[3][l] + S.v[4][l] * S.v[4][l] + S.v[5][l] * S.v[5][l];
+    const bool nonfinite = (acc >> 63) != 0, ok = !nonfinite && sim3_backward_lane_ok(t2, S.v[6][l]);
+    bad |= static_cast<uint64_t>(nonfinite) << l;
+    special |= static_cast<uint64_t>(!nonfinite && !ok) << l;
+    if (!ok)
+      for (int k = 0; k < 7; ++k) S.v[k][l] = 0;
+  }
+  const int np = padded_lanes(n);
+  for (int l = n; l < np; ++l) {
+    for (int k = 0; k < 7; ++k) S.v[k][l] = 0;
+    for (int k = 0; k < 16; ++k) S.X[k][l] = (k % 5 == 0), S.g[k][l] = 0;
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) S.t2[l] = S.v[3][l] * S.v[3][l] + S.v[4][l] * S.v[4][l] + S.v[5][l] * S.v[5][l];
+  return np;
+}
+
+__attribute__((always_inline)) inline double xtg(const Sim3BwdStage& S, int l, int i, int j) {  // (X^T g)_ij
+  return S.X[i][l] * S.g[j][l] + S.X[4 + i][l] * S.g[4 + j][l] + S.X[8 + i][l] * S.g[8 + j][l] +
+         S.X[12 + i][l] * S.g[12 + j][l];
+}
+
+// gv = jr(v)^T gamma, gamma from M = X^T g (Sim3::exp_backward)
+template <class T>
+__attribute__((always_inline)) inline void sim3_exp_bwd_impl(const T* v, const T* X, const T* g, T* gv, int n) {
+  Sim3BwdStage S;
+  uint64_t bad, special;
+  const int np = sim3_bwd_stage(S, v, X, g, 16, n, bad, special);
+  rot_coeffs_block_impl<false>(S.t2, S.A, S.B, S.C, nullptr, nullptr, np);
+  for (int l = 0; l < np; ++l) S.Vi[l] = 0;
+  sim3_bwd_coeffs(S, np);
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    // (X^T g)_ij (a function, not a lambda: a closure inside the loop would keep it from vectorising)
+    const double g0 = xtg(S, l, 0, 3), g1 = xtg(S, l, 1, 3), g2 = xtg(S, l, 2, 3);
+    const double g3 = xtg(S, l, 2, 1) - xtg(S, l, 1, 2), g4 = xtg(S, l, 0, 2) - xtg(S, l, 2, 0);
+    const double g5 = xtg(S, l, 1, 0) - xtg(S, l, 0, 1), g6 = -xtg(S, l, 3, 3);
+    const Sim3Tangent o = sim3_jr_transpose_apply(sim3_bwd_coeffs_of(S, l), V3{S.v[0][l], S.v[1][l], S.v[2][l]},
+                                                  V3{S.v[3][l], S.v[4][l], S.v[5][l]},
+                                                  Sim3Tangent{{g0, g1, g2}, {g3, g4, g5}, g6});
+    S.out[0][l] = o.u.x, S.out[1][l] = o.u.y, S.out[2][l] = o.u.z;
+    S.out[3][l] = o.w.x, S.out[4][l] = o.w.y, S.out[5][l] = o.w.z, S.out[6][l] = o.l;
+  }
+  for (int l = 0; l < n; ++l)
+#pragma GCC unroll 7
+    for (int k = 0; k < 7; ++k) gv[7 * l + k] = static_cast<T>(S.out[k][l]);
+  nan_fill(bad, gv, n, 7);
+  for (int l = 0; l < n; ++l)
+    if (special >> l & 1) {
+      real vb[7], Xb[16], gb[16], ob[7];
+      for (int k = 0; k < 7; ++k) vb[k] = v[7 * l + k];
+      for (int k = 0; k < 16; ++k) Xb[k] = X[16 * l + k], gb[k] = g[16 * l + k];
+      Sim3::exp_backward(vb, Xb, gb, ob);
+      for (int k = 0; k < 7; ++k) gv[7 * l + k] = static_cast<T>(ob[k]);
+    }
+}
+
+// gX = X^-T vee_star(jr_inv(v)^T gv) (Sim3::log_backward)
+template <class T>
+__attribute__((always_inline)) inline void sim3_log_bwd_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
+  Sim3BwdStage S;
+  uint64_t bad, special;
+  const int np = sim3_bwd_stage(S, v, X, gv, 7, n, bad, special);
+  rot_coeffs_block_impl<false, true>(S.t2, S.A, S.B, S.C, nullptr, nullptr, np, S.Vi);
+  sim3_bwd_coeffs(S, np);
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const Sim3Tangent y = sim3_jr_inv_transpose_apply(
+        sim3_bwd_coeffs_of(S, l), V3{S.v[0][l], S.v[1][l], S.v[2][l]}, V3{S.v[3][l], S.v[4][l], S.v[5][l]},
+        Sim3Tangent{{S.g[0][l], S.g[1][l], S.g[2][l]}, {S.g[3][l], S.g[4][l], S.g[5][l]}, S.g[6][l]});
+    const Sim3LogGrad o = sim3_log_grad(V3{S.X[0][l], S.X[1][l], S.X[2][l]}, V3{S.X[4][l], S.X[5][l], S.X[6][l]},
+                                        V3{S.X[8][l], S.X[9][l], S.X[10][l]}, V3{S.X[3][l], S.X[7][l], S.X[11][l]},
+                                        S.X[15][l], V3{y.u.x, y.u.y, y.u.z}, V3{y.w.x, y.w.y, y.w.z}, y.l);
+    S.out[0][l] = o.r0.x, S.out[1][l] = o.r0.y, S.out[2][l] = o.r0.z, S.out[3][l] = o.c0;
+    S.out[4][l] = o.r1.x, S.out[5][l] = o.r1.y, S.out[6][l] = o.r1.z, S.out[7][l] = o.c1;
+    S.out[8][l] = o.r2.x, S.out[9][l] = o.r2.y, S.out[10][l] = o.r2.z, S.out[11][l] = o.c2;
+    S.out[12][l] = o.b.x, S.out[13][l] = o.b.y, S.out[14][l] = o.b.z, S.out[15][l] = o.b3;
+  }
+  for (int l = 0; l < n; ++l)
+#pragma GCC unroll 16
+    for (int e = 0; e < 16; ++e) gX[16 * l + e] = static_cast<T>(S.out[e][l]);
+  nan_fill(bad, gX, n, 16);
+  for (int l = 0; l < n; ++l)
+    if (special >> l & 1) {
+      real Xb[16], vb[7], gb[7], ob[16];
+      for (int k = 0; k < 16; ++k) Xb[k] = X[16 * l + k];
+      for (int k = 0; k < 7; ++k) vb[k] = v[7 * l + k], gb[k] = gv[7 * l + k];
+      Sim3::log_backward(Xb, vb, gb, ob);
+      for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(ob[k]);
+    }
+}
+
+template <class T>
+TORCHLIE_LANE_BODY(Sim3ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
+                   sim3_exp_bwd_impl(v, X, g, gv, n));
+template <class T>
+TORCHLIE_LANE_BODY(Sim3LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
+                   sim3_log_bwd_impl(X, v, gv, gX, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim3ExpLanes, (const T* v, T* X, int n), sim3_exp_block_impl<T>(v, X, n));
 template <class T>
@@ -187,5 +399,17 @@ void sim3_exp_block(const double* v, double* X, int n) { simd_dispatch<Sim3ExpLa
 void sim3_exp_block(const float* v, float* X, int n) { simd_dispatch<Sim3ExpLanes<float>>(v, X, n); }
 void sim3_log_block(const double* X, double* v, int n) { simd_dispatch<Sim3LogLanes<double>>(X, v, n); }
 void sim3_log_block(const float* X, float* v, int n) { simd_dispatch<Sim3LogLanes<float>>(X, v, n); }
+void sim3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
+  simd_dispatch<Sim3ExpBackwardLanes<double>>(v, X, g, gv, n);
+}
+void sim3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
+  simd_dispatch<Sim3ExpBackwardLanes<float>>(v, X, g, gv, n);
+}
+void sim3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
+  simd_dispatch<Sim3LogBackwardLanes<double>>(X, v, gv, gX, n);
+}
+void sim3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
+  simd_dispatch<Sim3LogBackwardLanes<float>>(X, v, gv, gX, n);
+}
 
 }  // namespace torchlie

@@ -162,23 +162,6 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
   }
 }
 
-
-
-// 3-vectors by value in the lane loops (no pointers into lane-private arrays: the loops vectorise)
-// Q(-u, -w)^T y (SE3::q_transpose_apply with C1 = C, C2 = D, C3 = (D - 3E)/2), lane-wise:
-// Q^T = -U/2 + C1 (UW + WU - WUW) + C2 (3 WUW - UWW - WWU) + C3 (WWUW + WUWW), U = u_x, W = w_x
-struct V3 {
-  double x, y, z;
-};
-__attribute__((always_inline)) inline V3 cr(const V3& a, const V3& b) {
-  return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
-}
-// (I + b W + c W^2) y = y + b (w x y) + c (w x (w x y))
-__attribute__((always_inline)) inline V3 poly_apply(const V3& w, const V3& y, double b, double c) {
-  const V3 x = cr(w, y), z = cr(w, x);
-  return {y.x + b * x.x + c * z.x, y.y + b * x.y + c * z.y, y.z + b * x.z + c * z.z};
-}
-
 // Whole exp of SO3 for a block of n <= kCoeffBlock contiguous elements, in the input's storage
 // type: the tangents are widened to double into structure-of-arrays buffers, the coefficients come
 // from the blocked A, B above, and the matrix entries R = I + A w_x + B w_x^2 (eq 103) are formed
