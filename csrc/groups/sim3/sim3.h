@@ -237,9 +237,9 @@ struct Sim3 {
   }
   static void jl(const real* v, real* J) { jl_closed(v, J); }
 
-  // ---- exp and log backward per element (the block functions' formulas, for broadcast operands
-  // and for the lanes the blocks leave to the scalar coefficients): Sim3JlCoeffs at n = -v, then
-  // sim3_jr_transpose_apply / sim3_jr_inv_transpose_apply (above)
+  // ---- exp and log backward per element (the block functions' formulas, for the lanes the blocks
+  // leave to the scalar coefficients): Sim3JlCoeffs at n = -v, then sim3_jr_transpose_apply /
+  // sim3_jr_inv_transpose_apply (above)
   static Sim3JlCoeffs jl_coeffs_at_negative(const real* v) {
     const real* w = v + 3;
     const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], t = std::sqrt(t2), ln = -v[6];
