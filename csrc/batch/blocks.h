@@ -22,12 +22,6 @@ concept HasExpBackwardBlock =
 template <class G>
 concept HasLogBackwardBlock =
     requires(const double* a, double* b) { G::template log_backward_block<double>(a, a, a, b, 1); };
-// ... and per-element closed forms of a backward (otherwise Generic<G>'s formula from the generators)
-template <class G>
-concept HasExpBackward = requires(const real* a, real* o) { G::exp_backward(a, a, a, o); };
-template <class G>
-concept HasLogBackward = requires(const real* a, real* o) { G::log_backward(a, a, a, o); };
-
 // The block functions run over the batch split across the threads: f(first element, count).
 template <class F>
 void for_each_block(int64_t B, int64_t grain, F f) {

@@ -100,10 +100,7 @@ struct Ops {
     } else {
       run_batched<3, 1, kHeavy>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
-                                  if constexpr (HasExpBackward<G>)
-                                    G::exp_backward(in[0], in[1], in[2], o[0]);  // group's fast path
-                                  else
-                                    Gen::exp_backward(in[0], in[1], in[2], o[0]);
+                                  Gen::exp_backward(in[0], in[1], in[2], o[0]);
                                 });
     }
     return out[0];
@@ -136,24 +133,19 @@ struct Ops {
     const auto X = X_.contiguous(), v = v_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
+    // (the checks above leave every operand of the one batch shape the block loops need)
     if constexpr (HasLogBackwardBlock<G>) {  // all groups but SL3 and Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      // the block loops need dense operands (no broadcasting of v / g)
-      if (batch_of(v, 1).equals(batch) && batch_of(g, 1).equals(batch)) {
-        over_blocks_any_dtype<3>(kGrainLight, {X, v, g}, {N * N, K, K}, out, N * N, [](const auto& p, auto* o, int n) {
-          G::log_backward_block(p[0], p[1], p[2], o, n);
-        });
-        return out[0];
-      }
-    }
-    run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
-                              [](const real* const* in, real* const* o) {
-                                if constexpr (HasLogBackward<G>)
-                                  G::log_backward(in[0], in[1], in[2], o[0]);  // group's fast path
-                                else
+      over_blocks_any_dtype<3>(kGrainLight, {X, v, g}, {N * N, K, K}, out, N * N, [](const auto& p, auto* o, int n) {
+        G::log_backward_block(p[0], p[1], p[2], o, n);
+      });
+    } else {
+      run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
+                                [](const real* const* in, real* const* o) {
                                   Gen::log_backward(in[0], in[1], in[2], o[0]);
-                              });
+                                });
+    }
     return out[0];
   }
 

@@ -89,64 +89,6 @@ struct SE3 {
       Q[i] = 0.5 * U[i] + C1 * (WU[i] + UW[i] + WUW[i]) + C2 * (WWU[i] + UWW[i] - 3 * WUW[i]) +
              C3 * (WUWW[i] + WWUW[i]);
   }
-  // Q(u, w)^T y without forming Q, by cross products (U = u_x, W = w_x, U^T = -U, W^T = -W):
-  // Q^T = -U/2 + C1 (UW + WU - WUW) + C2 (3 WUW - UWW - WWU) + C3 (WWUW + WUWW)
-  static void q_transpose_apply(const real* u, const real* w, const real* y, real* out) {
-    q_transpose_apply(u, w, y, out, rot_coeffs(w[0] * w[0] + w[1] * w[1] + w[2] * w[2], true));
-  }
-  static void q_transpose_apply(const real* u, const real* w, const real* y, real* out, const RotCoeffs& k) {
-    const real C1 = k.C, C2 = k.D, C3 = 0.5 * (k.D - 3 * k.E);
-    real Uy[3], Wy[3], UWy[3], WUy[3], WUWy[3], WWy[3], UWWy[3], WWUy[3], WWUWy[3], WUWWy[3];
-    cross(u, y, Uy);
-    cross(w, y, Wy);
-    cross(u, Wy, UWy);
-    cross(w, Uy, WUy);
-    cross(w, UWy, WUWy);
-    cross(w, Wy, WWy);
-    cross(u, WWy, UWWy);
-    cross(w, WUy, WWUy);
-    cross(w, WUWy, WWUWy);
-    cross(w, UWWy, WUWWy);
-    for (int i = 0; i < 3; ++i)
-      out[i] = -0.5 * Uy[i] + C1 * (UWy[i] + WUy[i] - WUWy[i]) + C2 * (3 * WUWy[i] - UWWy[i] - WWUy[i]) +
-               C3 * (WWUWy[i] + WUWWy[i]);
-  }
-
-
-  // gX = X^-T vee_star(jr_inv(v)^T gv) (the generic formula) with
-  // jr_inv = [[Ji, -Ji Qr Ji], [0, Ji]], Ji = J(-w)^-1, Qr = Q(-u, -w), Ji^T = J(w)^-1.
-  static void log_backward(const real* X, const real* v, const real* gv, real* gX) {
-    const real* w = v + 3;
-    const real t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
-    log_backward_with_coeffs(X, v, gv, gX, rot_coeffs(t2, true), vinv_coeff(t2, std::sqrt(t2)));
-  }
-  // the formula, given the coefficients of w
-  static void log_backward_with_coeffs(const real* X, const real* v, const real* gv, real* gX, const RotCoeffs& k,
-                                       real vinv) {
-    const real* w = v + 3;
-    real Jit[9], wu[3], tmp[3], q[3], ww[3], mu[3], mw[3];
-    poly_skew(1, -0.5, vinv, w, Jit);  // SO3::jl_inv(w)
-    matmul<3, 3, 1>(Jit, gv, wu);
-    for (int i = 0; i < 3; ++i) mu[i] = -v[i], mw[i] = -w[i];
-    q_transpose_apply(mu, mw, wu, q, k);
-    for (int i = 0; i < 3; ++i) tmp[i] = gv[3 + i] - q[i];
-    matmul<3, 3, 1>(Jit, tmp, ww);
-    // vee_star(w) = [ww_x / 2, wu; 0, 0]; X^-T = [R, 0; -t^T R, 1]
-    const real R[9] = {X[0], X[1], X[2], X[4], X[5], X[6], X[8], X[9], X[10]};
-    real S[9], RS[9], Rw[3];
-    const real hw[3] = {0.5 * ww[0], 0.5 * ww[1], 0.5 * ww[2]};
-    skew(hw, S);
-    matmul<3, 3, 3>(R, S, RS);
-    matmul<3, 3, 1>(R, wu, Rw);
-    const real t[3] = {X[3], X[7], X[11]};
-    for (int i = 0; i < 3; ++i) {
-      gX[i * 4 + 0] = RS[i * 3 + 0], gX[i * 4 + 1] = RS[i * 3 + 1], gX[i * 4 + 2] = RS[i * 3 + 2];
-      gX[i * 4 + 3] = Rw[i];
-    }
-    for (int j = 0; j < 3; ++j) gX[12 + j] = -(t[0] * RS[j] + t[1] * RS[3 + j] + t[2] * RS[6 + j]);
-    gX[15] = -(t[0] * Rw[0] + t[1] * Rw[1] + t[2] * Rw[2]);
-  }
-
   static void jl(const real* v, real* J) {
     real Jr[9], Q[9];
     SO3::jl(v + 3, Jr);

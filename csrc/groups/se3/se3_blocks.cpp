@@ -6,8 +6,7 @@
 //
 // The backward: gv = jr(v)^T gamma and gX = X^-T vee_star(jr_inv(v)^T gv) (the generic formulas,
 // core/generic.h) with jr(v) = [[J(-w), Q(-u, -w)], [0, J(-w)]], written lane-wise as
-// matrix-vector products (SE3::log_backward in groups/se3/se3.h is the same formula per element,
-// for broadcast operands); the coefficients A..E (and V^-1's) come from rot_coeffs_block_impl,
+// matrix-vector products; the coefficients A..E (and V^-1's) come from rot_coeffs_block_impl,
 // the products are formed per lane, and the results are rounded once on the store. An element with
 // a non-finite entry in any input gets an all-NaN result.
 #include "groups/so3/so3_lanes.h"
@@ -175,7 +174,7 @@ template <class T>
 TORCHLIE_LANE_BODY(Se3LogLanes, (const T* X, T* v, int n), se3_log_block_lanes<T, Staging>(X, v, n));
 
 // ------------------------------------------------------------------ backward
-// Q(-u, -w)^T y (SE3::q_transpose_apply with C1 = C, C2 = D, C3 = (D - 3E)/2), lane-wise:
+// Q(-u, -w)^T y (Q as SE3::q_block, C1 = C, C2 = D, C3 = (D - 3E)/2) by cross products, lane-wise:
 // Q^T = -U/2 + C1 (UW + WU - WUW) + C2 (3 WUW - UWW - WWU) + C3 (WWUW + WUWW), U = u_x, W = w_x
 __attribute__((always_inline)) inline V3 q_neg_transpose_apply(const V3& u, const V3& w, const V3& y, double c1,
                                                               double c2, double c3) {
@@ -254,7 +253,7 @@ inline void exp_bwd_pad(ExpBwdStage& S, int n) {
 
 
 // ------------------------------------------------------------------ log backward
-// in: X (R, t), v = log X (u, w), gv; out: gX = X^-T vee_star(jr_inv(v)^T gv) (SE3::log_backward)
+// in: X (R, t), v = log X (u, w), gv; out: gX = X^-T vee_star(jr_inv(v)^T gv) (Generic::log_backward)
 struct LogBwdStage {
   alignas(64) double v[6][kCoeffBlock], gv[6][kCoeffBlock], R[9][kCoeffBlock], t[3][kCoeffBlock];
   alignas(64) double out[16][kCoeffBlock];
