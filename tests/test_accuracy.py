@@ -460,6 +460,53 @@ def test_blocked_kernels_lane_position_independent(name, dtype):
         assert torch.equal(lb[:bad_i], back[:bad_i])
 
 
+def _equal_bits(a, b):
+    """Equal NaN patterns, and the other entries equal bit for bit (signed zeros included)."""
+    if not torch.equal(a.isnan(), b.isnan()):
+        return False
+    fin = ~a.isnan()
+    itype = {torch.float64: torch.int64, torch.float32: torch.int32}.get(a.dtype, torch.int16)
+    return torch.equal(a[fin].view(itype), b[fin].view(itype))
+
+
+@pytest.mark.parametrize("name", ["SE3", "Sim3"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.float16])
+def test_blocked_act_matches_per_element_loop(name, dtype):
+    """The act / act_backward block functions (core/action_lanes.h: four elements per step through
+    register transposes) against the per-element loop (batch/loop.h, which serves broadcast batches):
+    bit for bit at every batch size around the block and lane boundaries, and a non-finite entry of
+    X, p or the gradient makes only its own element NaN."""
+    G = group(name)
+    ops = torch.ops.torchlie
+    act, act_bwd = getattr(ops, f"{G.info.key}_act"), getattr(ops, f"{G.info.key}_act_backward")
+    gen = torch.Generator().manual_seed(5)
+    for B in (1, 3, 4, 5, 8, 63, 64, 65, 67, 130, 4099):
+        v = torch.randn(B, G.dof, generator=gen, dtype=torch.float64)
+        X = G.exp(v).to(dtype)
+        p = (3 * torch.randn(B, 3, generator=gen, dtype=torch.float64)).to(dtype)
+        g = torch.randn(B, 3, generator=gen, dtype=torch.float64).to(dtype)
+        p[::7] = 0.0
+        p[1::9] = -0.0
+        # X[None] (batch (1, B)) against p (batch (B,)): the same pairs through the per-element loop
+        out, ref = act(X, p), act(X[None], p)[0]
+        assert _equal_bits(out, ref), (B, dtype)
+        gX, gp = act_bwd(X, p, g)
+        rX, rp = act_bwd(X[None], p, g[None])
+        assert _equal_bits(gX, rX[0]) and _equal_bits(gp, rp), (B, dtype)
+        for i in sorted({0, B // 2, B - 1}):
+            for k, (Xb, pb, gb) in enumerate([(X.clone(), p, g), (X, p.clone(), g), (X, p, g.clone())]):
+                bad = (Xb, pb, gb)[k]
+                bad.view(B, -1)[i, i % bad[0].numel()] = float("nan") if i % 2 else float("inf")
+                o = act(Xb, pb)
+                oX, op = act_bwd(Xb, pb, gb)
+                if k < 2:
+                    assert bool(o[i].isnan().all()) and _equal_bits(torch.cat([o[:i], o[i + 1:]]),
+                                                                     torch.cat([out[:i], out[i + 1:]]))
+                assert bool(oX[i].isnan().all()) and bool(op[i].isnan().all())
+                keep = torch.arange(B) != i
+                assert _equal_bits(oX[keep], gX[keep]) and _equal_bits(op[keep], gp[keep]), (B, i, k)
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_blocked_se3_backward_lane_position_independent(dtype):
     """The SE3 exp/log backward block functions (groups/se3/se3_blocks.cpp, four elements per AVX2
@@ -869,6 +916,9 @@ for dt in (torch.float64, torch.float32):
            "se3_compose": ops.se3_compose(X, X.flip(0)), "se3_inv": ops.se3_inv(X),
            "se3_compose_backward": torch.cat([t.flatten(1) for t in ops.se3_compose_backward(X, X.flip(0), g16)], 1),
            "se3_act": ops.se3_act(X, g6[:, :3].contiguous()), "se3_adjoint": ops.se3_adjoint(X),
+           "se3_act_backward": torch.cat([t.flatten(1) for t in ops.se3_act_backward(
+               X, g6[:, :3].contiguous(), g6[:, 3:].contiguous())], 1),
+           "sim3_act": ops.sim3_act(ops.sim3_exp(torch.cat([v, v[:, :1]], 1)), g6[:, :3].contiguous()),
            "se3_act_jacobian": ops.se3_act_jacobian(X, g6[:, 3:].contiguous()),
            "sl3_act": ops.sl3_act(ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 0.3), g6[:, :2].contiguous())}
     # position independence in this build too

@@ -22,6 +22,11 @@ concept HasExpBackwardBlock =
 template <class G>
 concept HasLogBackwardBlock =
     requires(const double* a, double* b) { G::template log_backward_block<double>(a, a, a, b, 1); };
+template <class G>
+concept HasActBlock = requires(const double* a, double* b) { G::template act_block<double>(a, a, b, 1); };
+template <class G>
+concept HasActBackwardBlock =
+    requires(const double* a, double* b) { G::template act_backward_block<double>(a, a, a, b, b, 1); };
 // The block functions run over the batch split across the threads: f(first element, count).
 template <class F>
 void for_each_block(int64_t B, int64_t grain, F f) {

@@ -36,32 +36,36 @@ struct Ops {
   static constexpr Float32Path kHeavy = K > 1 ? kFloat32ViaFloat64 : kFloat32Inline;
 
   // A block function over the batch (float / double operands, contiguous, of one batch shape):
-  // run(operand pointers, output pointer, n) for each block of n elements, operand i advancing by
-  // in_elem[i] entries an element and the output by out_elem.
-  template <int NIN, class Run>
+  // run(operand pointers, output pointers, n) for each block of n elements, operand i advancing by
+  // in_elem[i] entries an element and output j by out_elem[j].
+  template <int NIN, int NOUT, class Run>
   static void over_blocks(int64_t grain, const std::array<at::Tensor, NIN>& ins,
-                          const std::array<int64_t, NIN>& in_elem, at::Tensor& out, int64_t out_elem, Run run) {
-    const int64_t B = out.numel() / out_elem;
+                          const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, NOUT>& outs,
+                          const std::array<int64_t, NOUT>& out_elem, Run run) {
+    const int64_t B = outs[0].numel() / out_elem[0];
     AT_DISPATCH_FLOATING_TYPES(ins[0].scalar_type(), "block", [&] {
       std::array<const scalar_t*, NIN> ip;
+      std::array<scalar_t*, NOUT> op;
       for (int i = 0; i < NIN; ++i) ip[i] = ins[i].template const_data_ptr<scalar_t>();
-      scalar_t* o = out.mutable_data_ptr<scalar_t>();
+      for (int j = 0; j < NOUT; ++j) op[j] = outs[j].template mutable_data_ptr<scalar_t>();
       for_each_block(B, grain, [&](int64_t s, int n) {
         std::array<const scalar_t*, NIN> p;
+        std::array<scalar_t*, NOUT> o;
         for (int i = 0; i < NIN; ++i) p[i] = ip[i] + s * in_elem[i];
-        run(p, o + s * out_elem, n);
+        for (int j = 0; j < NOUT; ++j) o[j] = op[j] + s * out_elem[j];
+        run(p, o, n);
       });
     });
   }
   // ... and for every dtype: float16 / bfloat16 through float32
-  template <int NIN, class Run>
+  template <int NIN, int NOUT, class Run>
   static void over_blocks_any_dtype(int64_t grain, const std::array<at::Tensor, NIN>& ins,
-                                    const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, 1>& out,
-                                    int64_t out_elem, Run run) {
+                                    const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, NOUT>& outs,
+                                    const std::array<int64_t, NOUT>& out_elem, Run run) {
     if (float_or_double(ins[0]))
-      return over_blocks<NIN>(grain, ins, in_elem, out[0], out_elem, run);
-    through_float32<NIN, 1>(ins, out, [&](const auto& in, auto& o) {
-      over_blocks<NIN>(grain, in, in_elem, o[0], out_elem, run);
+      return over_blocks<NIN, NOUT>(grain, ins, in_elem, outs, out_elem, run);
+    through_float32<NIN, NOUT>(ins, outs, [&](const auto& in, auto& o) {
+      over_blocks<NIN, NOUT>(grain, in, in_elem, o, out_elem, run);
     });
   }
 
@@ -73,8 +77,8 @@ struct Ops {
     if constexpr (HasExpBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      over_blocks_any_dtype<1>(kExpBlockGrain, {v}, {K}, out, N * N,
-                               [](const auto& p, auto* o, int n) { G::exp_block(p[0], o, n); });
+      over_blocks_any_dtype<1, 1>(kExpBlockGrain, {v}, {K}, out, {N * N},
+                                  [](const auto& p, const auto& o, int n) { G::exp_block(p[0], o[0], n); });
     } else {
       run_batched<1, 1, kHeavy>("exp", {v}, {1}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
@@ -95,8 +99,10 @@ struct Ops {
     if constexpr (HasExpBackwardBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      over_blocks_any_dtype<3>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, K,
-                               [](const auto& p, auto* o, int n) { G::exp_backward_block(p[0], p[1], p[2], o, n); });
+      over_blocks_any_dtype<3, 1>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, {K},
+                                  [](const auto& p, const auto& o, int n) {
+                                    G::exp_backward_block(p[0], p[1], p[2], o[0], n);
+                                  });
     } else {
       run_batched<3, 1, kHeavy>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
@@ -114,8 +120,8 @@ struct Ops {
     if constexpr (HasLogBlock<G>) {  // all groups but SL3 and Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      over_blocks_any_dtype<1>(kGrainLight, {X}, {N * N}, out, K,
-                               [](const auto& p, auto* o, int n) { G::log_block(p[0], o, n); });
+      over_blocks_any_dtype<1, 1>(kGrainLight, {X}, {N * N}, out, {K},
+                                  [](const auto& p, const auto& o, int n) { G::log_block(p[0], o[0], n); });
     } else {
       run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight,
                                 [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
@@ -137,9 +143,10 @@ struct Ops {
     if constexpr (HasLogBackwardBlock<G>) {  // all groups but SL3 and Aff2
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      over_blocks_any_dtype<3>(kGrainLight, {X, v, g}, {N * N, K, K}, out, N * N, [](const auto& p, auto* o, int n) {
-        G::log_backward_block(p[0], p[1], p[2], o, n);
-      });
+      over_blocks_any_dtype<3, 1>(kGrainLight, {X, v, g}, {N * N, K, K}, out, {N * N},
+                                  [](const auto& p, const auto& o, int n) {
+                                    G::log_backward_block(p[0], p[1], p[2], o[0], n);
+                                  });
     } else {
       run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
@@ -208,6 +215,15 @@ struct Ops {
     const auto X = X_.contiguous(), p = p_.contiguous();
     const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {pd}), X.options())};
+    if constexpr (HasActBlock<G>) {
+      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
+        // Euclidean points of one batch shape: the group's block function
+        if (numel_of(batch) == 0) return out[0];
+        over_blocks_any_dtype<2, 1>(kGrainLight, {X, p}, {N * N, G::D}, out, {G::D},
+                                    [](const auto& q, const auto& o, int n) { G::act_block(q[0], q[1], o[0], n); });
+        return out[0];
+      }
+    }
     run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         // pd as a constant of each branch: the point's lift then lives in registers
@@ -232,6 +248,17 @@ struct Ops {
     const auto batch = batch_of(g, 1);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {pd}), X.options())};
+    if constexpr (HasActBackwardBlock<G>) {
+      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
+        // Euclidean points of one batch shape: the group's block function
+        if (numel_of(batch) == 0) return {out[0], out[1]};
+        over_blocks_any_dtype<3, 2>(kGrainLight, {X, p, g}, {N * N, G::D, G::D}, out, {N * N, G::D},
+                                    [](const auto& q, const auto& o, int n) {
+                                      G::act_backward_block(q[0], q[1], q[2], o[0], o[1], n);
+                                    });
+        return {out[0], out[1]};
+      }
+    }
     run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)

@@ -139,17 +139,18 @@ __attribute__((always_inline)) inline double log_lane(double y) {
 }
 
 // Four elements at a time between storage and the structure-of-arrays staging buffers of the
-// lane bodies (SE3's, groups/se3/se3_blocks.cpp), in two sets of the same functions, passed to the
-// bodies as a template parameter: StagingAvx2 (the AVX2 and AVX-512 instances) moves them through
-// registers by transposes, one Lane4 per entry (lane e = element e), and lets a body keep its
-// arithmetic in Lane4 registers (kTransposes); StagingPortable (the baseline instance and other
-// architectures) copies element by element. Lane4 is GCC's generic vector of four doubles, the
+// lane bodies (SE3's, groups/se3/se3_blocks.cpp, and the 4 x 4 action, core/action_lanes.h), in
+// two sets of the same functions, passed to the bodies as a template parameter: StagingAvx2 (the
+// AVX2 and AVX-512 instances) moves them through registers by transposes, one Lane4 per entry
+// (lane e = element e), and lets a body keep its arithmetic in Lane4 registers (kTransposes);
+// StagingPortable (the baseline instance and other architectures) copies element by element. Lane4 is GCC's generic vector of four doubles, the
 // type of __m256d. Either set only moves values: the staged entries are the stored ones (float
 // widened exactly), and a body's results are rounded once on the way back.
 typedef double Lane4 __attribute__((vector_size(32)));
 
 // The register-transpose set builds these from its primitives (load4, store4, load_tangents4,
-// store_tangents4, load_rows4, transpose4, nan_lanes).
+// store_tangents4, load_rows4, transpose4, nan_lanes); load_points4 / store_points4 (four
+// 3-vectors) exist in it only, for the bodies' kTransposes branches (core/action_lanes.h).
 template <class S>
 struct StagingByTransposes {
   static constexpr bool kTransposes = true;  // the bodies may stage whole rows through registers
@@ -298,6 +299,43 @@ struct StagingAvx2 : StagingByTransposes<StagingAvx2> {
       _mm_storeu_ps(v + 6 * e, a[e]);
       _mm_storel_pi(reinterpret_cast<__m64*>(v + 6 * e + 4), b[e]);
     }
+  }
+  // four 3-vectors (12 contiguous entries) to and from one Lane4 per coordinate: three loads /
+  // stores and blends, the lanes permuted so that the blends line up (each permutation is its own
+  // inverse): a = [x0 y0 z0 x1], b = [y1 z1 x2 y2], c = [z2 x3 y3 z3]
+  TORCHLIE_TARGET_AVX2 static inline void load_points4(const float* p, Lane4* c) {
+    const __m128 a = _mm_loadu_ps(p), b = _mm_loadu_ps(p + 4), d = _mm_loadu_ps(p + 8);
+    const __m128 x = _mm_blend_ps(_mm_blend_ps(a, b, 0b0100), d, 0b0010);  // x0 x3 x2 x1
+    const __m128 y = _mm_blend_ps(_mm_blend_ps(a, b, 0b1001), d, 0b0100);  // y1 y0 y3 y2
+    const __m128 z = _mm_blend_ps(_mm_blend_ps(a, b, 0b0010), d, 0b1001);  // z2 z1 z0 z3
+    c[0] = _mm256_cvtps_pd(_mm_permute_ps(x, _MM_SHUFFLE(1, 2, 3, 0)));
+    c[1] = _mm256_cvtps_pd(_mm_permute_ps(y, _MM_SHUFFLE(2, 3, 0, 1)));
+    c[2] = _mm256_cvtps_pd(_mm_permute_ps(z, _MM_SHUFFLE(3, 0, 1, 2)));
+  }
+  TORCHLIE_TARGET_AVX2 static inline void load_points4(const double* p, Lane4* c) {
+    const __m256d a = _mm256_loadu_pd(p), b = _mm256_loadu_pd(p + 4), d = _mm256_loadu_pd(p + 8);
+    const __m256d x = _mm256_blend_pd(_mm256_blend_pd(a, b, 0b0100), d, 0b0010);
+    const __m256d y = _mm256_blend_pd(_mm256_blend_pd(a, b, 0b1001), d, 0b0100);
+    const __m256d z = _mm256_blend_pd(_mm256_blend_pd(a, b, 0b0010), d, 0b1001);
+    c[0] = _mm256_permute4x64_pd(x, _MM_SHUFFLE(1, 2, 3, 0));
+    c[1] = _mm256_permute4x64_pd(y, _MM_SHUFFLE(2, 3, 0, 1));
+    c[2] = _mm256_permute4x64_pd(z, _MM_SHUFFLE(3, 0, 1, 2));
+  }
+  TORCHLIE_TARGET_AVX2 static inline void store_points4(const Lane4* c, float* p) {
+    const __m128 x = _mm_permute_ps(_mm256_cvtpd_ps(c[0]), _MM_SHUFFLE(1, 2, 3, 0));
+    const __m128 y = _mm_permute_ps(_mm256_cvtpd_ps(c[1]), _MM_SHUFFLE(2, 3, 0, 1));
+    const __m128 z = _mm_permute_ps(_mm256_cvtpd_ps(c[2]), _MM_SHUFFLE(3, 0, 1, 2));
+    _mm_storeu_ps(p, _mm_blend_ps(_mm_blend_ps(x, y, 0b0010), z, 0b0100));
+    _mm_storeu_ps(p + 4, _mm_blend_ps(_mm_blend_ps(y, z, 0b0010), x, 0b0100));
+    _mm_storeu_ps(p + 8, _mm_blend_ps(_mm_blend_ps(z, x, 0b0010), y, 0b0100));
+  }
+  TORCHLIE_TARGET_AVX2 static inline void store_points4(const Lane4* c, double* p) {
+    const __m256d x = _mm256_permute4x64_pd(c[0], _MM_SHUFFLE(1, 2, 3, 0));
+    const __m256d y = _mm256_permute4x64_pd(c[1], _MM_SHUFFLE(2, 3, 0, 1));
+    const __m256d z = _mm256_permute4x64_pd(c[2], _MM_SHUFFLE(3, 0, 1, 2));
+    _mm256_storeu_pd(p, _mm256_blend_pd(_mm256_blend_pd(x, y, 0b0010), z, 0b0100));
+    _mm256_storeu_pd(p + 4, _mm256_blend_pd(_mm256_blend_pd(y, z, 0b0010), x, 0b0100));
+    _mm256_storeu_pd(p + 8, _mm256_blend_pd(_mm256_blend_pd(z, x, 0b0010), y, 0b0100));
   }
   template <class T>
   TORCHLIE_TARGET_AVX2 static inline void load_rows4(const T* X, Lane4 (*row)[4]) {

@@ -17,6 +17,11 @@ void se3_exp_backward_block(const double* v, const double* X, const double* g, d
 void se3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 void se3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
 void se3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
+// the point action and its backward on Euclidean points (n, 3) (core/action_lanes.h)
+void se3_act_block(const double* X, const double* p, double* out, int n);
+void se3_act_block(const float* X, const float* p, float* out, int n);
+void se3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n);
+void se3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n);
 
 struct SE3 {
   static constexpr int K = 6, N = 4, D = 3;
@@ -42,6 +47,12 @@ struct SE3 {
   template <class T>
   static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
     se3_log_backward_block(X, v, gv, gX, n);
+  }
+  template <class T>  // Euclidean points (n, 3)
+  static void act_block(const T* X, const T* p, T* out, int n) { se3_act_block(X, p, out, n); }
+  template <class T>
+  static void act_backward_block(const T* X, const T* p, const T* g, T* gX, T* gp, int n) {
+    se3_act_backward_block(X, p, g, gX, gp, n);
   }
   static void inv(const real* X, real* Y) {  // eq 114
     for (int i = 0; i < 3; ++i) {

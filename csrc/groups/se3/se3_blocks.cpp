@@ -10,6 +10,7 @@
 // the products are formed per lane, and the results are rounded once on the store. An element with
 // a non-finite entry in any input gets an all-NaN result.
 #include "groups/so3/so3_lanes.h"
+#include "core/action_lanes.h"
 
 #include "groups/se3/se3.h"
 
@@ -365,6 +366,11 @@ TORCHLIE_LANE_BODY(Se3ExpBackwardLanes, (const T* v, const T* X, const T* g, T* 
 template <class T>
 TORCHLIE_LANE_BODY(Se3LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
                    log_bwd_block_lanes<T, Staging>(X, v, gv, gX, n));
+template <class T>
+TORCHLIE_LANE_BODY(Se3ActLanes, (const T* X, const T* p, T* out, int n), act4_block_impl<T, Staging>(X, p, out, n));
+template <class T>
+TORCHLIE_LANE_BODY(Se3ActBackwardLanes, (const T* X, const T* p, const T* g, T* gX, T* gp, int n),
+                   act4_backward_block_impl<T, Staging>(X, p, g, gX, gp, n));
 
 }  // namespace
 
@@ -383,6 +389,19 @@ void se3_log_backward_block(const double* X, const double* v, const double* gv, 
 }
 void se3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
   simd_dispatch<Se3LogBackwardLanes<float>>(X, v, gv, gX, n);
+}
+
+void se3_act_block(const double* X, const double* p, double* out, int n) {
+  simd_dispatch<Se3ActLanes<double>>(X, p, out, n);
+}
+void se3_act_block(const float* X, const float* p, float* out, int n) {
+  simd_dispatch<Se3ActLanes<float>>(X, p, out, n);
+}
+void se3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n) {
+  simd_dispatch<Se3ActBackwardLanes<double>>(X, p, g, gX, gp, n);
+}
+void se3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n) {
+  simd_dispatch<Se3ActBackwardLanes<float>>(X, p, g, gX, gp, n);
 }
 
 }  // namespace torchlie

@@ -18,6 +18,11 @@ void sim3_exp_backward_block(const double* v, const double* X, const double* g, 
 void sim3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 void sim3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
 void sim3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
+// the point action and its backward on Euclidean points (n, 3): SE3's lane body (core/action_lanes.h)
+void sim3_act_block(const double* X, const double* p, double* out, int n);
+void sim3_act_block(const float* X, const float* p, float* out, int n);
+void sim3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n);
+void sim3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n);
 
 // ---- The backward without 7 x 7 Jacobians. With n = -v = (un, wn, ln), jr(v) = jl(n) =
 // [[A, B, c], [0, Jr, 0], [0, 0, 1]] (Sim3::jl_blocks) and jr_inv(v) = jl(n)^-1 =
@@ -183,6 +188,12 @@ struct Sim3 {
   template <class T>
   static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
     sim3_log_backward_block(X, v, gv, gX, n);
+  }
+  template <class T>  // Euclidean points (n, 3)
+  static void act_block(const T* X, const T* p, T* out, int n) { sim3_act_block(X, p, out, n); }
+  template <class T>
+  static void act_backward_block(const T* X, const T* p, const T* g, T* gX, T* gp, int n) {
+    sim3_act_backward_block(X, p, g, gX, gp, n);
   }
   static void exp(const real* v, real* X) {  // eq 136-151
     const real* u = v;

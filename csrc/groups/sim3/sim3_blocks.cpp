@@ -3,6 +3,7 @@
 // rotation is SO3's (rot_coeffs_block_impl and so3_log_block_impl, groups/so3/so3_lanes.h), the
 // dilation exp_lane's / log_lane's (simd/lanes.h), V's coefficients sim3_v_coeffs_lane's below.
 #include "groups/so3/so3_lanes.h"
+#include "core/action_lanes.h"
 #include "groups/sim3/sim3.h"
 
 namespace torchlie {
@@ -393,6 +394,11 @@ template <class T>
 TORCHLIE_LANE_BODY(Sim3ExpLanes, (const T* v, T* X, int n), sim3_exp_block_impl<T>(v, X, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim3LogLanes, (const T* X, T* v, int n), sim3_log_block_impl<T>(X, v, n));
+template <class T>
+TORCHLIE_LANE_BODY(Sim3ActLanes, (const T* X, const T* p, T* out, int n), act4_block_impl<T, Staging>(X, p, out, n));
+template <class T>
+TORCHLIE_LANE_BODY(Sim3ActBackwardLanes, (const T* X, const T* p, const T* g, T* gX, T* gp, int n),
+                   act4_backward_block_impl<T, Staging>(X, p, g, gX, gp, n));
 }  // namespace
 
 void sim3_exp_block(const double* v, double* X, int n) { simd_dispatch<Sim3ExpLanes<double>>(v, X, n); }
@@ -410,6 +416,19 @@ void sim3_log_backward_block(const double* X, const double* v, const double* gv,
 }
 void sim3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
   simd_dispatch<Sim3LogBackwardLanes<float>>(X, v, gv, gX, n);
+}
+
+void sim3_act_block(const double* X, const double* p, double* out, int n) {
+  simd_dispatch<Sim3ActLanes<double>>(X, p, out, n);
+}
+void sim3_act_block(const float* X, const float* p, float* out, int n) {
+  simd_dispatch<Sim3ActLanes<float>>(X, p, out, n);
+}
+void sim3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n) {
+  simd_dispatch<Sim3ActBackwardLanes<double>>(X, p, g, gX, gp, n);
+}
+void sim3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n) {
+  simd_dispatch<Sim3ActBackwardLanes<float>>(X, p, g, gX, gp, n);
 }
 
 }  // namespace torchlie

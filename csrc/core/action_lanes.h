@@ -1,0 +1,165 @@
+// The point action of the 4 x 4 groups (SE3, Sim3) on Euclidean points lane-wise: out =
+// q_0..2 / q_3 with q = X [p; 1] (Generic<G>::act, core/generic.h), for blocks of n <= kCoeffBlock
+// contiguous elements X (n, 4, 4), p (n, 3). The AVX2 / AVX-512 instances move four elements at a
+// time through registers (StagingAvx2: the matrices by 4 x 4 transposes, one Lane4 per entry), the
+// baseline one element at a time; both form q in the order of matmul<4, 4, 1> (the same roundings
+// and fused multiply-adds as the per-element loop's instance for the same instruction set: the
+// results are bit-identical to it). An element with a non-finite entry in any operand gets an
+// all-NaN result. The four-element steps are functions, not lambdas: a lambda's body does not
+// inherit the instance's target attribute, and the staging intrinsics would be called out of line
+// (2-3x slower).
+#pragma once
+#include "simd/lanes.h"
+
+namespace torchlie {
+
+// q = X [p; 1] for one lane (V = double) or four (V = Lane4): the entries x[4 i + j], the sum
+// 0 + x_i0 p0 + x_i1 p1 + x_i2 p2 + x_i3 of matmul's accumulation (its last product is by 1)
+template <class V>
+__attribute__((always_inline)) inline void act4_q(const V* x, const V* p, V* q) {
+  for (int i = 0; i < 4; ++i) {
+    V acc = V{} + x[4 * i] * p[0];
+    acc = acc + x[4 * i + 1] * p[1];
+    acc = acc + x[4 * i + 2] * p[2];
+    q[i] = acc + x[4 * i + 3];
+  }
+}
+
+// Generic<G>::act_backward for the same elements and a gradient g (n, 3): with iw = 1 / q_3,
+// gq = (g iw, -(g . q_0..2) iw^2), then gX = gq [p; 1]^T and gp = (X^T gq)_0..2
+template <class V>
+__attribute__((always_inline)) inline void act4_backward(const V* x, const V* p, const V* g, V* gX, V* gp) {
+  V q[4], gq[4];
+  act4_q(x, p, q);
+  const V iw = 1.0 / q[3];
+  V s = V{} + g[0] * q[0];
+  s = s + g[1] * q[1];
+  s = s + g[2] * q[2];
+  for (int i = 0; i < 3; ++i) gq[i] = g[i] * iw;
+  gq[3] = -s * iw * iw;
+  for (int i = 0; i < 4; ++i) {
+    for (int j = 0; j < 3; ++j) gX[4 * i + j] = gq[i] * p[j];
+    gX[4 * i + 3] = gq[i];
+  }
+  for (int i = 0; i < 3; ++i) {
+    V acc = V{} + x[i] * gq[0];
+    acc = acc + x[4 + i] * gq[1];
+    acc = acc + x[8 + i] * gq[2];
+    gp[i] = acc + x[12 + i] * gq[3];
+  }
+}
+
+// Four elements' matrices from storage into one Lane4 per entry (x[4 i + j]: entry (i, j) of the
+// four), and back
+template <class Stg, class T>
+__attribute__((always_inline)) inline void load_entries4(const T* X, Lane4* x) {
+  Lane4 row[4][4];
+  Stg::load_rows4(X, row);
+  for (int i = 0; i < 4; ++i) {
+    const Lane4 in[4] = {row[0][i], row[1][i], row[2][i], row[3][i]};
+    Stg::transpose4(in, x + 4 * i);
+  }
+}
+template <class Stg, class T>
+__attribute__((always_inline)) inline void store_entries4(const Lane4* x, T* X) {
+  for (int i = 0; i < 4; ++i) {
+    Lane4 o[4];
+    Stg::transpose4(x + 4 * i, o);
+    for (int e = 0; e < 4; ++e) Stg::store4(o[e], X + 16 * e + 4 * i);
+  }
+}
+
+// z + sum_k x_k * 0: zero, or NaN in the lanes where one of the m entries is not finite; 1 plus
+// it is the factor that keeps a lane's results (x 1) or makes them NaN
+template <class V>
+__attribute__((always_inline)) inline V nonfinite_sum(const V* x, int m, V z) {
+  for (int k = 0; k < m; ++k) z = z + x[k] * 0.0;
+  return z;
+}
+
+// Padded copies of the last 1..3 of n elements (identity matrices, zero vectors): m = n - l
+// elements from src (e entries each) into dst, which holds four
+template <class T>
+__attribute__((always_inline)) inline void pad_copy4(const T* src, int e, int m, T* dst) {
+  for (int k = 0; k < 4 * e; ++k) dst[k] = e == 16 ? T(k % 5 == 0) : T(0);
+  for (int k = 0; k < m * e; ++k) dst[k] = src[k];
+}
+
+// The act and act backward of four elements through registers (the instances with Stg::kTransposes)
+template <class T, class Stg>
+__attribute__((always_inline)) inline void act4_four(const T* X, const T* p, T* out) {
+  Lane4 x[16], pv[3], q[4];
+  load_entries4<Stg>(X, x);
+  Stg::load_points4(p, pv);
+  const Lane4 keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(pv, 3, Lane4{}));
+  act4_q(x, pv, q);
+  const Lane4 iw = 1.0 / q[3];
+  Lane4 r[3];
+  for (int i = 0; i < 3; ++i) r[i] = q[i] * iw * keep;
+  Stg::store_points4(r, out);
+}
+template <class T, class Stg>
+__attribute__((always_inline)) inline void act4_backward_four(const T* X, const T* p, const T* g, T* gX, T* gp) {
+  Lane4 x[16], pv[3], gv[3], gx[16], gpv[3];
+  load_entries4<Stg>(X, x);
+  Stg::load_points4(p, pv);
+  Stg::load_points4(g, gv);
+  const Lane4 keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(gv, 3, nonfinite_sum(pv, 3, Lane4{})));
+  act4_backward(x, pv, gv, gx, gpv);
+  for (int k = 0; k < 16; ++k) gx[k] = gx[k] * keep;
+  for (int k = 0; k < 3; ++k) gpv[k] = gpv[k] * keep;
+  store_entries4<Stg>(gx, gX);
+  Stg::store_points4(gpv, gp);
+}
+
+template <class T, class Stg>
+__attribute__((always_inline)) inline void act4_block_impl(const T* X, const T* p, T* out, int n) {
+  if constexpr (Stg::kTransposes) {
+    int l = 0;
+    for (; l + 4 <= n; l += 4) act4_four<T, Stg>(X + 16 * l, p + 3 * l, out + 3 * l);
+    if (l < n) {
+      T Xp[64], pp[12], op[12];
+      pad_copy4(X + 16 * l, 16, n - l, Xp), pad_copy4(p + 3 * l, 3, n - l, pp);
+      act4_four<T, Stg>(Xp, pp, op);
+      for (int k = 0; k < (n - l) * 3; ++k) out[3 * l + k] = op[k];
+    }
+  } else {
+    for (int l = 0; l < n; ++l) {
+      double x[16], pv[3], q[4];
+      for (int k = 0; k < 16; ++k) x[k] = X[16 * l + k];
+      for (int k = 0; k < 3; ++k) pv[k] = p[3 * l + k];
+      const double keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(pv, 3, 0.0));
+      act4_q(x, pv, q);
+      const double iw = 1.0 / q[3];
+      for (int i = 0; i < 3; ++i) out[3 * l + i] = static_cast<T>(q[i] * iw * keep);
+    }
+  }
+}
+
+template <class T, class Stg>
+__attribute__((always_inline)) inline void act4_backward_block_impl(const T* X, const T* p, const T* g, T* gX, T* gp,
+                                                                    int n) {
+  if constexpr (Stg::kTransposes) {
+    int l = 0;
+    for (; l + 4 <= n; l += 4) act4_backward_four<T, Stg>(X + 16 * l, p + 3 * l, g + 3 * l, gX + 16 * l, gp + 3 * l);
+    if (l < n) {
+      T Xp[64], pp[12], gg[12], gXp[64], gpp[12];
+      pad_copy4(X + 16 * l, 16, n - l, Xp), pad_copy4(p + 3 * l, 3, n - l, pp), pad_copy4(g + 3 * l, 3, n - l, gg);
+      act4_backward_four<T, Stg>(Xp, pp, gg, gXp, gpp);
+      for (int k = 0; k < (n - l) * 16; ++k) gX[16 * l + k] = gXp[k];
+      for (int k = 0; k < (n - l) * 3; ++k) gp[3 * l + k] = gpp[k];
+    }
+  } else {
+    for (int l = 0; l < n; ++l) {
+      double x[16], pv[3], gv[3], gx[16], gpv[3];
+      for (int k = 0; k < 16; ++k) x[k] = X[16 * l + k];
+      for (int k = 0; k < 3; ++k) pv[k] = p[3 * l + k], gv[k] = g[3 * l + k];
+      const double keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(gv, 3, nonfinite_sum(pv, 3, 0.0)));
+      act4_backward(x, pv, gv, gx, gpv);
+      for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(gx[k] * keep);
+      for (int k = 0; k < 3; ++k) gp[3 * l + k] = static_cast<T>(gpv[k] * keep);
+    }
+  }
+}
+
+}  // namespace torchlie
