@@ -470,41 +470,42 @@ def _equal_bits(a, b):
 
 
 @pytest.mark.parametrize("name", ["SE3", "Sim3"])
+@pytest.mark.parametrize("op", ["act", "act_jacobian"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.float16])
-def test_blocked_act_matches_per_element_loop(name, dtype):
-    """The act / act_backward block functions (core/action_lanes.h: four elements per step through
-    register transposes) against the per-element loop (batch/loop.h, which serves broadcast batches):
-    bit for bit at every batch size around the block and lane boundaries, and a non-finite entry of
-    X, p or the gradient makes only its own element NaN."""
+def test_blocked_act_matches_per_element_loop(name, op, dtype):
+    """The act / act_jacobian block functions and their backward (core/action_lanes.h: four
+    elements per step through register transposes) against the per-element loop (batch/loop.h,
+    which serves broadcast batches): bit for bit at every batch size around the block and lane
+    boundaries, and a non-finite entry of X, p or the gradient makes only its own element NaN."""
     G = group(name)
     ops = torch.ops.torchlie
-    act, act_bwd = getattr(ops, f"{G.info.key}_act"), getattr(ops, f"{G.info.key}_act_backward")
+    fwd, bwd = getattr(ops, f"{G.info.key}_{op}"), getattr(ops, f"{G.info.key}_{op}_backward")
+    gshape = (3,) if op == "act" else (3, G.dof)
     gen = torch.Generator().manual_seed(5)
     for B in (1, 3, 4, 5, 8, 63, 64, 65, 67, 130, 4099):
         v = torch.randn(B, G.dof, generator=gen, dtype=torch.float64)
         X = G.exp(v).to(dtype)
         p = (3 * torch.randn(B, 3, generator=gen, dtype=torch.float64)).to(dtype)
-        g = torch.randn(B, 3, generator=gen, dtype=torch.float64).to(dtype)
+        g = torch.randn(B, *gshape, generator=gen, dtype=torch.float64).to(dtype)
         p[::7] = 0.0
         p[1::9] = -0.0
         # X[None] (batch (1, B)) against p (batch (B,)): the same pairs through the per-element loop
-        out, ref = act(X, p), act(X[None], p)[0]
+        out, ref = fwd(X, p), fwd(X[None], p)[0]
         assert _equal_bits(out, ref), (B, dtype)
-        gX, gp = act_bwd(X, p, g)
-        rX, rp = act_bwd(X[None], p, g[None])
+        gX, gp = bwd(X, p, g)
+        rX, rp = bwd(X[None], p, g[None])
         assert _equal_bits(gX, rX[0]) and _equal_bits(gp, rp), (B, dtype)
         for i in sorted({0, B // 2, B - 1}):
             for k, (Xb, pb, gb) in enumerate([(X.clone(), p, g), (X, p.clone(), g), (X, p, g.clone())]):
                 bad = (Xb, pb, gb)[k]
                 bad.view(B, -1)[i, i % bad[0].numel()] = float("nan") if i % 2 else float("inf")
-                o = act(Xb, pb)
-                oX, op = act_bwd(Xb, pb, gb)
-                if k < 2:
-                    assert bool(o[i].isnan().all()) and _equal_bits(torch.cat([o[:i], o[i + 1:]]),
-                                                                     torch.cat([out[:i], out[i + 1:]]))
-                assert bool(oX[i].isnan().all()) and bool(op[i].isnan().all())
+                o = fwd(Xb, pb)
+                oX, op_ = bwd(Xb, pb, gb)
                 keep = torch.arange(B) != i
-                assert _equal_bits(oX[keep], gX[keep]) and _equal_bits(op[keep], gp[keep]), (B, i, k)
+                if k < 2:
+                    assert bool(o[i].isnan().all()) and _equal_bits(o[keep], out[keep])
+                assert bool(oX[i].isnan().all()) and bool(op_[i].isnan().all())
+                assert _equal_bits(oX[keep], gX[keep]) and _equal_bits(op_[keep], gp[keep]), (B, i, k)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
@@ -919,6 +920,8 @@ for dt in (torch.float64, torch.float32):
            "se3_act_backward": torch.cat([t.flatten(1) for t in ops.se3_act_backward(
                X, g6[:, :3].contiguous(), g6[:, 3:].contiguous())], 1),
            "sim3_act": ops.sim3_act(ops.sim3_exp(torch.cat([v, v[:, :1]], 1)), g6[:, :3].contiguous()),
+           "se3_act_jacobian_backward": torch.cat([t.flatten(1) for t in ops.se3_act_jacobian_backward(
+               X, g6[:, 3:].contiguous(), torch.cat([g16.flatten(1), g6[:, :2]], 1).reshape(-1, 3, 6))], 1),
            "se3_act_jacobian": ops.se3_act_jacobian(X, g6[:, 3:].contiguous()),
            "sl3_act": ops.sl3_act(ops.sl3_exp(torch.cat([v, v[:, :2]], 1) * 0.3), g6[:, :2].contiguous())}
     # position independence in this build too

@@ -27,6 +27,11 @@ concept HasActBlock = requires(const double* a, double* b) { G::template act_blo
 template <class G>
 concept HasActBackwardBlock =
     requires(const double* a, double* b) { G::template act_backward_block<double>(a, a, a, b, b, 1); };
+template <class G>
+concept HasActJacobianBlock = requires(const double* a, double* b) { G::template act_jacobian_block<double>(a, a, b, 1); };
+template <class G>
+concept HasActJacobianBackwardBlock =
+    requires(const double* a, double* b) { G::template act_jacobian_backward_block<double>(a, a, a, b, b, 1); };
 // The block functions run over the batch split across the threads: f(first element, count).
 template <class F>
 void for_each_block(int64_t B, int64_t grain, F f) {

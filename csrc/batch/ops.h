@@ -276,6 +276,17 @@ struct Ops {
     const auto X = X_.contiguous(), p = p_.contiguous();
     const auto batch = broadcast_batch(G::name, "act_jacobian", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {pd, K}), X.options())};
+    if constexpr (HasActJacobianBlock<G>) {
+      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
+        // Euclidean points of one batch shape: the group's block function
+        if (numel_of(batch) == 0) return out[0];
+        over_blocks_any_dtype<2, 1>(kGrainLight, {X, p}, {N * N, G::D}, out, {G::D * K},
+                                    [](const auto& q, const auto& o, int n) {
+                                      G::act_jacobian_block(q[0], q[1], o[0], n);
+                                    });
+        return out[0];
+      }
+    }
     run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
@@ -298,6 +309,17 @@ struct Ops {
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {pd}), X.options())};
+    if constexpr (HasActJacobianBackwardBlock<G>) {
+      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
+        // Euclidean points of one batch shape: the group's block function
+        if (numel_of(batch) == 0) return {out[0], out[1]};
+        over_blocks_any_dtype<3, 2>(kGrainLight, {X, p, g}, {N * N, G::D, G::D * K}, out, {N * N, G::D},
+                                    [](const auto& q, const auto& o, int n) {
+                                      G::act_jacobian_backward_block(q[0], q[1], q[2], o[0], o[1], n);
+                                    });
+        return {out[0], out[1]};
+      }
+    }
     run_batched<3, 2, kHeavy>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
                               [pd](const real* const* in, real* const* o) {
                                 if (pd == G::D)  // (pd constant in each branch, as in act)

@@ -22,6 +22,11 @@ void se3_act_block(const double* X, const double* p, double* out, int n);
 void se3_act_block(const float* X, const float* p, float* out, int n);
 void se3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n);
 void se3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n);
+void se3_act_jacobian_block(const double* X, const double* p, double* J, int n);
+void se3_act_jacobian_block(const float* X, const float* p, float* J, int n);
+void se3_act_jacobian_backward_block(const double* X, const double* p, const double* gJ, double* gX, double* gp,
+                                     int n);
+void se3_act_jacobian_backward_block(const float* X, const float* p, const float* gJ, float* gX, float* gp, int n);
 
 struct SE3 {
   static constexpr int K = 6, N = 4, D = 3;
@@ -53,6 +58,12 @@ struct SE3 {
   template <class T>
   static void act_backward_block(const T* X, const T* p, const T* g, T* gX, T* gp, int n) {
     se3_act_backward_block(X, p, g, gX, gp, n);
+  }
+  template <class T>
+  static void act_jacobian_block(const T* X, const T* p, T* J, int n) { se3_act_jacobian_block(X, p, J, n); }
+  template <class T>
+  static void act_jacobian_backward_block(const T* X, const T* p, const T* gJ, T* gX, T* gp, int n) {
+    se3_act_jacobian_backward_block(X, p, gJ, gX, gp, n);
   }
   static void inv(const real* X, real* Y) {  // eq 114
     for (int i = 0; i < 3; ++i) {

@@ -371,6 +371,12 @@ TORCHLIE_LANE_BODY(Se3ActLanes, (const T* X, const T* p, T* out, int n), act4_bl
 template <class T>
 TORCHLIE_LANE_BODY(Se3ActBackwardLanes, (const T* X, const T* p, const T* g, T* gX, T* gp, int n),
                    act4_backward_block_impl<T, Staging>(X, p, g, gX, gp, n));
+template <class T>
+TORCHLIE_LANE_BODY(Se3ActJacobianLanes, (const T* X, const T* p, T* J, int n),
+                   act4_jacobian_block_impl<SE3, T, Staging>(X, p, J, n));
+template <class T>
+TORCHLIE_LANE_BODY(Se3ActJacobianBackwardLanes, (const T* X, const T* p, const T* gJ, T* gX, T* gp, int n),
+                   act4_jacobian_backward_block_impl<SE3, T, Staging>(X, p, gJ, gX, gp, n));
 
 }  // namespace
 
@@ -402,6 +408,20 @@ void se3_act_backward_block(const double* X, const double* p, const double* g, d
 }
 void se3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n) {
   simd_dispatch<Se3ActBackwardLanes<float>>(X, p, g, gX, gp, n);
+}
+
+void se3_act_jacobian_block(const double* X, const double* p, double* J, int n) {
+  simd_dispatch<Se3ActJacobianLanes<double>>(X, p, J, n);
+}
+void se3_act_jacobian_block(const float* X, const float* p, float* J, int n) {
+  simd_dispatch<Se3ActJacobianLanes<float>>(X, p, J, n);
+}
+void se3_act_jacobian_backward_block(const double* X, const double* p, const double* gJ, double* gX, double* gp,
+                                     int n) {
+  simd_dispatch<Se3ActJacobianBackwardLanes<double>>(X, p, gJ, gX, gp, n);
+}
+void se3_act_jacobian_backward_block(const float* X, const float* p, const float* gJ, float* gX, float* gp, int n) {
+  simd_dispatch<Se3ActJacobianBackwardLanes<float>>(X, p, gJ, gX, gp, n);
 }
 
 }  // namespace torchlie

@@ -23,6 +23,11 @@ void sim3_act_block(const double* X, const double* p, double* out, int n);
 void sim3_act_block(const float* X, const float* p, float* out, int n);
 void sim3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n);
 void sim3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n);
+void sim3_act_jacobian_block(const double* X, const double* p, double* J, int n);
+void sim3_act_jacobian_block(const float* X, const float* p, float* J, int n);
+void sim3_act_jacobian_backward_block(const double* X, const double* p, const double* gJ, double* gX, double* gp,
+                                     int n);
+void sim3_act_jacobian_backward_block(const float* X, const float* p, const float* gJ, float* gX, float* gp, int n);
 
 // ---- The backward without 7 x 7 Jacobians. With n = -v = (un, wn, ln), jr(v) = jl(n) =
 // [[A, B, c], [0, Jr, 0], [0, 0, 1]] (Sim3::jl_blocks) and jr_inv(v) = jl(n)^-1 =
@@ -194,6 +199,12 @@ struct Sim3 {
   template <class T>
   static void act_backward_block(const T* X, const T* p, const T* g, T* gX, T* gp, int n) {
     sim3_act_backward_block(X, p, g, gX, gp, n);
+  }
+  template <class T>
+  static void act_jacobian_block(const T* X, const T* p, T* J, int n) { sim3_act_jacobian_block(X, p, J, n); }
+  template <class T>
+  static void act_jacobian_backward_block(const T* X, const T* p, const T* gJ, T* gX, T* gp, int n) {
+    sim3_act_jacobian_backward_block(X, p, gJ, gX, gp, n);
   }
   static void exp(const real* v, real* X) {  // eq 136-151
     const real* u = v;
