@@ -293,6 +293,53 @@ def test_nonfinite_isolated_across_runs(name, op, dtype):
                 assert not torch.isfinite(out[bad_at]).all(), f"{name}.{op}: NaN at {bad_at} in {a} gave a finite output"
 
 
+# exp, log and their backward run as block functions over 64 elements at a time, each block's
+# operands tested for non-finite entries as a whole first and element by element only then
+BLOCK_B = 130
+BLOCK_EDGES = [0, 3, 4, 7, 8, 31, 63, 64, 65, 127, 128, 129]
+
+
+@pytest.mark.parametrize("bad", list(BADS), ids=list(BADS))
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("op", ["exp", "log"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_nonfinite_isolated_in_block_functions(name, op, dtype, bad):
+    """A non-finite entry at any position of a block (first and last lane, either side of a block
+    edge, the tail): that element's value and gradient are non-finite, every other element's are
+    bit for bit those of the clean run; also for a non-finite upstream gradient."""
+    G = group(name)
+    env = _inputs(name, seed=3, batch=BLOCK_B, dtype=dtype)
+    x0 = env[OPS[op][0]]
+    fn = getattr(G, op)
+    out0 = fn(x0)
+    w0 = torch.linspace(0.5, 1.5, out0.numel(), dtype=dtype).reshape(out0.shape)
+
+    def run(x, w):
+        x = x.clone().requires_grad_(True)
+        out = fn(x)
+        (gx,) = torch.autograd.grad(out, x, grad_outputs=w)
+        return out.detach(), gx
+
+    clean_out, clean_g = run(x0, w0)
+    for at in BLOCK_EDGES:
+        others = [i for i in range(BLOCK_B) if i != at]
+        for k in sorted({0, x0[at].numel() - 1, at % x0[at].numel()}):
+            x = x0.clone()
+            x[at].view(-1)[k] = BADS[bad]
+            out, gx = run(x, w0)
+            assert torch.equal(out[others], clean_out[others]), (name, op, at, k)
+            assert torch.equal(gx[others], clean_g[others]), (name, op, at, k)
+            assert not torch.isfinite(gx[at]).all(), (name, op, at, k)
+            if _depends(G, op, {"x": x0}, ("x",), 0, tuple(divmod(k, x0.shape[-1])) if x0.dim() == 3 else (k,),
+                        at=at):
+                assert not torch.isfinite(out[at]).all(), (name, op, at, k)
+        w = w0.clone()
+        w[at].view(-1)[0] = BADS[bad]
+        out, gx = run(x0, w)
+        assert torch.equal(gx[others], clean_g[others]), (name, op, at, "upstream")
+        assert not torch.isfinite(gx[at]).all(), (name, op, at, "upstream")
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 @pytest.mark.parametrize("name", GROUP_NAMES)
 def test_nonfinite_in_broadcast_operand(name, dtype):

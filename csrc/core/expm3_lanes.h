@@ -77,12 +77,9 @@ __attribute__((always_inline)) inline void expm3_block_impl(const T* v, T* X, in
   const int np = padded_lanes(n);  // every lane loop over a multiple of kLaneStep lanes (simd/dispatch.h)
   alignas(64) double vs[K][kCoeffBlock], H[9][kCoeffBlock], E[9][kCoeffBlock];
   alignas(64) double sl[kCoeffBlock];
-  uint64_t bad = 0;
-  for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k], z += vs[k][l] * 0;
-    if (z != z) bad |= uint64_t{1} << l;
-  }
+  const uint64_t bad = nonfinite_elements(v, n, K);
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k];
   for (int l = n; l < np; ++l)
     for (int k = 0; k < K; ++k) vs[k][l] = 0;
   // hat(v) (the generator table is constexpr: its zeros fold away), the 1-norm and s
@@ -167,12 +164,10 @@ __attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v,
   constexpr int K = G::K;
   const int np = padded_lanes(n);  // as above
   alignas(64) double vs[K][kCoeffBlock], Bm[9][kCoeffBlock], Em[9][kCoeffBlock], sl[kCoeffBlock];
-  uint64_t bad = 0;
+  const uint64_t bad = nonfinite_elements(v, n, K) | nonfinite_elements(g, n, 9);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k], z += vs[k][l] * 0;
-    for (int e = 0; e < 9; ++e) Em[e][l] = g[l * 9 + e], z += Em[e][l] * 0;
-    if (z != z) bad |= uint64_t{1} << l;
+    for (int k = 0; k < K; ++k) vs[k][l] = v[l * K + k];
+    for (int e = 0; e < 9; ++e) Em[e][l] = g[l * 9 + e];
   }
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < K; ++k) vs[k][l] = 0;

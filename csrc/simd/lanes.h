@@ -161,16 +161,37 @@ struct StagingByTransposes {
     for (int k = 0; k < 6; ++k) c[k] = S::load4(rows[k] + l);
     S::store_tangents4(c, v);
   }
+  // four elements of M contiguous entries from the staging buffers (entry k of element e:
+  // src[k][l + e]) into storage, four entries at a time by 4 x 4 transposes, the last M % 4
+  // entry by entry
+  template <int M, class T>
+  __attribute__((always_inline)) static inline void unstage4(const double (*src)[kCoeffBlock], int l, T* x) {
+    for (int k = 0; k + 4 <= M; k += 4) {
+      const Lane4 in[4] = {S::load4(&src[k][l]), S::load4(&src[k + 1][l]), S::load4(&src[k + 2][l]),
+                           S::load4(&src[k + 3][l])};
+      Lane4 o[4];
+      S::transpose4(in, o);
+      for (int e = 0; e < 4; ++e) S::store4(o[e], x + M * e + k);
+    }
+    for (int k = M & ~3; k < M; ++k)
+      for (int e = 0; e < 4; ++e) x[M * e + k] = static_cast<T>(src[k][l + e]);
+  }
+  // ... and from storage into the staging buffers (dst[k][l + e] = entry k of element e)
+  template <int M, class T>
+  __attribute__((always_inline)) static inline void stage4(double (*dst)[kCoeffBlock], int l, const T* x) {
+    for (int k = 0; k + 4 <= M; k += 4) {
+      const Lane4 in[4] = {S::load4(x + k), S::load4(x + M + k), S::load4(x + 2 * M + k), S::load4(x + 3 * M + k)};
+      Lane4 o[4];
+      S::transpose4(in, o);
+      for (int j = 0; j < 4; ++j) S::store4(o[j], &dst[k + j][l]);
+    }
+    for (int k = M & ~3; k < M; ++k)
+      for (int e = 0; e < 4; ++e) dst[k][l + e] = x[M * e + k];
+  }
   // four 4 x 4 matrices from the staging buffers (entry k of element e: src[k][l + e]) into storage
   template <class T>
   __attribute__((always_inline)) static inline void unstage_matrices4(const double (*src)[kCoeffBlock], int l, T* X) {
-    for (int i = 0; i < 4; ++i) {  // row i of the four matrices
-      const Lane4 in[4] = {S::load4(&src[4 * i][l]), S::load4(&src[4 * i + 1][l]), S::load4(&src[4 * i + 2][l]),
-                           S::load4(&src[4 * i + 3][l])};
-      Lane4 o[4];
-      S::transpose4(in, o);
-      for (int e = 0; e < 4; ++e) S::store4(o[e], X + 16 * e + 4 * i);
-    }
+    unstage4<16>(src, l, X);
   }
   // element-wise: does any of the given 4-entry rows of one element hold a non-finite value
   __attribute__((always_inline)) static inline bool any_nonfinite(const Lane4* r, int m) {
@@ -245,8 +266,17 @@ struct StagingPortable {
   }
   template <class T>
   __attribute__((always_inline)) static inline void unstage_matrices4(const double (*src)[kCoeffBlock], int l, T* X) {
+    unstage4<16>(src, l, X);
+  }
+  template <int M, class T>
+  __attribute__((always_inline)) static inline void unstage4(const double (*src)[kCoeffBlock], int l, T* x) {
     for (int e = 0; e < 4; ++e)
-      for (int k = 0; k < 16; ++k) X[16 * e + k] = static_cast<T>(src[k][l + e]);
+      for (int k = 0; k < M; ++k) x[M * e + k] = static_cast<T>(src[k][l + e]);
+  }
+  template <int M, class T>
+  __attribute__((always_inline)) static inline void stage4(double (*dst)[kCoeffBlock], int l, const T* x) {
+    for (int e = 0; e < 4; ++e)
+      for (int k = 0; k < M; ++k) dst[k][l + e] = x[M * e + k];
   }
 };
 
@@ -352,5 +382,29 @@ struct StagingAvx2 : StagingByTransposes<StagingAvx2> {
 #else
 using StagingAvx2 = StagingPortable;
 #endif
+
+// n <= kCoeffBlock elements of M contiguous entries between storage and the staging buffers
+// (entry k of element l: buf[k][l]). For M a multiple of 4 (2 x 2 and 4 x 4 matrices) four
+// elements at a time through the staging set Stg, the last n % 4 element by element; other M
+// (3 x 3 matrices) element by element throughout: their four-entry rows start at 72-byte steps,
+// and the split stores made the transposed path slower than scalar ones (SO3 exp float64 at
+// B = 262144: 1.4 x the time). Only values move (float widened exactly, rounded once on the way
+// back).
+template <class Stg, int M, class T>
+__attribute__((always_inline)) inline void unstage_elements(const double (*src)[kCoeffBlock], int n, T* x) {
+  const int n4 = M % 4 == 0 ? n & ~3 : 0;
+  for (int l = 0; l < n4; l += 4) Stg::template unstage4<M>(src, l, x + M * l);
+  for (int l = n4; l < n; ++l)
+#pragma GCC unroll 16
+    for (int k = 0; k < M; ++k) x[M * l + k] = static_cast<T>(src[k][l]);
+}
+template <class Stg, int M, class T>
+__attribute__((always_inline)) inline void stage_elements(double (*dst)[kCoeffBlock], int n, const T* x) {
+  const int n4 = M % 4 == 0 ? n & ~3 : 0;
+  for (int l = 0; l < n4; l += 4) Stg::template stage4<M>(dst, l, x + M * l);
+  for (int l = n4; l < n; ++l)
+#pragma GCC unroll 16
+    for (int k = 0; k < M; ++k) dst[k][l] = x[M * l + k];
+}
 
 }  // namespace torchlie

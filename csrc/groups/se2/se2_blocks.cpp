@@ -13,21 +13,20 @@ template <class T>
 __attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[3][kCoeffBlock], xs[9][kCoeffBlock], gs[9][kCoeffBlock], out[3][kCoeffBlock];
-  uint64_t bad = 0, huge = 0;
+  const uint64_t bad = nonfinite_elements(v, n, 3) | nonfinite_elements(X, n, 9) | nonfinite_elements(g, n, 9);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k], z += vs[k][l] * 0;
+    for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k];
 #pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e], z += xs[e][l] * 0 + gs[e][l] * 0;
-    bad |= static_cast<uint64_t>(z != z) << l;
-    huge |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos)) << l;
+    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e];
   }
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 3; ++k) vs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = gs[e][l] = 0;
   }
-#pragma omp simd
+  int nhuge = 0;
+#pragma omp simd reduction(+ : nhuge)
   for (int l = 0; l < np; ++l) {
+    nhuge += std::abs(vs[2][l]) < kMaxSinCos ? 0 : 1;  // (NaN compares false)
     const PlanarGamma gm = planar_gamma_lane<false>(xs, gs, l);
     const double g0 = gm.g0, g1 = gm.g1, g2 = gm.g2;
     const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;
@@ -41,8 +40,8 @@ __attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, con
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 3; ++k) gv[3 * l + k] = static_cast<T>(out[k][l]);
   nan_fill(bad, gv, n, 3);
-  for (int l = 0; l < n; ++l)
-    if (huge >> l & 1) {
+  for (int l = 0; nhuge && l < n; ++l)
+    if (!(bad >> l & 1) && !(std::abs(vs[2][l]) < kMaxSinCos)) {
       real vb[3], Xb[9], gb[9], o[3];
       for (int k = 0; k < 3; ++k) vb[k] = vs[k][l];
       for (int e = 0; e < 9; ++e) Xb[e] = xs[e][l], gb[e] = gs[e][l];
@@ -59,23 +58,20 @@ template <class T>
 __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[3][kCoeffBlock], xs[6][kCoeffBlock], gs[3][kCoeffBlock], out[9][kCoeffBlock];
-  uint64_t bad = 0, huge = 0;
+  const uint64_t bad = nonfinite_elements(X, n, 9) | nonfinite_elements(v, n, 3) | nonfinite_elements(gv, n, 3);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k], gs[k][l] = gv[3 * l + k], z += vs[k][l] * 0 + gs[k][l] * 0;
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) z += static_cast<double>(X[9 * l + e]) * 0;
+    for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k], gs[k][l] = gv[3 * l + k];
 #pragma GCC unroll 6
     for (int e = 0; e < 6; ++e) xs[e][l] = X[9 * l + e];
-    bad |= static_cast<uint64_t>(z != z) << l;
-    huge |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos)) << l;
   }
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 3; ++k) vs[k][l] = gs[k][l] = 0;
     for (int e = 0; e < 6; ++e) xs[e][l] = (e == 0 || e == 4);
   }
-#pragma omp simd
+  int nhuge = 0;
+#pragma omp simd reduction(+ : nhuge)
   for (int l = 0; l < np; ++l) {
+    nhuge += std::abs(vs[2][l]) < kMaxSinCos ? 0 : 1;  // (NaN compares false)
     const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;
     const SinCosLane sc = sincos_lane(t);
     const auto [A, tB, B, C] = se2_coeffs_lane(t, sc.s, sc.c);
@@ -90,8 +86,8 @@ __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, con
 #pragma GCC unroll 9
     for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(out[e][l]);
   nan_fill(bad, gX, n, 9);
-  for (int l = 0; l < n; ++l)
-    if (huge >> l & 1) {
+  for (int l = 0; nhuge && l < n; ++l)
+    if (!(bad >> l & 1) && !(std::abs(vs[2][l]) < kMaxSinCos)) {
       real Xb[9], vb[3], gb[3], o[9];
       for (int e = 0; e < 9; ++e) Xb[e] = X[9 * l + e];
       for (int k = 0; k < 3; ++k) vb[k] = vs[k][l], gb[k] = gs[k][l];
@@ -107,7 +103,7 @@ template <class T>
 TORCHLIE_LANE_BODY(Se2LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
                    se2_log_backward_impl<T>(X, v, gv, gX, n));
 template <class T>
-TORCHLIE_LANE_BODY(Se2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, true>(v, X, n));
+TORCHLIE_LANE_BODY(Se2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, true, Staging>(v, X, n));
 template <class T>
 TORCHLIE_LANE_BODY(Se2LogLanes, (const T* X, T* v, int n), planar_log_block_impl<T, true>(X, v, n));
 }  // namespace

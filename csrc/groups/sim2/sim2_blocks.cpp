@@ -36,22 +36,24 @@ __attribute__((always_inline)) inline Sim2VCoeffs sim2_v_coeffs_lane(double t, d
 // The exp of n contiguous tangents (x, y, theta, lambda) into 3 x 3 matrices (eq 59-68). A
 // non-finite entry gives an all-NaN element; |theta| >= 2^20 pi/2 or |lambda| > kMaxExpLane take
 // the per-element formula (Sim2::exp).
-template <class T>
+// Does a lane of sim2_exp_block_impl take the vector path: a finite tangent with |theta| < 2^20
+// pi/2 and |lambda| <= kMaxExpLane (NaN compares false)
+__attribute__((always_inline)) inline bool sim2_exp_lane_ok(const double (*vs)[kCoeffBlock], int l) {
+  return std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= kMaxExpLane && vs[0][l] * 0 == 0 && vs[1][l] * 0 == 0;
+}
+template <class T, class Stg>
 __attribute__((always_inline)) inline void sim2_exp_block_impl(const T* v, T* X, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[4][kCoeffBlock], out[9][kCoeffBlock];
-  uint64_t special = 0;
-  for (int l = 0; l < n; ++l) {
+  for (int l = 0; l < n; ++l)
 #pragma GCC unroll 4
     for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k];
-    const bool ok = std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= kMaxExpLane && vs[0][l] * 0 == 0 &&
-                    vs[1][l] * 0 == 0;
-    special |= static_cast<uint64_t>(!ok) << l;
-  }
   for (int l = n; l < np; ++l)
     for (int k = 0; k < 4; ++k) vs[k][l] = 0;
-#pragma omp simd
+  int nspecial = 0;
+#pragma omp simd reduction(+ : nspecial)
   for (int l = 0; l < np; ++l) {
+    nspecial += sim2_exp_lane_ok(vs, l) ? 0 : 1;
     const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;  // (NaN compares false)
     const double lam = std::abs(vs[3][l]) <= kMaxExpLane ? vs[3][l] : 0.0;
     const SinCosLane sc = sincos_lane(t);
@@ -62,12 +64,10 @@ __attribute__((always_inline)) inline void sim2_exp_block_impl(const T* v, T* X,
     out[3][l] = sc.s, out[4][l] = sc.c, out[5][l] = k.b * x + k.a * y;
     out[6][l] = 0, out[7][l] = 0, out[8][l] = el;
   }
-  for (int l = 0; l < n; ++l)
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) X[9 * l + e] = static_cast<T>(out[e][l]);
-  if (special)
+  unstage_elements<Stg, 9>(out, n, X);
+  if (nspecial)
     for (int l = 0; l < n; ++l)
-      if (special >> l & 1) {
+      if (!sim2_exp_lane_ok(vs, l)) {
         real vb[4], Xb[9];
         bool finite = true;
         for (int k = 0; k < 4; ++k) vb[k] = vs[k][l], finite &= vb[k] * 0 == 0;
@@ -87,22 +87,20 @@ __attribute__((always_inline)) inline void sim2_log_block_impl(const T* X, T* v,
   const int np = padded_lanes(n);
   alignas(64) double ys[kCoeffBlock], xs[kCoeffBlock], tx[kCoeffBlock], ty[kCoeffBlock], sc[kCoeffBlock],
       out[4][kCoeffBlock];
-  uint64_t bad = 0, special = 0;
+  const uint64_t bad = nonfinite_elements(X, n, 9);
   for (int l = 0; l < n; ++l) {
     const T* x = X + 9 * l;
-    bool finite = true;
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) finite &= static_cast<double>(x[e]) * 0 == 0;
     ys[l] = static_cast<double>(x[3]) - x[1], xs[l] = static_cast<double>(x[0]) + x[4];
     tx[l] = x[2], ty[l] = x[5], sc[l] = x[8];
-    bad |= static_cast<uint64_t>(!finite) << l;
-    special |= static_cast<uint64_t>(finite && !(sc[l] >= kMinScale && sc[l] <= kMaxScale)) << l;
   }
   for (int l = n; l < np; ++l) ys[l] = 0, xs[l] = 1, tx[l] = ty[l] = 0, sc[l] = 1;
-#pragma omp simd
+  int nspecial = 0;
+#pragma omp simd reduction(+ : nspecial)
   for (int l = 0; l < np; ++l) {
     const double t = atan2_lane(ys[l], xs[l]);
-    const double s22 = sc[l] >= kMinScale && sc[l] <= kMaxScale ? sc[l] : 1.0;  // (NaN compares false)
+    const bool in_range = sc[l] >= kMinScale && sc[l] <= kMaxScale;  // (NaN compares false)
+    nspecial += in_range ? 0 : 1;
+    const double s22 = in_range ? sc[l] : 1.0;
     const double lam = -log_lane(s22);
     const SinCosLane cs = sincos_lane(t);
     const Sim2VCoeffs k = sim2_v_coeffs_lane(t, lam, cs.s, cs.c, s22);
@@ -115,10 +113,11 @@ __attribute__((always_inline)) inline void sim2_log_block_impl(const T* X, T* v,
   }
   for (int l = 0; l < n; ++l)
 #pragma GCC unroll 4
-    for (int k = 0; k < 4; ++k) v[4 * l + k] = bad >> l & 1 ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(out[k][l]);
-  if (special)
+    for (int k = 0; k < 4; ++k) v[4 * l + k] = static_cast<T>(out[k][l]);
+  nan_fill(bad, v, n, 4);
+  if (nspecial)
     for (int l = 0; l < n; ++l)
-      if (special >> l & 1) {
+      if (!(bad >> l & 1) && !(sc[l] >= kMinScale && sc[l] <= kMaxScale)) {
         real Xb[9], vb[4];
         for (int e = 0; e < 9; ++e) Xb[e] = X[9 * l + e];
         Sim2::log(Xb, vb);
@@ -158,25 +157,29 @@ __attribute__((always_inline)) inline Sim2Phi12 sim2_phi12_lane(double lam, doub
 // jr(v) = jl(-v) and jr_inv(v) = jl_inv(-v) in Sim2::jl_closed's / jl_inv_closed's closed forms
 // from sim2_phi12_lane(-lambda, -theta). A non-finite entry of any operand gives an all-NaN
 // element; |theta| >= 2^20 pi or |lambda| > 690 take the per-element formulas.
+// Does a lane of the backward bodies below take the vector path: |theta| < 2^20 pi/2 and |lambda|
+// <= 690 (NaN compares false)
+__attribute__((always_inline)) inline bool sim2_backward_lane_ok(const double (*vs)[kCoeffBlock], int l) {
+  return std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= 690;
+}
 template <class T>
 __attribute__((always_inline)) inline void sim2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[4][kCoeffBlock], xs[9][kCoeffBlock], gs[9][kCoeffBlock], out[4][kCoeffBlock];
-  uint64_t bad = 0, special = 0;
+  const uint64_t bad = nonfinite_elements(v, n, 4) | nonfinite_elements(X, n, 9) | nonfinite_elements(g, n, 9);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k], z += vs[k][l] * 0;
+    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k];
 #pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e], z += xs[e][l] * 0 + gs[e][l] * 0;
-    bad |= static_cast<uint64_t>(z != z) << l;
-    special |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= 690)) << l;
+    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e];
   }
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 4; ++k) vs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = gs[e][l] = 0;
   }
-#pragma omp simd
+  int nspecial = 0;
+#pragma omp simd reduction(+ : nspecial)
   for (int l = 0; l < np; ++l) {
+    nspecial += sim2_backward_lane_ok(vs, l) ? 0 : 1;
     const auto [g0, g1, g2, g3] = planar_gamma_lane<true>(xs, gs, l);
     // (the special lanes clamped; NaN compares false)
     const double th = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0, lam = std::abs(vs[3][l]) <= 690 ? vs[3][l] : 0.0;
@@ -192,8 +195,8 @@ __attribute__((always_inline)) inline void sim2_exp_backward_impl(const T* v, co
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 4; ++k) gv[4 * l + k] = static_cast<T>(out[k][l]);
   nan_fill(bad, gv, n, 4);
-  for (int l = 0; l < n; ++l)
-    if (special >> l & 1) {
+  for (int l = 0; nspecial && l < n; ++l)
+    if (!(bad >> l & 1) && !sim2_backward_lane_ok(vs, l)) {
       real vb[4], Xb[9], gb[9], o[4];
       for (int k = 0; k < 4; ++k) vb[k] = vs[k][l];
       for (int e = 0; e < 9; ++e) Xb[e] = xs[e][l], gb[e] = gs[e][l];
@@ -206,21 +209,20 @@ template <class T>
 __attribute__((always_inline)) inline void sim2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[4][kCoeffBlock], xs[9][kCoeffBlock], gs[4][kCoeffBlock], out[9][kCoeffBlock];
-  uint64_t bad = 0, special = 0;
+  const uint64_t bad = nonfinite_elements(X, n, 9) | nonfinite_elements(v, n, 4) | nonfinite_elements(gv, n, 4);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k], gs[k][l] = gv[4 * l + k], z += vs[k][l] * 0 + gs[k][l] * 0;
+    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k], gs[k][l] = gv[4 * l + k];
 #pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], z += xs[e][l] * 0;
-    bad |= static_cast<uint64_t>(z != z) << l;
-    special |= static_cast<uint64_t>(z == z && !(std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= 690)) << l;
+    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e];
   }
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 4; ++k) vs[k][l] = gs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = (e % 4 == 0);
   }
-#pragma omp simd
+  int nspecial = 0;
+#pragma omp simd reduction(+ : nspecial)
   for (int l = 0; l < np; ++l) {
+    nspecial += sim2_backward_lane_ok(vs, l) ? 0 : 1;
     // (the special lanes clamped; NaN compares false)
     const double th = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0, lam = std::abs(vs[3][l]) <= 690 ? vs[3][l] : 0.0;
     const double x = -vs[0][l], y = -vs[1][l];
@@ -240,8 +242,8 @@ __attribute__((always_inline)) inline void sim2_log_backward_impl(const T* X, co
 #pragma GCC unroll 9
     for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(out[e][l]);
   nan_fill(bad, gX, n, 9);
-  for (int l = 0; l < n; ++l)
-    if (special >> l & 1) {
+  for (int l = 0; nspecial && l < n; ++l)
+    if (!(bad >> l & 1) && !sim2_backward_lane_ok(vs, l)) {
       real Xb[9], vb[4], gb[4], o[9];
       for (int e = 0; e < 9; ++e) Xb[e] = xs[e][l];
       for (int k = 0; k < 4; ++k) vb[k] = vs[k][l], gb[k] = gs[k][l];
@@ -251,7 +253,7 @@ __attribute__((always_inline)) inline void sim2_log_backward_impl(const T* X, co
 }
 
 template <class T>
-TORCHLIE_LANE_BODY(Sim2ExpLanes, (const T* v, T* X, int n), sim2_exp_block_impl<T>(v, X, n));
+TORCHLIE_LANE_BODY(Sim2ExpLanes, (const T* v, T* X, int n), sim2_exp_block_impl<T, Staging>(v, X, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim2LogLanes, (const T* X, T* v, int n), sim2_log_block_impl<T>(X, v, n));
 template <class T>

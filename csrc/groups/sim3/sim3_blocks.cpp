@@ -52,18 +52,17 @@ __attribute__((always_inline)) inline Sim3VCoeffs sim3_v_coeffs_lane(double t2, 
 // (eq 136-151), R = I + A w_x + B w_x^2 from rot_coeffs_block_impl. A non-finite entry gives an
 // all-NaN element; |omega| >= 1e6 or |lambda| > 690 (where the closed forms switch to their
 // scaled variants, kSimScaledLambda) take the per-element formula (Sim3::exp).
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void sim3_exp_block_impl(const T* v, T* X, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[7][kCoeffBlock], t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock],
-      out[13][kCoeffBlock];
-  uint64_t special = 0;
+      out[16][kCoeffBlock];
+  uint64_t special = nonfinite_elements(v, n, 7);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
 #pragma GCC unroll 7
-    for (int k = 0; k < 7; ++k) vs[k][l] = v[7 * l + k], z += vs[k][l] * 0;
+    for (int k = 0; k < 7; ++k) vs[k][l] = v[7 * l + k];
     const double w2 = vs[3][l] * vs[3][l] + vs[4][l] * vs[4][l] + vs[5][l] * vs[5][l];
-    const bool ok = z == z && w2 < 1e12 && std::abs(vs[6][l]) <= -kSimScaledLambda;
+    const bool ok = !(special >> l & 1) && w2 < 1e12 && std::abs(vs[6][l]) <= -kSimScaledLambda;
     special |= static_cast<uint64_t>(!ok) << l;
     if (!ok)
       for (int k = 0; k < 7; ++k) vs[k][l] = 0;  // (the lane computes the identity; patched below)
@@ -92,14 +91,15 @@ __attribute__((always_inline)) inline void sim3_exp_block_impl(const T* v, T* X,
     out[0][l] = 1 - b * (s1 + s2), out[1][l] = p01 - a2, out[2][l] = p02 + a1;
     out[4][l] = p01 + a2, out[5][l] = 1 - b * (s0 + s2), out[6][l] = p12 - a0;
     out[8][l] = p02 - a1, out[9][l] = p12 + a0, out[10][l] = 1 - b * (s0 + s1);
-    out[12][l] = el;
+    out[12][l] = 0, out[13][l] = 0, out[14][l] = 0, out[15][l] = el;
   }
-  for (int l = 0; l < n; ++l) {
-    T* x = X + 16 * l;
-#pragma GCC unroll 12
-    for (int e = 0; e < 12; ++e) x[e] = static_cast<T>(out[e][l]);
-    x[12] = 0, x[13] = 0, x[14] = 0, x[15] = static_cast<T>(out[12][l]);
-  }
+  // the matrices four at a time (register transposes in the AVX2 / AVX-512 instances: full-row
+  // stores instead of 16 scalar ones an element), the tail element by element
+  const int n4 = n & ~3;
+  for (int l = 0; l < n4; l += 4) Stg::unstage_matrices4(out, l, X + 16 * l);
+  for (int l = n4; l < n; ++l)
+#pragma GCC unroll 16
+    for (int e = 0; e < 16; ++e) X[16 * l + e] = static_cast<T>(out[e][l]);
   if (special)
     for (int l = 0; l < n; ++l)
       if (special >> l & 1) {
@@ -124,21 +124,19 @@ __attribute__((always_inline)) inline void sim3_log_block_impl(const T* X, T* v,
   const int np = padded_lanes(n);
   alignas(64) double R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock], tr[3][kCoeffBlock],
       sc[kCoeffBlock], out[7][kCoeffBlock], t2s[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock];
-  uint64_t bad = 0, special = 0;
+  const uint64_t bad = nonfinite_elements(X, n, 16);
+  uint64_t special = 0;
   for (int l = 0; l < n; ++l) {
     const T* x = X + 16 * l;
-    double z = 0;
-#pragma GCC unroll 16
-    for (int e = 0; e < 16; ++e) z += static_cast<double>(x[e]) * 0;
 #pragma GCC unroll 3
     for (int i = 0; i < 3; ++i) {
       R[3 * i][l] = x[4 * i], R[3 * i + 1][l] = x[4 * i + 1], R[3 * i + 2][l] = x[4 * i + 2];
       tr[i][l] = x[4 * i + 3];
     }
     sc[l] = x[15];
-    bad |= static_cast<uint64_t>(z != z) << l;
-    special |= static_cast<uint64_t>(z == z && !(sc[l] >= kMinScale && sc[l] <= kMaxScale)) << l;
+    special |= static_cast<uint64_t>(!(sc[l] >= kMinScale && sc[l] <= kMaxScale)) << l;
   }
+  special &= ~bad;
   for (int l = n; l < np; ++l) {
     for (int e = 0; e < 9; ++e) R[e][l] = (e % 4 == 0);
     for (int i = 0; i < 3; ++i) tr[i][l] = 0;
@@ -283,18 +281,17 @@ __attribute__((always_inline)) inline Sim3JlCoeffs sim3_bwd_coeffs_of(const Sim3
 // Stage n elements (v: 7 entries, X: 16, g: gsize), padding to padded_lanes(n) lanes; an element
 // outside sim3_backward_lane_ok gets v = 0 (its lane computes harmless numbers, replaced by the
 // caller). bad: non-finite elements, special: the others the lanes leave.
-template <class T>
-__attribute__((always_inline)) inline int sim3_bwd_stage(Sim3BwdStage& S, const T* v, const T* X, const T* g,
-                                                        int gsize, int n, uint64_t& bad, uint64_t& special) {
-  bad = special = 0;
+template <int kGSize, class Stg, class T>
+__attribute__((always_inline)) inline int sim3_bwd_stage(Sim3BwdStage& S, const T* v, const T* X, const T* g, int n,
+                                                        uint64_t& bad, uint64_t& special) {
+  bad = nonfinite_elements(v, n, 7) | nonfinite_elements(X, n, 16) | nonfinite_elements(g, n, kGSize);
+  special = 0;
+  stage_elements<Stg, 16>(S.X, n, X);
+  stage_elements<Stg, kGSize>(S.g, n, g);
   for (int l = 0; l < n; ++l) {
-    uint64_t acc = 0;
-    for (int k = 0; k < 7; ++k) S.v[k][l] = v[7 * l + k], acc |= nonfinite_bits(S.v[k][l]);
-    for (int k = 0; k < 16; ++k) S.X[k][l] = X[16 * l + k], acc |= nonfinite_bits(S.X[k][l]);
-    for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k], acc |= nonfinite_bits(S.g[k][l]);
+    for (int k = 0; k < 7; ++k) S.v[k][l] = v[7 * l + k];
     const double t2 = S.v[3][l] * S.v[3][l] + S.v[4][l] * S.v[4][l] + S.v[5][l] * S.v[5][l];
-    const bool nonfinite = (acc >> 63) != 0, ok = !nonfinite && sim3_backward_lane_ok(t2, S.v[6][l]);
-    bad |= static_cast<uint64_t>(nonfinite) << l;
+    const bool nonfinite = (bad >> l & 1) != 0, ok = !nonfinite && sim3_backward_lane_ok(t2, S.v[6][l]);
     special |= static_cast<uint64_t>(!nonfinite && !ok) << l;
     if (!ok)
       for (int k = 0; k < 7; ++k) S.v[k][l] = 0;
@@ -315,11 +312,11 @@ __attribute__((always_inline)) inline double xtg(const Sim3BwdStage& S, int l, i
 }
 
 // gv = jr(v)^T gamma, gamma from M = X^T g (Sim3::exp_backward)
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void sim3_exp_bwd_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   Sim3BwdStage S;
   uint64_t bad, special;
-  const int np = sim3_bwd_stage(S, v, X, g, 16, n, bad, special);
+  const int np = sim3_bwd_stage<16, Stg>(S, v, X, g, n, bad, special);
   rot_coeffs_block_impl<false>(S.t2, S.A, S.B, S.C, nullptr, nullptr, np);
   for (int l = 0; l < np; ++l) S.Vi[l] = 0;
   sim3_bwd_coeffs(S, np);
@@ -350,11 +347,11 @@ __attribute__((always_inline)) inline void sim3_exp_bwd_impl(const T* v, const T
 }
 
 // gX = X^-T vee_star(jr_inv(v)^T gv) (Sim3::log_backward)
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void sim3_log_bwd_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   Sim3BwdStage S;
   uint64_t bad, special;
-  const int np = sim3_bwd_stage(S, v, X, gv, 7, n, bad, special);
+  const int np = sim3_bwd_stage<7, Stg>(S, v, X, gv, n, bad, special);
   rot_coeffs_block_impl<false, true>(S.t2, S.A, S.B, S.C, nullptr, nullptr, np, S.Vi);
   sim3_bwd_coeffs(S, np);
 #pragma omp simd
@@ -370,9 +367,7 @@ __attribute__((always_inline)) inline void sim3_log_bwd_impl(const T* X, const T
     S.out[8][l] = o.r2.x, S.out[9][l] = o.r2.y, S.out[10][l] = o.r2.z, S.out[11][l] = o.c2;
     S.out[12][l] = o.b.x, S.out[13][l] = o.b.y, S.out[14][l] = o.b.z, S.out[15][l] = o.b3;
   }
-  for (int l = 0; l < n; ++l)
-#pragma GCC unroll 16
-    for (int e = 0; e < 16; ++e) gX[16 * l + e] = static_cast<T>(S.out[e][l]);
+  unstage_elements<Stg, 16>(S.out, n, gX);
   nan_fill(bad, gX, n, 16);
   for (int l = 0; l < n; ++l)
     if (special >> l & 1) {
@@ -386,12 +381,12 @@ __attribute__((always_inline)) inline void sim3_log_bwd_impl(const T* X, const T
 
 template <class T>
 TORCHLIE_LANE_BODY(Sim3ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
-                   sim3_exp_bwd_impl(v, X, g, gv, n));
+                   sim3_exp_bwd_impl<T, Staging>(v, X, g, gv, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim3LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
-                   sim3_log_bwd_impl(X, v, gv, gX, n));
+                   sim3_log_bwd_impl<T, Staging>(X, v, gv, gX, n));
 template <class T>
-TORCHLIE_LANE_BODY(Sim3ExpLanes, (const T* v, T* X, int n), sim3_exp_block_impl<T>(v, X, n));
+TORCHLIE_LANE_BODY(Sim3ExpLanes, (const T* v, T* X, int n), sim3_exp_block_impl<T, Staging>(v, X, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim3LogLanes, (const T* X, T* v, int n), sim3_log_block_impl<T>(X, v, n));
 template <class T>

@@ -9,17 +9,13 @@ namespace {
 // The exp and log backward of n <= kCoeffBlock contiguous elements, Generic<SO2>'s formulas
 // (jr = jr_inv = 1): gv = <G, X^T g> = (X^T g)_10 - (X^T g)_01 and gX = X^-T vee_star(gv) =
 // X [0 -gv/2; gv/2 0]. A non-finite entry of any operand gives an all-NaN element.
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void so2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   const int np = padded_lanes(n);
   alignas(64) double xs[4][kCoeffBlock], gs[4][kCoeffBlock], out[kCoeffBlock];
-  uint64_t bad = 0;
-  for (int l = 0; l < n; ++l) {
-    double z = static_cast<double>(v[l]) * 0;
-#pragma GCC unroll 4
-    for (int e = 0; e < 4; ++e) xs[e][l] = X[4 * l + e], gs[e][l] = g[4 * l + e], z += xs[e][l] * 0 + gs[e][l] * 0;
-    bad |= static_cast<uint64_t>(z != z) << l;
-  }
+  const uint64_t bad = nonfinite_elements(v, n, 1) | nonfinite_elements(X, n, 4) | nonfinite_elements(g, n, 4);
+  stage_elements<Stg, 4>(xs, n, X);
+  stage_elements<Stg, 4>(gs, n, g);
   for (int l = n; l < np; ++l)
     for (int e = 0; e < 4; ++e) xs[e][l] = gs[e][l] = 0;
 #pragma omp simd
@@ -29,18 +25,13 @@ __attribute__((always_inline)) inline void so2_exp_backward_impl(const T* v, con
   nan_fill(bad, gv, n, 1);
 }
 
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void so2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   const int np = padded_lanes(n);
   alignas(64) double xs[4][kCoeffBlock], hs[kCoeffBlock], out[4][kCoeffBlock];
-  uint64_t bad = 0;
-  for (int l = 0; l < n; ++l) {
-    double z = static_cast<double>(v[l]) * 0;
-    hs[l] = gv[l], z += hs[l] * 0;
-#pragma GCC unroll 4
-    for (int e = 0; e < 4; ++e) xs[e][l] = X[4 * l + e], z += xs[e][l] * 0;
-    bad |= static_cast<uint64_t>(z != z) << l;
-  }
+  const uint64_t bad = nonfinite_elements(X, n, 4) | nonfinite_elements(v, n, 1) | nonfinite_elements(gv, n, 1);
+  for (int l = 0; l < n; ++l) hs[l] = gv[l];
+  stage_elements<Stg, 4>(xs, n, X);
   for (int l = n; l < np; ++l) {
     hs[l] = 0;
     for (int e = 0; e < 4; ++e) xs[e][l] = 0;
@@ -51,20 +42,18 @@ __attribute__((always_inline)) inline void so2_log_backward_impl(const T* X, con
     out[0][l] = xs[1][l] * h, out[1][l] = -xs[0][l] * h;
     out[2][l] = xs[3][l] * h, out[3][l] = -xs[2][l] * h;
   }
-  for (int l = 0; l < n; ++l)
-#pragma GCC unroll 4
-    for (int e = 0; e < 4; ++e) gX[4 * l + e] = static_cast<T>(out[e][l]);
+  unstage_elements<Stg, 4>(out, n, gX);
   nan_fill(bad, gX, n, 4);
 }
 
 template <class T>
 TORCHLIE_LANE_BODY(So2ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
-                   so2_exp_backward_impl<T>(v, X, g, gv, n));
+                   so2_exp_backward_impl<T, Staging>(v, X, g, gv, n));
 template <class T>
 TORCHLIE_LANE_BODY(So2LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
-                   so2_log_backward_impl<T>(X, v, gv, gX, n));
+                   so2_log_backward_impl<T, Staging>(X, v, gv, gX, n));
 template <class T>
-TORCHLIE_LANE_BODY(So2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, false>(v, X, n));
+TORCHLIE_LANE_BODY(So2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, false, Staging>(v, X, n));
 template <class T>
 TORCHLIE_LANE_BODY(So2LogLanes, (const T* X, T* v, int n), planar_log_block_impl<T, false>(X, v, n));
 }  // namespace

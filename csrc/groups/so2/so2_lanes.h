@@ -70,27 +70,36 @@ __attribute__((always_inline)) inline void planar_log_backward_store(const doubl
   }
 }
 
+// Does a lane of planar_exp_block_impl take the vector path: a finite tangent with |theta| < 2^20
+// pi/2 (NaN compares false); the other lanes take the scalar formula.
+template <bool kSE2>
+__attribute__((always_inline)) inline bool planar_exp_lane_ok(const double* th, const double* ux, const double* uy,
+                                                              int l) {
+  if constexpr (kSE2)
+    return std::abs(th[l]) < kMaxSinCos && ux[l] * 0 == 0 && uy[l] * 0 == 0;
+  else
+    return std::abs(th[l]) < kMaxSinCos;
+}
+
 // The whole exp of n <= kCoeffBlock contiguous SO2 / SE2 tangents (theta / (x, y, theta)) into
 // 2 x 2 / 3 x 3 matrices (eq 39, eq 50-53): cos and sin by sincos_lane, and for SE2 V by
 // se2_coeffs_lane. A non-finite entry gives an all-NaN element; |t| >= 2^20 pi/2 takes the
 // scalar formula (std::sin / std::cos).
-template <class T, bool kSE2>
+template <class T, bool kSE2, class Stg>
 __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* X, int n) {
   constexpr int K = kSE2 ? 3 : 1, N = kSE2 ? 3 : 2, NN = N * N;
   const int np = padded_lanes(n);
   alignas(64) double th[kCoeffBlock], ux[kCoeffBlock], uy[kCoeffBlock], out[NN][kCoeffBlock];
-  uint64_t special = 0;  // bit l: a non-finite entry or a huge angle (the scalar path below)
   for (int l = 0; l < n; ++l) {
     th[l] = v[l * K + K - 1];
-    ux[l] = kSE2 ? static_cast<double>(v[l * K]) : 0.0;
-    uy[l] = kSE2 ? static_cast<double>(v[l * K + 1]) : 0.0;
-    const bool ok = std::abs(th[l]) < kMaxSinCos && ux[l] * 0 == 0 && uy[l] * 0 == 0;
-    special |= static_cast<uint64_t>(!ok) << l;
+    if constexpr (kSE2) ux[l] = v[l * K], uy[l] = v[l * K + 1];
   }
   for (int l = n; l < np; ++l) th[l] = ux[l] = uy[l] = 0;
-#pragma omp simd
+  int nspecial = 0;
+#pragma omp simd reduction(+ : nspecial)
   for (int l = 0; l < np; ++l) {
-    const double t = std::abs(th[l]) < kMaxSinCos ? th[l] : 0.0;  // (NaN compares false)
+    nspecial += planar_exp_lane_ok<kSE2>(th, ux, uy, l) ? 0 : 1;
+    const double t = std::abs(th[l]) < kMaxSinCos ? th[l] : 0.0;
     const SinCosLane sc = sincos_lane(t);
     out[0][l] = sc.c, out[1][l] = -sc.s;
     out[N][l] = sc.s, out[N + 1][l] = sc.c;
@@ -102,13 +111,11 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
       out[6][l] = 0, out[7][l] = 0, out[8][l] = 1;
     }
   }
-  for (int l = 0; l < n; ++l)
-#pragma GCC unroll 9
-    for (int e = 0; e < NN; ++e) X[l * NN + e] = static_cast<T>(out[e][l]);
-  if (special)
+  unstage_elements<Stg, NN>(out, n, X);
+  if (nspecial)
     for (int l = 0; l < n; ++l)
-      if (special >> l & 1) {
-        real vb[3] = {ux[l], uy[l], th[l]}, Xb[9];
+      if (!planar_exp_lane_ok<kSE2>(th, ux, uy, l)) {
+        real vb[3] = {kSE2 ? ux[l] : 0.0, kSE2 ? uy[l] : 0.0, th[l]}, Xb[9];
         bool finite = vb[0] * 0 == 0 && vb[1] * 0 == 0 && vb[2] * 0 == 0;
         if constexpr (kSE2)
           SE2::exp(vb, Xb);
@@ -153,16 +160,12 @@ __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* 
   constexpr int K = kSE2 ? 3 : 1, N = kSE2 ? 3 : 2, NN = N * N;
   const int np = padded_lanes(n);
   alignas(64) double ys[kCoeffBlock], xs[kCoeffBlock], tx[kCoeffBlock], ty[kCoeffBlock], out[K][kCoeffBlock];
-  uint64_t bad = 0;
+  const uint64_t bad = nonfinite_elements(X, n, NN);
   for (int l = 0; l < n; ++l) {
     const T* x = X + l * NN;
-    bool finite = true;
-#pragma GCC unroll 9
-    for (int e = 0; e < NN; ++e) finite &= static_cast<double>(x[e]) * 0 == 0;
     const double x00 = x[0], x01 = x[1], x10 = x[N], x11 = x[N + 1];
     ys[l] = x10 - x01, xs[l] = x00 + x11;
     if constexpr (kSE2) tx[l] = x[2], ty[l] = x[5];
-    bad |= static_cast<uint64_t>(!finite) << l;
   }
   for (int l = n; l < np; ++l) ys[l] = 0, xs[l] = 1, tx[l] = ty[l] = 0;
 #pragma omp simd
@@ -179,7 +182,7 @@ __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* 
     }
   }
   for (int l = 0; l < n; ++l)
-    for (int k = 0; k < K; ++k)
-      v[l * K + k] = bad >> l & 1 ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(out[k][l]);
+    for (int k = 0; k < K; ++k) v[l * K + k] = static_cast<T>(out[k][l]);
+  nan_fill(bad, v, n, K);
 }
 }  // namespace torchlie

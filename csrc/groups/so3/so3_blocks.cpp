@@ -8,7 +8,7 @@ namespace torchlie {
 
 namespace {
 template <class T>
-TORCHLIE_LANE_BODY(So3ExpLanes, (const T* w, T* R, int n), rot_exp_block_impl<T>(w, R, n));
+TORCHLIE_LANE_BODY(So3ExpLanes, (const T* w, T* R, int n), rot_exp_block_impl<T, Staging>(w, R, n));
 }  // namespace
 
 
@@ -25,25 +25,16 @@ struct So3LogStage {
 template <class T>
 __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* w, int n) {
   So3LogStage S;
-  uint64_t bad = 0;
-  for (int l = 0; l < n; ++l) {
-    // non-finite by the exponent bits (nonfinite_bits: a running x * 0 sum cost a quarter of this function)
-    uint64_t acc = 0;
+  const uint64_t bad = nonfinite_elements(R, n, 9);
+  for (int l = 0; l < n; ++l)
 #pragma GCC unroll 9
-    for (int k = 0; k < 9; ++k) {
-      const double x = R[l * 9 + k];
-      S.R[k][l] = x;
-      acc |= nonfinite_bits(x);
-    }
-    bad |= (acc >> 63) << l;
-  }
+    for (int k = 0; k < 9; ++k) S.R[k][l] = R[l * 9 + k];
   for (int l = n; l < padded_lanes(n); ++l)  // identity padding (see padded_lanes)
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
   so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
-  for (int l = 0; l < n; ++l) {
-    const bool b = bad >> l & 1;
-    for (int k = 0; k < 3; ++k) w[l * 3 + k] = b ? std::numeric_limits<T>::quiet_NaN() : static_cast<T>(S.w[k][l]);
-  }
+  for (int l = 0; l < n; ++l)
+    for (int k = 0; k < 3; ++k) w[l * 3 + k] = static_cast<T>(S.w[k][l]);
+  nan_fill(bad, w, n, 3);
 }
 template <class T>
 TORCHLIE_LANE_BODY(So3LogMatricesLanes, (const T* R, T* w, int n), so3_log_matrices_impl(R, w, n));
@@ -66,12 +57,11 @@ struct So3BwdStage {
 template <class T>
 __attribute__((always_inline)) inline int so3_stage(So3BwdStage& S, const T* w, const T* R, const T* g, int gsize,
                                                    int n) {
+  S.bad = nonfinite_elements(w, n, 3) | nonfinite_elements(R, n, 9) | nonfinite_elements(g, n, gsize);
   for (int l = 0; l < n; ++l) {
-    double z = 0;
-    for (int k = 0; k < 3; ++k) S.w[k][l] = w[3 * l + k], z += S.w[k][l] * 0;
-    for (int k = 0; k < 9; ++k) S.R[k][l] = R[9 * l + k], z += S.R[k][l] * 0;
-    for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k], z += S.g[k][l] * 0;
-    if (z != z) S.bad |= uint64_t{1} << l;
+    for (int k = 0; k < 3; ++k) S.w[k][l] = w[3 * l + k];
+    for (int k = 0; k < 9; ++k) S.R[k][l] = R[9 * l + k];
+    for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k];
   }
   const int np = padded_lanes(n);
   for (int l = n; l < np; ++l) {

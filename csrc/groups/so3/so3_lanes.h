@@ -170,7 +170,7 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
 // se3_blocks.cpp, forms the same entries four elements at a time.) A non-finite tangent entry
 // makes every entry of that element NaN: bad = sum(w_k * 0) is 0 for finite w and NaN otherwise,
 // and is added to each stored entry.
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void rot_exp_block_impl(const T* w, T* R, int n) {
   const int np = padded_lanes(n);  // (every lane through the same vector code, see padded_lanes)
   alignas(64) double ws[3][kCoeffBlock], t2[kCoeffBlock], A[kCoeffBlock], B[kCoeffBlock], C[kCoeffBlock],
@@ -198,9 +198,7 @@ __attribute__((always_inline)) inline void rot_exp_block_impl(const T* w, T* R, 
     out[7][l] = p12 + a0 + bad;
     out[8][l] = 1 - b * (s0 + s1) + bad;
   }
-  for (int l = 0; l < n; ++l)
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) R[l * 9 + e] = static_cast<T>(out[e][l]);
+  unstage_elements<Stg, 9>(out, n, R);
 }
 
 }  // namespace torchlie
