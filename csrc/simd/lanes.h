@@ -384,12 +384,13 @@ using StagingAvx2 = StagingPortable;
 #endif
 
 // n <= kCoeffBlock elements of M contiguous entries between storage and the staging buffers
-// (entry k of element l: buf[k][l]). For M a multiple of 4 (2 x 2 and 4 x 4 matrices) four
-// elements at a time through the staging set Stg, the last n % 4 element by element; other M
-// (3 x 3 matrices) element by element throughout: their four-entry rows start at 72-byte steps,
-// and the split stores made the transposed path slower than scalar ones (SO3 exp float64 at
-// B = 262144: 1.4 x the time). Only values move (float widened exactly, rounded once on the way
-// back).
+// (entry k of element l: buf[k][l]), four elements at a time through the staging set Stg (four
+// entries at a time by 4 x 4 transposes), the last n % 4 element by element. Into storage only
+// for M a multiple of 4 (2 x 2 and 4 x 4 matrices): the four-entry rows of 3 x 3 matrices start at
+// 72-byte steps, and their split stores made the transposed path slower than scalar stores (SO3
+// exp float64 at B = 262144: 1.4 x the time); out of storage for every M >= 4, where the same
+// split loads cost less than the scalar ones (SO3 exp backward float64: 0.67 x the time). Only
+// values move (float widened exactly, rounded once on the way back).
 template <class Stg, int M, class T>
 __attribute__((always_inline)) inline void unstage_elements(const double (*src)[kCoeffBlock], int n, T* x) {
   const int n4 = M % 4 == 0 ? n & ~3 : 0;
@@ -400,7 +401,7 @@ __attribute__((always_inline)) inline void unstage_elements(const double (*src)[
 }
 template <class Stg, int M, class T>
 __attribute__((always_inline)) inline void stage_elements(double (*dst)[kCoeffBlock], int n, const T* x) {
-  const int n4 = M % 4 == 0 ? n & ~3 : 0;
+  const int n4 = M >= 4 ? n & ~3 : 0;
   for (int l = 0; l < n4; l += 4) Stg::template stage4<M>(dst, l, x + M * l);
   for (int l = n4; l < n; ++l)
 #pragma GCC unroll 16

@@ -9,16 +9,15 @@ namespace {
 // gv = jr(v)^T gamma, gamma_i = <G_i, X^T g>, jr(v) = jl(-v) = [[A, tB, tCx - By], [-tB, A,
 // Bx + tCy], [0, 0, 1]] (A, B, C = trig1, trig2, trig3 of t). A non-finite entry of v, X or g gives
 // an all-NaN element (as the per-element loop); |t| >= 2^20 pi/2 takes the per-element formula.
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[3][kCoeffBlock], xs[9][kCoeffBlock], gs[9][kCoeffBlock], out[3][kCoeffBlock];
   const uint64_t bad = nonfinite_elements(v, n, 3) | nonfinite_elements(X, n, 9) | nonfinite_elements(g, n, 9);
-  for (int l = 0; l < n; ++l) {
+  for (int l = 0; l < n; ++l)
     for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k];
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e];
-  }
+  stage_elements<Stg, 9>(xs, n, X);
+  stage_elements<Stg, 9>(gs, n, g);
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 3; ++k) vs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = gs[e][l] = 0;
@@ -54,19 +53,17 @@ __attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, con
 // gX = X^-T vee_star(jr_inv(v)^T gv), jr_inv(v) the inverse of jr(v) above in closed form
 // ([[A, -tB], [tB, A]] / (A^2 + (tB)^2) and -that p for its last column p). A non-finite entry of
 // X, v or gv gives an all-NaN element; |t| >= 2^20 pi/2 takes the per-element formula.
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   const int np = padded_lanes(n);
-  alignas(64) double vs[3][kCoeffBlock], xs[6][kCoeffBlock], gs[3][kCoeffBlock], out[9][kCoeffBlock];
+  alignas(64) double vs[3][kCoeffBlock], xs[9][kCoeffBlock], gs[3][kCoeffBlock], out[9][kCoeffBlock];
   const uint64_t bad = nonfinite_elements(X, n, 9) | nonfinite_elements(v, n, 3) | nonfinite_elements(gv, n, 3);
-  for (int l = 0; l < n; ++l) {
+  for (int l = 0; l < n; ++l)
     for (int k = 0; k < 3; ++k) vs[k][l] = v[3 * l + k], gs[k][l] = gv[3 * l + k];
-#pragma GCC unroll 6
-    for (int e = 0; e < 6; ++e) xs[e][l] = X[9 * l + e];
-  }
+  stage_elements<Stg, 9>(xs, n, X);  // (rows 0, 1 of X are read)
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 3; ++k) vs[k][l] = gs[k][l] = 0;
-    for (int e = 0; e < 6; ++e) xs[e][l] = (e == 0 || e == 4);
+    for (int e = 0; e < 9; ++e) xs[e][l] = (e % 4 == 0);
   }
   int nhuge = 0;
 #pragma omp simd reduction(+ : nhuge)
@@ -98,10 +95,10 @@ __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, con
 
 template <class T>
 TORCHLIE_LANE_BODY(Se2ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
-                   se2_exp_backward_impl<T>(v, X, g, gv, n));
+                   se2_exp_backward_impl<T, Staging>(v, X, g, gv, n));
 template <class T>
 TORCHLIE_LANE_BODY(Se2LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
-                   se2_log_backward_impl<T>(X, v, gv, gX, n));
+                   se2_log_backward_impl<T, Staging>(X, v, gv, gX, n));
 template <class T>
 TORCHLIE_LANE_BODY(Se2ExpLanes, (const T* v, T* X, int n), planar_exp_block_impl<T, true, Staging>(v, X, n));
 template <class T>

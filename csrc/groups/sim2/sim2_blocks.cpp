@@ -162,16 +162,14 @@ __attribute__((always_inline)) inline Sim2Phi12 sim2_phi12_lane(double lam, doub
 __attribute__((always_inline)) inline bool sim2_backward_lane_ok(const double (*vs)[kCoeffBlock], int l) {
   return std::abs(vs[2][l]) < kMaxSinCos && std::abs(vs[3][l]) <= 690;
 }
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void sim2_exp_backward_impl(const T* v, const T* X, const T* g, T* gv, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[4][kCoeffBlock], xs[9][kCoeffBlock], gs[9][kCoeffBlock], out[4][kCoeffBlock];
   const uint64_t bad = nonfinite_elements(v, n, 4) | nonfinite_elements(X, n, 9) | nonfinite_elements(g, n, 9);
-  for (int l = 0; l < n; ++l) {
-    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k];
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e], gs[e][l] = g[9 * l + e];
-  }
+  stage_elements<Stg, 4>(vs, n, v);
+  stage_elements<Stg, 9>(xs, n, X);
+  stage_elements<Stg, 9>(gs, n, g);
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 4; ++k) vs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = gs[e][l] = 0;
@@ -205,16 +203,14 @@ __attribute__((always_inline)) inline void sim2_exp_backward_impl(const T* v, co
     }
 }
 
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void sim2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   const int np = padded_lanes(n);
   alignas(64) double vs[4][kCoeffBlock], xs[9][kCoeffBlock], gs[4][kCoeffBlock], out[9][kCoeffBlock];
   const uint64_t bad = nonfinite_elements(X, n, 9) | nonfinite_elements(v, n, 4) | nonfinite_elements(gv, n, 4);
-  for (int l = 0; l < n; ++l) {
-    for (int k = 0; k < 4; ++k) vs[k][l] = v[4 * l + k], gs[k][l] = gv[4 * l + k];
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) xs[e][l] = X[9 * l + e];
-  }
+  stage_elements<Stg, 4>(vs, n, v);
+  stage_elements<Stg, 4>(gs, n, gv);
+  stage_elements<Stg, 9>(xs, n, X);
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 4; ++k) vs[k][l] = gs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = (e % 4 == 0);
@@ -258,10 +254,10 @@ template <class T>
 TORCHLIE_LANE_BODY(Sim2LogLanes, (const T* X, T* v, int n), sim2_log_block_impl<T>(X, v, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim2ExpBackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
-                   sim2_exp_backward_impl<T>(v, X, g, gv, n));
+                   sim2_exp_backward_impl<T, Staging>(v, X, g, gv, n));
 template <class T>
 TORCHLIE_LANE_BODY(Sim2LogBackwardLanes, (const T* X, const T* v, const T* gv, T* gX, int n),
-                   sim2_log_backward_impl<T>(X, v, gv, gX, n));
+                   sim2_log_backward_impl<T, Staging>(X, v, gv, gX, n));
 }  // namespace
 
 void sim2_exp_block(const double* v, double* X, int n) { simd_dispatch<Sim2ExpLanes<double>>(v, X, n); }

@@ -22,13 +22,11 @@ namespace {
 struct So3LogStage {
   alignas(64) double R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
 };
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* w, int n) {
   So3LogStage S;
   const uint64_t bad = nonfinite_elements(R, n, 9);
-  for (int l = 0; l < n; ++l)
-#pragma GCC unroll 9
-    for (int k = 0; k < 9; ++k) S.R[k][l] = R[l * 9 + k];
+  stage_elements<Stg, 9>(S.R, n, R);
   for (int l = n; l < padded_lanes(n); ++l)  // identity padding (see padded_lanes)
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
   so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
@@ -37,7 +35,7 @@ __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* 
   nan_fill(bad, w, n, 3);
 }
 template <class T>
-TORCHLIE_LANE_BODY(So3LogMatricesLanes, (const T* R, T* w, int n), so3_log_matrices_impl(R, w, n));
+TORCHLIE_LANE_BODY(So3LogMatricesLanes, (const T* R, T* w, int n), so3_log_matrices_impl<T, Staging>(R, w, n));
 }  // namespace
 void so3_log_matrices_block(const double* R, double* w, int n) { simd_dispatch<So3LogMatricesLanes<double>>(R, w, n); }
 void so3_log_matrices_block(const float* R, float* w, int n) { simd_dispatch<So3LogMatricesLanes<float>>(R, w, n); }
@@ -54,15 +52,17 @@ struct So3BwdStage {
 };
 
 // stage n elements (w: 3, R: 9, g: 3 or 9 entries each), padding to padded_lanes(n) lanes
-template <class T>
+template <class Stg, class T>
 __attribute__((always_inline)) inline int so3_stage(So3BwdStage& S, const T* w, const T* R, const T* g, int gsize,
                                                    int n) {
   S.bad = nonfinite_elements(w, n, 3) | nonfinite_elements(R, n, 9) | nonfinite_elements(g, n, gsize);
-  for (int l = 0; l < n; ++l) {
+  for (int l = 0; l < n; ++l)
     for (int k = 0; k < 3; ++k) S.w[k][l] = w[3 * l + k];
-    for (int k = 0; k < 9; ++k) S.R[k][l] = R[9 * l + k];
-    for (int k = 0; k < gsize; ++k) S.g[k][l] = g[gsize * l + k];
-  }
+  stage_elements<Stg, 9>(S.R, n, R);
+  if (gsize == 9)
+    stage_elements<Stg, 9>(S.g, n, g);
+  else
+    stage_elements<Stg, 3>(S.g, n, g);
   const int np = padded_lanes(n);
   for (int l = n; l < np; ++l) {
     for (int k = 0; k < 3; ++k) S.w[k][l] = 0;
@@ -73,10 +73,10 @@ __attribute__((always_inline)) inline int so3_stage(So3BwdStage& S, const T* w, 
   return np;
 }
 
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void so3_exp_bwd_impl(const T* w, const T* R, const T* g, T* gw, int n) {
   So3BwdStage S;
-  const int np = so3_stage(S, w, R, g, 9, n);
+  const int np = so3_stage<Stg>(S, w, R, g, 9, n);
   rot_coeffs_block_impl<false>(S.t2, S.A, S.B, S.C, nullptr, nullptr, np);
 #pragma omp simd
   for (int l = 0; l < np; ++l) {
@@ -93,10 +93,10 @@ __attribute__((always_inline)) inline void so3_exp_bwd_impl(const T* w, const T*
   nan_fill(S.bad, gw, n, 3);
 }
 
-template <class T>
+template <class T, class Stg>
 __attribute__((always_inline)) inline void so3_log_bwd_impl(const T* R, const T* w, const T* gv, T* gR, int n) {
   So3BwdStage S;
-  const int np = so3_stage(S, w, R, gv, 3, n);
+  const int np = so3_stage<Stg>(S, w, R, gv, 3, n);
   rot_coeffs_block_impl<true, true>(S.t2, S.A, S.B, S.C, S.D, S.E, np, S.Vi);
 #pragma omp simd
   for (int l = 0; l < np; ++l) {
@@ -116,10 +116,10 @@ __attribute__((always_inline)) inline void so3_log_bwd_impl(const T* R, const T*
 
 template <class T>
 TORCHLIE_LANE_BODY(So3ExpBackwardLanes, (const T* w, const T* R, const T* g, T* gw, int n),
-                   so3_exp_bwd_impl(w, R, g, gw, n));
+                   so3_exp_bwd_impl<T, Staging>(w, R, g, gw, n));
 template <class T>
 TORCHLIE_LANE_BODY(So3LogBackwardLanes, (const T* R, const T* w, const T* gv, T* gR, int n),
-                   so3_log_bwd_impl(R, w, gv, gR, n));
+                   so3_log_bwd_impl<T, Staging>(R, w, gv, gR, n));
 }  // namespace
 
 void so3_exp_backward_block(const double* w, const double* R, const double* g, double* gw, int n) {
