@@ -208,6 +208,12 @@ struct Ops {
     return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(Y_.sizes())};
   }
 
+  // The action block functions' case: Euclidean points, X and p of the output's batch shape (no
+  // broadcast); homogeneous points and broadcast batches take the per-element loop.
+  static bool euclidean_one_batch(int pd, const at::Tensor& X, const at::Tensor& p, at::IntArrayRef batch) {
+    return pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch);
+  }
+
   static at::Tensor act(const at::Tensor& X_, const at::Tensor& p_) {
     check_matrix<G>("act", X_);
     const int pd = check_points<G>("act", p_);
@@ -216,8 +222,7 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "act", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {pd}), X.options())};
     if constexpr (HasActBlock<G>) {
-      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
-        // Euclidean points of one batch shape: the group's block function
+      if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return out[0];
         over_blocks_any_dtype<2, 1>(kGrainLight, {X, p}, {N * N, G::D}, out, {G::D},
                                     [](const auto& q, const auto& o, int n) { G::act_block(q[0], q[1], o[0], n); });
@@ -249,8 +254,7 @@ struct Ops {
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {pd}), X.options())};
     if constexpr (HasActBackwardBlock<G>) {
-      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
-        // Euclidean points of one batch shape: the group's block function
+      if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return {out[0], out[1]};
         over_blocks_any_dtype<3, 2>(kGrainLight, {X, p, g}, {N * N, G::D, G::D}, out, {N * N, G::D},
                                     [](const auto& q, const auto& o, int n) {
@@ -277,8 +281,7 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "act_jacobian", batch_of(X, 2), batch_of(p, 1), X_, p_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {pd, K}), X.options())};
     if constexpr (HasActJacobianBlock<G>) {
-      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
-        // Euclidean points of one batch shape: the group's block function
+      if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return out[0];
         over_blocks_any_dtype<2, 1>(kGrainLight, {X, p}, {N * N, G::D}, out, {G::D * K},
                                     [](const auto& q, const auto& o, int n) {
@@ -310,8 +313,7 @@ struct Ops {
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {pd}), X.options())};
     if constexpr (HasActJacobianBackwardBlock<G>) {
-      if (pd == G::D && batch_of(X, 2).equals(batch) && batch_of(p, 1).equals(batch)) {
-        // Euclidean points of one batch shape: the group's block function
+      if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return {out[0], out[1]};
         over_blocks_any_dtype<3, 2>(kGrainLight, {X, p, g}, {N * N, G::D, G::D * K}, out, {N * N, G::D},
                                     [](const auto& q, const auto& o, int n) {

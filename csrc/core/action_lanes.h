@@ -115,48 +115,6 @@ __attribute__((always_inline)) inline void act4_jacobian_backward(const V* x, co
   act4_q_backward(x, p, gq, gX, gp);
 }
 
-// Four elements' matrices from storage into one Lane4 per entry (x[4 i + j]: entry (i, j) of the
-// four), and back
-template <class Stg, class T>
-__attribute__((always_inline)) inline void load_entries4(const T* X, Lane4* x) {
-  Lane4 row[4][4];
-  Stg::load_rows4(X, row);
-  for (int i = 0; i < 4; ++i) {
-    const Lane4 in[4] = {row[0][i], row[1][i], row[2][i], row[3][i]};
-    Stg::transpose4(in, x + 4 * i);
-  }
-}
-template <class Stg, class T>
-__attribute__((always_inline)) inline void store_entries4(const Lane4* x, T* X) {
-  for (int i = 0; i < 4; ++i) {
-    Lane4 o[4];
-    Stg::transpose4(x + 4 * i, o);
-    for (int e = 0; e < 4; ++e) Stg::store4(o[e], X + 16 * e + 4 * i);
-  }
-}
-
-// Four elements of M >= 4 entries each (element e at Y + M e) to and from one Lane4 per entry:
-// 4 x 4 transposes of entries j .. j + 3, the last group at M - 4 (overlapping the one before it
-// where 4 does not divide M; the overlapping entries are loaded / stored twice, with equal values)
-template <class Stg, int M, class T>
-__attribute__((always_inline)) inline void load_rows_entries4(const T* Y, Lane4* y) {
-  for (int j0 = 0; j0 < M; j0 += 4) {
-    const int j = j0 + 4 <= M ? j0 : M - 4;
-    const Lane4 in[4] = {Stg::load4(Y + j), Stg::load4(Y + M + j), Stg::load4(Y + 2 * M + j),
-                         Stg::load4(Y + 3 * M + j)};
-    Stg::transpose4(in, y + j);
-  }
-}
-template <class Stg, int M, class T>
-__attribute__((always_inline)) inline void store_rows_entries4(const Lane4* y, T* Y) {
-  for (int j0 = 0; j0 < M; j0 += 4) {
-    const int j = j0 + 4 <= M ? j0 : M - 4;
-    Lane4 o[4];
-    Stg::transpose4(y + j, o);
-    for (int e = 0; e < 4; ++e) Stg::store4(o[e], Y + M * e + j);
-  }
-}
-
 // z + sum_k x_k * 0: zero, or NaN in the lanes where one of the m entries is not finite; 1 plus
 // it is the factor that keeps a lane's results (x 1) or makes them NaN
 template <class V>
@@ -177,7 +135,7 @@ __attribute__((always_inline)) inline void pad_copy4(const T* src, int e, int m,
 template <class T, class Stg>
 __attribute__((always_inline)) inline void act4_four(const T* X, const T* p, T* out) {
   Lane4 x[16], pv[3], q[4];
-  load_entries4<Stg>(X, x);
+  Stg::template load_elements4<16>(X, x);
   Stg::load_points4(p, pv);
   const Lane4 keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(pv, 3, Lane4{}));
   act4_q(x, pv, q);
@@ -189,14 +147,14 @@ __attribute__((always_inline)) inline void act4_four(const T* X, const T* p, T* 
 template <class T, class Stg>
 __attribute__((always_inline)) inline void act4_backward_four(const T* X, const T* p, const T* g, T* gX, T* gp) {
   Lane4 x[16], pv[3], gv[3], gx[16], gpv[3];
-  load_entries4<Stg>(X, x);
+  Stg::template load_elements4<16>(X, x);
   Stg::load_points4(p, pv);
   Stg::load_points4(g, gv);
   const Lane4 keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(gv, 3, nonfinite_sum(pv, 3, Lane4{})));
   act4_backward(x, pv, gv, gx, gpv);
   for (int k = 0; k < 16; ++k) gx[k] = gx[k] * keep;
   for (int k = 0; k < 3; ++k) gpv[k] = gpv[k] * keep;
-  store_entries4<Stg>(gx, gX);
+  Stg::template store_elements4<16>(gx, gX);
   Stg::store_points4(gpv, gp);
 }
 
@@ -254,26 +212,26 @@ template <class G, class T, class Stg>
 __attribute__((always_inline)) inline void act4_jacobian_four(const T* X, const T* p, T* J) {
   constexpr int M = 3 * G::K;
   Lane4 x[16], pv[3], jv[M];
-  load_entries4<Stg>(X, x);
+  Stg::template load_elements4<16>(X, x);
   Stg::load_points4(p, pv);
   const Lane4 keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(pv, 3, Lane4{}));
   act4_jacobian<G>(x, pv, jv);
   for (int k = 0; k < M; ++k) jv[k] = jv[k] * keep;
-  store_rows_entries4<Stg, M>(jv, J);
+  Stg::template store_elements4<M>(jv, J);
 }
 template <class G, class T, class Stg>
 __attribute__((always_inline)) inline void act4_jacobian_backward_four(const T* X, const T* p, const T* gJ, T* gX,
                                                                        T* gp) {
   constexpr int M = 3 * G::K;
   Lane4 x[16], pv[3], gj[M], gx[16], gpv[3];
-  load_entries4<Stg>(X, x);
+  Stg::template load_elements4<16>(X, x);
   Stg::load_points4(p, pv);
-  load_rows_entries4<Stg, M>(gJ, gj);
+  Stg::template load_elements4<M>(gJ, gj);
   const Lane4 keep = 1.0 + nonfinite_sum(x, 16, nonfinite_sum(gj, M, nonfinite_sum(pv, 3, Lane4{})));
   act4_jacobian_backward<G>(x, pv, gj, gx, gpv);
   for (int k = 0; k < 16; ++k) gx[k] = gx[k] * keep;
   for (int k = 0; k < 3; ++k) gpv[k] = gpv[k] * keep;
-  store_entries4<Stg>(gx, gX);
+  Stg::template store_elements4<16>(gx, gX);
   Stg::store_points4(gpv, gp);
 }
 

@@ -161,37 +161,26 @@ struct StagingByTransposes {
     for (int k = 0; k < 6; ++k) c[k] = S::load4(rows[k] + l);
     S::store_tangents4(c, v);
   }
-  // four elements of M contiguous entries from the staging buffers (entry k of element e:
-  // src[k][l + e]) into storage, four entries at a time by 4 x 4 transposes, the last M % 4
-  // entry by entry
+  // four elements of M >= 4 contiguous entries (element e at Y + M e) to and from one Lane4 per
+  // entry (lane e = element e): 4 x 4 transposes of entries j .. j + 3, the last group at M - 4
+  // (overlapping the one before it where 4 does not divide M; the overlapping entries are loaded /
+  // stored twice, with equal values)
   template <int M, class T>
-  __attribute__((always_inline)) static inline void unstage4(const double (*src)[kCoeffBlock], int l, T* x) {
-    for (int k = 0; k + 4 <= M; k += 4) {
-      const Lane4 in[4] = {S::load4(&src[k][l]), S::load4(&src[k + 1][l]), S::load4(&src[k + 2][l]),
-                           S::load4(&src[k + 3][l])};
-      Lane4 o[4];
-      S::transpose4(in, o);
-      for (int e = 0; e < 4; ++e) S::store4(o[e], x + M * e + k);
+  __attribute__((always_inline)) static inline void load_elements4(const T* Y, Lane4* y) {
+    for (int j0 = 0; j0 < M; j0 += 4) {
+      const int j = j0 + 4 <= M ? j0 : M - 4;
+      const Lane4 in[4] = {S::load4(Y + j), S::load4(Y + M + j), S::load4(Y + 2 * M + j), S::load4(Y + 3 * M + j)};
+      S::transpose4(in, y + j);
     }
-    for (int k = M & ~3; k < M; ++k)
-      for (int e = 0; e < 4; ++e) x[M * e + k] = static_cast<T>(src[k][l + e]);
   }
-  // ... and from storage into the staging buffers (dst[k][l + e] = entry k of element e)
   template <int M, class T>
-  __attribute__((always_inline)) static inline void stage4(double (*dst)[kCoeffBlock], int l, const T* x) {
-    for (int k = 0; k + 4 <= M; k += 4) {
-      const Lane4 in[4] = {S::load4(x + k), S::load4(x + M + k), S::load4(x + 2 * M + k), S::load4(x + 3 * M + k)};
+  __attribute__((always_inline)) static inline void store_elements4(const Lane4* y, T* Y) {
+    for (int j0 = 0; j0 < M; j0 += 4) {
+      const int j = j0 + 4 <= M ? j0 : M - 4;
       Lane4 o[4];
-      S::transpose4(in, o);
-      for (int j = 0; j < 4; ++j) S::store4(o[j], &dst[k + j][l]);
+      S::transpose4(y + j, o);
+      for (int e = 0; e < 4; ++e) S::store4(o[e], Y + M * e + j);
     }
-    for (int k = M & ~3; k < M; ++k)
-      for (int e = 0; e < 4; ++e) dst[k][l + e] = x[M * e + k];
-  }
-  // four 4 x 4 matrices from the staging buffers (entry k of element e: src[k][l + e]) into storage
-  template <class T>
-  __attribute__((always_inline)) static inline void unstage_matrices4(const double (*src)[kCoeffBlock], int l, T* X) {
-    unstage4<16>(src, l, X);
   }
   // element-wise: does any of the given 4-entry rows of one element hold a non-finite value
   __attribute__((always_inline)) static inline bool any_nonfinite(const Lane4* r, int m) {
@@ -263,20 +252,6 @@ struct StagingPortable {
   __attribute__((always_inline)) static inline void unstage_tangents4(const double* const* rows, int l, T* v) {
     for (int e = 0; e < 4; ++e)
       for (int k = 0; k < 6; ++k) v[6 * e + k] = static_cast<T>(rows[k][l + e]);
-  }
-  template <class T>
-  __attribute__((always_inline)) static inline void unstage_matrices4(const double (*src)[kCoeffBlock], int l, T* X) {
-    unstage4<16>(src, l, X);
-  }
-  template <int M, class T>
-  __attribute__((always_inline)) static inline void unstage4(const double (*src)[kCoeffBlock], int l, T* x) {
-    for (int e = 0; e < 4; ++e)
-      for (int k = 0; k < M; ++k) x[M * e + k] = static_cast<T>(src[k][l + e]);
-  }
-  template <int M, class T>
-  __attribute__((always_inline)) static inline void stage4(double (*dst)[kCoeffBlock], int l, const T* x) {
-    for (int e = 0; e < 4; ++e)
-      for (int k = 0; k < M; ++k) dst[k][l + e] = x[M * e + k];
   }
 };
 
@@ -384,26 +359,37 @@ using StagingAvx2 = StagingPortable;
 #endif
 
 // n <= kCoeffBlock elements of M contiguous entries between storage and the staging buffers
-// (entry k of element l: buf[k][l]), four elements at a time through the staging set Stg (four
-// entries at a time by 4 x 4 transposes), the last n % 4 element by element. Into storage only
-// for M a multiple of 4 (2 x 2 and 4 x 4 matrices): the four-entry rows of 3 x 3 matrices start at
-// 72-byte steps, and their split stores made the transposed path slower than scalar stores (SO3
-// exp float64 at B = 262144: 1.4 x the time); out of storage for every M >= 4, where the same
-// split loads cost less than the scalar ones (SO3 exp backward float64: 0.67 x the time). Only
-// values move (float widened exactly, rounded once on the way back).
+// (entry k of element l: buf[k][l]): with register transposes (Stg::kTransposes) four elements at a
+// time through load_elements4 / store_elements4, the last n % 4 element by element; element by
+// element throughout in the baseline instance. Into storage only for M a multiple of 4 (2 x 2 and
+// 4 x 4 matrices): the four-entry rows of 3 x 3 matrices start at 72-byte steps, and their split
+// stores made the transposed path slower than scalar stores (SO3 exp float64 at B = 262144: 1.4 x
+// the time); out of storage for every M >= 4, where the same split loads cost less than the
+// scalar ones (SO3 exp backward float64: 0.67 x the time). Only values move (float widened
+// exactly, rounded once on the way back).
 template <class Stg, int M, class T>
 __attribute__((always_inline)) inline void unstage_elements(const double (*src)[kCoeffBlock], int n, T* x) {
-  const int n4 = M % 4 == 0 ? n & ~3 : 0;
-  for (int l = 0; l < n4; l += 4) Stg::template unstage4<M>(src, l, x + M * l);
-  for (int l = n4; l < n; ++l)
+  int l = 0;
+  if constexpr (Stg::kTransposes && M % 4 == 0)
+    for (; l + 4 <= n; l += 4) {
+      Lane4 y[M];
+      for (int k = 0; k < M; ++k) y[k] = Stg::load4(&src[k][l]);
+      Stg::template store_elements4<M>(y, x + M * l);
+    }
+  for (; l < n; ++l)
 #pragma GCC unroll 16
     for (int k = 0; k < M; ++k) x[M * l + k] = static_cast<T>(src[k][l]);
 }
 template <class Stg, int M, class T>
 __attribute__((always_inline)) inline void stage_elements(double (*dst)[kCoeffBlock], int n, const T* x) {
-  const int n4 = M >= 4 ? n & ~3 : 0;
-  for (int l = 0; l < n4; l += 4) Stg::template stage4<M>(dst, l, x + M * l);
-  for (int l = n4; l < n; ++l)
+  int l = 0;
+  if constexpr (Stg::kTransposes && M >= 4)
+    for (; l + 4 <= n; l += 4) {
+      Lane4 y[M];
+      Stg::template load_elements4<M>(x + M * l, y);
+      for (int k = 0; k < M; ++k) Stg::store4(y[k], &dst[k][l]);
+    }
+  for (; l < n; ++l)
 #pragma GCC unroll 16
     for (int k = 0; k < M; ++k) dst[k][l] = x[M * l + k];
 }

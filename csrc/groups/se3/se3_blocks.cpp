@@ -355,9 +355,7 @@ __attribute__((always_inline)) inline void log_bwd_block_lanes(const T* X, const
   log_bwd_pad(S, n);
   const int np = padded_lanes(n);
   log_bwd_math(S, np);
-  for (int l = 0; l < n4; l += 4) Stg::unstage_matrices4(S.out, l, gX + 16 * l);
-  for (int l = n4; l < n; ++l)
-    for (int k = 0; k < 16; ++k) gX[16 * l + k] = static_cast<T>(S.out[k][l]);
+  unstage_elements<Stg, 16>(S.out, n, gX);
   nan_fill(S.bad, gX, n, 16);
 }
 template <class T>

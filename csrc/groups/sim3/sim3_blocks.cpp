@@ -95,11 +95,7 @@ __attribute__((always_inline)) inline void sim3_exp_block_impl(const T* v, T* X,
   }
   // the matrices four at a time (register transposes in the AVX2 / AVX-512 instances: full-row
   // stores instead of 16 scalar ones an element), the tail element by element
-  const int n4 = n & ~3;
-  for (int l = 0; l < n4; l += 4) Stg::unstage_matrices4(out, l, X + 16 * l);
-  for (int l = n4; l < n; ++l)
-#pragma GCC unroll 16
-    for (int e = 0; e < 16; ++e) X[16 * l + e] = static_cast<T>(out[e][l]);
+  unstage_elements<Stg, 16>(out, n, X);
   if (special)
     for (int l = 0; l < n; ++l)
       if (special >> l & 1) {
