@@ -65,55 +65,130 @@ struct Indexer {
   }
 };
 
-
 // A non-finite input element gives an all-NaN output element (never a finite answer such as
 // q / inf = 0), and leaves the rest of the batch alone. The loops below run f over a run of
 // elements first and test the run's inputs afterwards, as one contiguous pass per dense operand
 // (a per-element test of runtime length cost more than a 4 x 4 compose: its loop set-up, the
 // vector tail and the horizontal OR were paid for every element); only a run that holds a
 // non-finite entry is tested element by element.
-template <int NIN>
-inline bool element_nonfinite(const real* const (&in)[NIN], const std::array<Indexer, NIN>& idx) {
-  bool nonfinite = false;
-  for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(in[i], idx[i].elem);
-  return nonfinite;
-}
-template <int NOUT>
-inline void fill_nan(real* const (&out)[NOUT], const std::array<int64_t, NOUT>& out_elem) {
-  for (int j = 0; j < NOUT; ++j)
-    for (int64_t e = 0; e < out_elem[j]; ++e) out[j][e] = std::numeric_limits<real>::quiet_NaN();
-}
+//
+// The parts of the loops that do not depend on the formula (that test, the widening of float32
+// operands and the rounding back) are out-of-line functions, compiled once per instruction set
+// and translation unit (LoopParts) instead of inlined into the loop instance of every op, dtype
+// and instruction set: their runtime-length vectorised loops made up about a fifth of the build
+// time of the kernel units, and a call per run of elements costs nothing measurable.
 
 // Elements per run of the float64 loop: its inputs (at most 3 x 64 doubles an element) stay in L1
 // between f and the non-finite test.
 constexpr int kCheckRun = 32;
 
-// f over the n elements of a run (point_at(l, in, out) sets element l's operand pointers), then
-// the run's non-finite test run_nonfinite() and, only where it fires, the per-element test and
-// NaN fill.
-template <int NIN, int NOUT, class PointAt, class RunNonfinite, class F>
-__attribute__((always_inline)) inline void run_elements(int64_t n, const std::array<Indexer, NIN>& idx,
-                                                        const std::array<int64_t, NOUT>& out_elem,
-                                                        const PointAt& point_at, const RunNonfinite& run_nonfinite,
-                                                        F& f) {
+// Batch element b of an operand (data pointer base, indexer idx), as entries of type T.
+template <class T>
+inline const T* element_at(const void* base, const Indexer& idx, int64_t b) {
+  return static_cast<const T*>(base) + idx.offset(b);
+}
+
+// Each of the elements [s, s + n) whose operands ip (doubles, indexed by idx) hold a NaN or +-Inf
+// gets all-NaN outputs op (out_elem entries an element). The rare path, shared by every loop
+// instance.
+__attribute__((noinline, cold)) inline void fill_nan_where_nonfinite(int nin, const Indexer* idx,
+                                                                      const void* const* ip, int nout,
+                                                                      void* const* op, const int64_t* out_elem,
+                                                                      int64_t s, int64_t n) {
+  for (int64_t l = 0; l < n; ++l) {
+    bool nonfinite = false;
+    for (int i = 0; i < nin; ++i) nonfinite |= has_nonfinite(element_at<real>(ip[i], idx[i], s + l), idx[i].elem);
+    if (!nonfinite) continue;
+    for (int j = 0; j < nout; ++j) {
+      real* o = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
+      for (int64_t e = 0; e < out_elem[j]; ++e) o[e] = std::numeric_limits<real>::quiet_NaN();
+    }
+  }
+}
+
+// The formula-independent parts, written once (LoopPartsImpl) and inlined into the out-of-line
+// members of LoopPartsBaseline and LoopPartsAvx2, so that each is vectorised for its target.
+struct LoopPartsImpl {
+  // do elements [s, s + n) of the nin operands ip (doubles, indexed by idx) hold a NaN or +-Inf?
+  __attribute__((always_inline)) static bool any_nonfinite(int nin, const Indexer* idx, const void* const* ip,
+                                                           int64_t s, int64_t n) {
+    bool nonfinite = false;
+    for (int i = 0; i < nin; ++i) {
+      if (idx[i].dense) {
+        nonfinite |= has_nonfinite(element_at<real>(ip[i], idx[i], s), n * idx[i].elem);
+      } else {
+        for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(element_at<real>(ip[i], idx[i], s + l), idx[i].elem);
+      }
+    }
+    return nonfinite;
+  }
+  // ... of nin contiguous buffers x[i] of count[i] entries each
+  __attribute__((always_inline)) static bool any_nonfinite_dense(int nin, const real* const* x, const int64_t* count) {
+    bool nonfinite = false;
+    for (int i = 0; i < nin; ++i) nonfinite |= has_nonfinite(x[i], count[i]);
+    return nonfinite;
+  }
+  // the n elements from batch element b on of a float32 operand (indexed by idx) as doubles, dense
+  __attribute__((always_inline)) static void widen(const void* src, const Indexer& idx, int64_t b, int64_t n,
+                                                   real* dst) {
+    const int64_t e = idx.elem;
+    if (idx.dense) {
+      const float* x = element_at<float>(src, idx, b);
+      for (int64_t k = 0; k < n * e; ++k) dst[k] = x[k];
+    } else {
+      for (int64_t l = 0; l < n; ++l) {
+        const float* x = element_at<float>(src, idx, b + l);
+        for (int64_t k = 0; k < e; ++k) dst[l * e + k] = x[k];
+      }
+    }
+  }
+  // count doubles rounded to float32
+  __attribute__((always_inline)) static void narrow(const real* src, int64_t count, float* dst) {
+    for (int64_t k = 0; k < count; ++k) dst[k] = static_cast<float>(src[k]);
+  }
+};
+#define TORCHLIE_LOOP_PARTS(Name, target)                                                                 \
+  struct Name {                                                                                           \
+    target __attribute__((noinline)) static bool any_nonfinite(int nin, const Indexer* idx,             \
+                                                                const void* const* ip, int64_t s,        \
+                                                                int64_t n) {                              \
+      return LoopPartsImpl::any_nonfinite(nin, idx, ip, s, n);                                            \
+    }                                                                                                     \
+    target __attribute__((noinline)) static bool any_nonfinite_dense(int nin, const real* const* x,      \
+                                                                      const int64_t* count) {             \
+      return LoopPartsImpl::any_nonfinite_dense(nin, x, count);                                           \
+    }                                                                                                     \
+    target __attribute__((noinline)) static void widen(const void* src, const Indexer& idx, int64_t b,  \
+                                                        int64_t n, real* dst) {                           \
+      LoopPartsImpl::widen(src, idx, b, n, dst);                                                          \
+    }                                                                                                     \
+    target __attribute__((noinline)) static void narrow(const real* src, int64_t count, float* dst) {   \
+      LoopPartsImpl::narrow(src, count, dst);                                                             \
+    }                                                                                                     \
+  }
+TORCHLIE_LOOP_PARTS(LoopPartsBaseline, );
+#if TORCHLIE_X86
+TORCHLIE_LOOP_PARTS(LoopPartsAvx2, TORCHLIE_TARGET_AVX2);
+#endif
+#undef TORCHLIE_LOOP_PARTS
+
+// f over the n elements of a run (point_at(l, in, out) sets element l's operand pointers)
+template <int NIN, int NOUT, class PointAt, class F>
+__attribute__((always_inline)) inline void run_elements(int64_t n, const PointAt& point_at, F& f) {
   const real* in[NIN];
   real* out[NOUT];
   for (int64_t l = 0; l < n; ++l) {
     point_at(l, in, out);
     f(in, out);
   }
-  if (!run_nonfinite()) return;
-  for (int64_t l = 0; l < n; ++l) {
-    point_at(l, in, out);
-    if (element_nonfinite<NIN>(in, idx)) fill_nan<NOUT>(out, out_elem);
-  }
 }
 
 // The per-element loop over [b0, b1) of float64 operands (used in place; the float32 path below
 // runs its widened runs through it too), compiled twice (below): for AVX2+FMA, so that the
 // per-element functions inlined into it (matrix products, adjoints, the act and jacobian
-// formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64.
-template <int NIN, int NOUT, class F>
+// formulas) use 256-bit registers and fused multiply-adds, and for baseline x86-64. Parts: the
+// instance's LoopParts.
+template <class Parts, int NIN, int NOUT, class F>
 __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, NIN>& idx,
                                                      const std::array<const void*, NIN>& ip,
                                                      const std::array<void*, NOUT>& op,
@@ -122,22 +197,12 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
   for (int64_t s = b0; s < b1; s += kCheckRun) {
     const int64_t n = std::min<int64_t>(b1 - s, kCheckRun);
     const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
-      for (int i = 0; i < NIN; ++i) in[i] = static_cast<const real*>(ip[i]) + idx[i].offset(s + l);
+      for (int i = 0; i < NIN; ++i) in[i] = element_at<real>(ip[i], idx[i], s + l);
       for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
     };
-    const auto run_nonfinite = [&] {
-      bool nonfinite = false;
-      for (int i = 0; i < NIN; ++i) {
-        const real* x = static_cast<const real*>(ip[i]);
-        if (idx[i].dense) {
-          nonfinite |= has_nonfinite(x + s * idx[i].elem, n * idx[i].elem);
-        } else {
-          for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(x + idx[i].offset(s + l), idx[i].elem);
-        }
-      }
-      return nonfinite;
-    };
-    run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
+    run_elements<NIN, NOUT>(n, point_at, f);
+    if (Parts::any_nonfinite(NIN, idx.data(), ip.data(), s, n))
+      fill_nan_where_nonfinite(NIN, idx.data(), ip.data(), NOUT, op.data(), out_elem.data(), s, n);
   }
 }
 
@@ -160,7 +225,7 @@ __attribute__((target("avx2,fma"), noinline, flatten)) void run_chunk_avx2(const
                                                                   const std::array<void*, NOUT>& op,
                                                                   const std::array<int64_t, NOUT>& out_elem,
                                                                   int64_t b0, int64_t b1, F& f) {
-  run_chunk<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+  run_chunk<LoopPartsAvx2, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 }
 #endif
 template <int NIN, int NOUT, class F>
@@ -169,7 +234,7 @@ TORCHLIE_BASELINE_LOOP void run_chunk_base(const std::array<Indexer, NIN>& idx,
                                                       const std::array<void*, NOUT>& op,
                                                       const std::array<int64_t, NOUT>& out_elem, int64_t b0,
                                                       int64_t b1, F& f) {
-  run_chunk<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+  run_chunk<LoopPartsBaseline, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 }
 template <int NIN, int NOUT, class F>
 inline void run_chunk_dispatched(bool avx2, const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
@@ -182,8 +247,7 @@ inline void run_chunk_dispatched(bool avx2, const std::array<Indexer, NIN>& idx,
 }
 
 // How a formula runs float32 operands. Both widen a run of elements at a time into double stack
-// buffers (the conversions as long vectorisable loops) and round the outputs back; they differ in
-// where the formula is compiled:
+// buffers and round the outputs back; they differ in where the formula is compiled:
 //   kFloat32Inline     the formula inlined into the widening loop: an instance of its own for
 //                      float32 (the cheap formulas: products, inverses, the action, adjoint
 //                      products, for which running through the float64 instance below costs
@@ -198,75 +262,53 @@ enum Float32Path { kFloat32Inline, kFloat32ViaFloat64 };
 // outputs are rounded back before they leave L1), one float64 run of kCheckRun for the calls into
 // the float64 instance (fewer calls).
 template <Float32Path Path>
-constexpr int kWidenRun = Path == kFloat32Inline ? 8 : kCheckRun;
+constexpr int kWidenRun = kCheckRun;
 
-// float32 operands over [b0, b1): widened into stack buffers kWidenRun<Path> elements at a time,
-// each run computed by chunk(input buffers, output buffers, n).
-template <Float32Path Path, int NIN, int NOUT, class Chunk>
-__attribute__((always_inline)) inline void run_widened(const std::array<Indexer, NIN>& idx,
-                                                       const std::array<const void*, NIN>& ip,
-                                                       const std::array<void*, NOUT>& op,
-                                                       const std::array<int64_t, NOUT>& out_elem, int64_t b0,
-                                                       int64_t b1, const Chunk& chunk) {
-  constexpr int run = kWidenRun<Path>;
-  alignas(64) real inb[NIN][run * kMaxElem];
-  alignas(64) real outb[NOUT][run * kMaxElem];
-  for (int64_t b = b0; b < b1; b += run) {
-    const int64_t n = std::min<int64_t>(run, b1 - b);
-    for (int i = 0; i < NIN; ++i) {
-      const float* src = static_cast<const float*>(ip[i]);
-      const int64_t e = idx[i].elem;
-      if (idx[i].dense) {
-        src += b * e;
-        for (int64_t k = 0; k < n * e; ++k) inb[i][k] = src[k];
-      } else {
-        for (int64_t l = 0; l < n; ++l) {
-          const float* s = src + idx[i].offset(b + l);
-          for (int64_t k = 0; k < e; ++k) inb[i][l * e + k] = s[k];
-        }
-      }
-    }
-    chunk(inb, outb, n);
-    for (int j = 0; j < NOUT; ++j) {
-      float* dst = static_cast<float*>(op[j]) + b * out_elem[j];
-      for (int64_t k = 0; k < n * out_elem[j]; ++k) dst[k] = static_cast<float>(outb[j][k]);
-    }
-  }
-}
-
-// The float32 loop over [b0, b1) by Path (above): instance64(indexers, inputs, outputs, out_elem,
-// b0, b1, f) is the float64 instance of the same instruction set.
-template <Float32Path Path, int NIN, int NOUT, class F, class Instance64>
+// The float32 loop over [b0, b1) by Path (above): kWidenRun<Path> elements at a time widened into
+// stack buffers, computed, rounded back; instance64(indexers, inputs, outputs, out_elem, b0, b1,
+// f) is the float64 instance of the same instruction set, Parts its LoopParts.
+template <class Parts, Float32Path Path, int NIN, int NOUT, class F, class Instance64>
 __attribute__((always_inline)) inline void run_float32(const std::array<Indexer, NIN>& idx,
                                                        const std::array<const void*, NIN>& ip,
                                                        const std::array<void*, NOUT>& op,
                                                        const std::array<int64_t, NOUT>& out_elem, int64_t b0,
                                                        int64_t b1, F& f, const Instance64& instance64) {
-  run_widened<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, [&](auto& inb, auto& outb, int64_t n) {
+  constexpr int run = kWidenRun<Path>;
+  alignas(64) real inb[NIN][run * kMaxElem];
+  alignas(64) real outb[NOUT][run * kMaxElem];
+  for (int64_t b = b0; b < b1; b += run) {
+    const int64_t n = std::min<int64_t>(run, b1 - b);
+    for (int i = 0; i < NIN; ++i) Parts::widen(ip[i], idx[i], b, n, inb[i]);
+    // the buffers, as dense operands
+    std::array<const void*, NIN> bin;
+    std::array<void*, NOUT> bout;
+    for (int i = 0; i < NIN; ++i) bin[i] = inb[i];
+    for (int j = 0; j < NOUT; ++j) bout[j] = outb[j];
+    const auto dense = [&] {
+      std::array<Indexer, NIN> d;
+      for (int i = 0; i < NIN; ++i) d[i].elem = idx[i].elem;
+      return d;
+    };
     if constexpr (Path == kFloat32ViaFloat64) {
-      std::array<Indexer, NIN> dense;  // the buffers, as dense operands
-      std::array<const void*, NIN> bin;
-      std::array<void*, NOUT> bout;
-      for (int i = 0; i < NIN; ++i) {
-        dense[i].elem = idx[i].elem;
-        bin[i] = inb[i];
-      }
-      for (int j = 0; j < NOUT; ++j) bout[j] = outb[j];
-      instance64(dense, bin, bout, out_elem, 0, n, f);
+      instance64(dense(), bin, bout, out_elem, 0, n, f);
     } else {
       // the buffers addressed directly: the compiler sees that outputs and inputs do not overlap
       const auto point_at = [&](int64_t l, const real* (&in)[NIN], real* (&out)[NOUT]) {
         for (int i = 0; i < NIN; ++i) in[i] = inb[i] + l * idx[i].elem;
         for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
       };
-      const auto run_nonfinite = [&] {
-        bool nonfinite = false;
-        for (int i = 0; i < NIN; ++i) nonfinite |= has_nonfinite(inb[i], n * idx[i].elem);
-        return nonfinite;
-      };
-      run_elements<NIN, NOUT>(n, idx, out_elem, point_at, run_nonfinite, f);
+      run_elements<NIN, NOUT>(n, point_at, f);
+      const real* bufs[NIN];
+      int64_t count[NIN];
+      for (int i = 0; i < NIN; ++i) bufs[i] = inb[i], count[i] = n * idx[i].elem;
+      if (Parts::any_nonfinite_dense(NIN, bufs, count)) {
+        const auto d = dense();
+        fill_nan_where_nonfinite(NIN, d.data(), bin.data(), NOUT, bout.data(), out_elem.data(), 0, n);
+      }
     }
-  });
+    for (int j = 0; j < NOUT; ++j)
+      Parts::narrow(outb[j], n * out_elem[j], static_cast<float*>(op[j]) + b * out_elem[j]);
+  }
 }
 // ... for AVX2+FMA and baseline (flatten: kFloat32Inline inlines the formula here; the float64
 // instance that kFloat32ViaFloat64 calls is noinline, so it stays one function)
@@ -275,8 +317,8 @@ template <Float32Path Path, int NIN, int NOUT, class F>
 __attribute__((target("avx2,fma"), noinline, flatten)) void run_float32_avx2(
     const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip, const std::array<void*, NOUT>& op,
     const std::array<int64_t, NOUT>& out_elem, int64_t b0, int64_t b1, F& f) {
-  run_float32<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
-                               [](auto&&... a) { run_chunk_avx2<NIN, NOUT>(a...); });
+  run_float32<LoopPartsAvx2, Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
+                                              [](auto&&... a) { run_chunk_avx2<NIN, NOUT>(a...); });
 }
 #endif
 template <Float32Path Path, int NIN, int NOUT, class F>
@@ -285,10 +327,9 @@ TORCHLIE_BASELINE_LOOP void run_float32_base(const std::array<Indexer, NIN>& idx
                                                          const std::array<void*, NOUT>& op,
                                                          const std::array<int64_t, NOUT>& out_elem, int64_t b0,
                                                          int64_t b1, F& f) {
-  run_float32<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
-                               [](auto&&... a) { run_chunk_base<NIN, NOUT>(a...); });
+  run_float32<LoopPartsBaseline, Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
+                                                  [](auto&&... a) { run_chunk_base<NIN, NOUT>(a...); });
 }
-
 // Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
 // elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
 // dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
