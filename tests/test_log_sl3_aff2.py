@@ -48,11 +48,11 @@ def _algebra(G, M):
 
 
 _EPS = np.finfo(np.float64).eps
-# away from the identity the C++ logarithm works in x87 extended precision where long double has
-# a 64-bit significand (csrc/core/matrix_functions.h, LogmWorking): there every element is at
-# least as accurate as scipy's logm, or within the rounding of the float64 result (4 eps relative
-# to its largest entry); in double (other platforms) within a small factor of scipy or of
-# eps cond(X)
+# near the identity the C++ logarithm is a series in double (see _series_norm); elsewhere its
+# Schur form works in x87 extended precision where long double has a 64-bit significand
+# (csrc/core/matrix_functions.h, LogmWorking): there every element is at least as accurate as
+# scipy's logm, or within the rounding of the float64 result (4 eps relative to its largest
+# entry); in double (other platforms) within a small factor of scipy or of eps cond(X)
 EXTENDED = np.finfo(np.longdouble).nmant == 63
 
 
@@ -131,10 +131,11 @@ def test_pair_near_the_negative_axis(delta):
 
 
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
-def test_near_the_identity_within_rounding_of_scipy(name):
-    """Within 1/2 of the identity the logarithm runs in double (well-conditioned there): every
-    element within a small factor of scipy's error or of eps (measured: at most 3.6 times
-    max(scipy's error, eps), Aff2; SL3 1.6)."""
+def test_near_the_identity_at_least_as_accurate_as_scipy(name):
+    """Near the identity (well-conditioned, nearly every element inside the series' domain): every
+    element at least as accurate as scipy's or within the rounding of the result (outside the
+    domain with extended precision; in double arithmetic within a small factor of scipy's error or
+    of eps)."""
     G = getattr(torchlie, name)
     gens = G.generators(dtype=F64).numpy()
     rng = np.random.default_rng(4)
@@ -142,7 +143,73 @@ def test_near_the_identity_within_rounding_of_scipy(name):
         X = scipy.linalg.expm(np.einsum("k,kij->ij", 0.15 * rng.standard_normal(G.dof), gens))
         ref = _algebra(G, _mp_log(X))
         ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
-        assert ours <= 8 * max(theirs, _EPS), (ours, theirs)
+        assert (ours <= max(theirs, 4 * _EPS)) if EXTENDED else (ours <= 8 * max(theirs, _EPS)), (ours, theirs)
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+@pytest.mark.parametrize("scale", [1e-12, 1e-9, 1e-6, 1e-3])
+def test_very_near_the_identity_at_least_as_accurate_as_scipy(name, scale):
+    """exp(scale randn), down to 1e-12 from the identity (the logarithm's entries far below the
+    rounding of the input's): every element at least as accurate as scipy's logm or within the
+    rounding of the result."""
+    G = getattr(torchlie, name)
+    gens = G.generators(dtype=F64).numpy()
+    rng = np.random.default_rng(int(-math.log10(scale)))
+    for _ in range(20):
+        X = scipy.linalg.expm(np.einsum("k,kij->ij", scale * rng.standard_normal(G.dof), gens))
+        ref = _algebra(G, _mp_log(X))
+        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
+        assert _at_least_as_accurate(ours, theirs, X), (scale, ours, theirs)
+
+
+def _series_norm(X):
+    """||(X - I)(X + I)^-1||_1: where it is <= 0.9 the logarithm is the Gregory series in double on
+    every platform (csrc/core/matrix_functions.h, logm3_gregory), elsewhere the Schur form."""
+    eye = np.eye(3)
+    return float(np.abs((X - eye) @ np.linalg.inv(X + eye)).sum(0).max())
+
+
+def _random_nonnormal(name, rng):
+    """exp(S D S^-1) with S unit upper triangular, entries up to 1000 (eigenvector condition up
+    to ~1e6), and eigenvalues of D from 1e-3 to 1 in size."""
+    c = 10 ** rng.uniform(0, 3)
+    d = rng.standard_normal(3) * 10 ** rng.uniform(-3, 0)
+    S = np.eye(3) + np.triu(rng.standard_normal((3, 3)) * c, 1)
+    if name == "SL3":
+        L = S @ np.diag(d - d.mean()) @ np.linalg.inv(S)
+    else:  # the 2 x 2 block non-normal, a translation beside it
+        L = np.zeros((3, 3))
+        L[:2, :2] = S[:2, :2] @ np.diag(d[:2]) @ np.linalg.inv(S[:2, :2])
+        L[:2, 2] = rng.standard_normal(2) * 10 ** rng.uniform(-2, 0)
+    return scipy.linalg.expm(L)
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+@pytest.mark.parametrize("kind", ["exp(s randn)", "non-normal"])
+def test_series_domain_at_least_as_accurate_as_scipy(name, kind):
+    """On both sides of the series' bound ||(X - I)(X + I)^-1||_1 <= 0.9: inside it (double on
+    every platform) every element at least as accurate as scipy's logm or within the rounding of
+    the result, normal or strongly non-normal; outside it the Schur form's bound."""
+    G = getattr(torchlie, name)
+    gens = G.generators(dtype=F64).numpy()
+    rng = np.random.default_rng(11)
+    inside = outside = 0
+    for _ in range(150):
+        if kind == "non-normal":
+            X = _random_nonnormal(name, rng)
+        else:
+            s = rng.uniform(0.2, 0.8)
+            X = scipy.linalg.expm(np.einsum("k,kij->ij", s * rng.standard_normal(G.dof), gens))
+        z = _series_norm(X)
+        ref = _algebra(G, _mp_log(X))
+        ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
+        if z <= 0.9:
+            inside += 1
+            assert ours <= max(theirs, 4 * _EPS), (z, ours, theirs)
+        else:
+            outside += 1
+            assert _at_least_as_accurate(ours, theirs, X), (z, ours, theirs)
+    assert inside >= 30 and outside >= 10, (inside, outside)
 
 
 def test_within_the_axis_tolerance_is_nan():

@@ -328,13 +328,57 @@ struct Logm3 {
 // inputs, and shrink the error on ill-conditioned ones by ~2^11 (docs/accuracy-log-sl3-aff2.md).
 using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits == 64, long double, real>;
 
+// The principal logarithm of A near the identity by the Gregory series
+//   log A = 2 atanh(Z) = 2 Z sum_k W^k / (2k + 1),  Z = (A - I)(A + I)^-1,  W = Z^2,
+// in double; false (L untouched) where ||Z||_1 > 0.9 (or Z is not finite), the caller's Schur
+// path taking over. Within that bound the eigenvalues (1 + z) / (1 - z), |z| <= 0.9, lie in the
+// right half-plane, A + I has condition number at most 19, and the truncation bound holds for
+// any A, normal or not: with ||L|| >= 2 atan(||Z||) >= 1.6 ||Z|| (tanh's series is dominated by
+// tan's), the omitted terms are below 2^-59 ||L|| once ||W||^(n+1) / ((2n + 3)(1 - ||W||)) <= 2^-60.
+// Summed by Paterson-Stockmeyer in W^4; the measured error stays within a few eps of ||L|| on
+// normal and strongly non-normal elements alike (accuracy-log-sl3-aff2.md), at a fraction of the
+// Schur form's cost (docs/performance-notes.md).
+inline bool logm3_gregory(const real* A, real* L) {
+  real X[9], M[9], Minv[9], Z[9];
+  for (int i = 0; i < 9; ++i) X[i] = A[i] - (i % 4 == 0 ? 1 : 0), M[i] = A[i] + (i % 4 == 0 ? 1 : 0);
+  inv3(M, Minv);
+  matmul<3, 3, 3>(X, Minv, Z);  // X and (A + I)^-1 commute
+  const real z = norm1<3>(Z);
+  if (!(z <= 0.9)) return false;
+  // the degree n of the sum (see above)
+  const real w = z * z;
+  int n = 0;
+  for (real t = w; t > std::ldexp(real(2 * n + 3) * (1 - w), -60); t *= w) ++n;
+  real W[4][9], S[9], tmp[9];  // W[i] = W^(i+1)
+  matmul<3, 3, 3>(Z, Z, W[0]);
+  matmul<3, 3, 3>(W[0], W[0], W[1]);
+  matmul<3, 3, 3>(W[1], W[0], W[2]);
+  matmul<3, 3, 3>(W[1], W[1], W[3]);
+  // sum_{k <= 4m + 3} W^k / (2k + 1) = B_0 + W^4 (B_1 + ... + W^4 B_m), B_j = sum_{i < 4} W^i / (8j + 2i + 1)
+  const int m = n / 4;
+  const auto add_block = [&](int j, real* T) {  // T += B_j
+    for (int i = 0; i < 9; ++i)
+      T[i] += W[0][i] / real(8 * j + 3) + W[1][i] / real(8 * j + 5) + W[2][i] / real(8 * j + 7);
+    for (int i = 0; i < 9; i += 4) T[i] += 1 / real(8 * j + 1);
+  };
+  for (int i = 0; i < 9; ++i) S[i] = 0;
+  add_block(m, S);
+  for (int j = m - 1; j >= 0; --j) {
+    matmul<3, 3, 3>(W[3], S, tmp);
+    for (int i = 0; i < 9; ++i) S[i] = tmp[i];
+    add_block(j, S);
+  }
+  matmul<3, 3, 3>(Z, S, L);
+  for (int i = 0; i < 9; ++i) L[i] *= 2;
+  return true;
+}
+
 // The principal logarithm L of the real 3 x 3 matrix A (see above); false where none exists.
-// Within 1/2 of the identity (max |A - I| < 1/2, the eigenvalues within 1/2 of 1 and the
-// logarithm well-conditioned) in double; elsewhere in LogmWorking.
+// Near the identity by the Gregory series in double (logm3_gregory); elsewhere the Schur form in
+// LogmWorking.
 inline bool logm3(const real* A, real* L) {
-  real dist = 0;
-  for (int i = 0; i < 9; ++i) dist = std::max(dist, std::abs(A[i] - (i % 4 == 0 ? 1 : 0)));
-  if (std::is_same_v<LogmWorking, real> || dist < 0.5) return Logm3<real>::logm(A, L);
+  if (logm3_gregory(A, L)) return true;
+  if (std::is_same_v<LogmWorking, real>) return Logm3<real>::logm(A, L);
   LogmWorking a[9], l[9];
   for (int i = 0; i < 9; ++i) a[i] = A[i];
   if (!Logm3<LogmWorking>::logm(a, l)) return false;
@@ -346,4 +390,3 @@ inline bool logm3(const real* A, real* L) {
 }
 
 }  // namespace torchlie
-
