@@ -212,6 +212,26 @@ def test_series_domain_at_least_as_accurate_as_scipy(name, kind):
     assert inside >= 30 and outside >= 10, (inside, outside)
 
 
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+@pytest.mark.parametrize("dtype", [F64, torch.float32], ids=["float64", "float32"])
+def test_blocked_log_independent_of_neighbours(name, dtype):
+    """The lane-wise series runs each block of elements for its largest degree, skipping the steps
+    above each element's own: an element's logarithm is bit for bit the same alone, in a shuffled
+    batch and beside elements of other degrees or outside the series' bound (the Schur form)."""
+    G = getattr(torchlie, name)
+    gen = torch.Generator().manual_seed(5)
+    scales = torch.tensor([1e-6, 0.05, 0.2, 0.4, 1.0, 3.0], dtype=F64).repeat_interleave(40)
+    X = G.exp(torch.randn(240, G.dof, generator=gen, dtype=F64) * scales[:, None]).to(dtype)
+    norms = [_series_norm(x) for x in X.double().numpy()]
+    assert sum(z <= 0.9 for z in norms) >= 100 and sum(z > 0.9 for z in norms) >= 40
+    L = G.log(X)
+    perm = torch.randperm(240, generator=gen)
+    exact = dict(rtol=0, atol=0, equal_nan=True)  # (some elements of scale 3 have no real logarithm)
+    torch.testing.assert_close(G.log(X[perm]), L[perm], **exact)
+    for i in range(0, 240, 7):
+        torch.testing.assert_close(G.log(X[i : i + 1]), L[i : i + 1], **exact)
+
+
 def test_within_the_axis_tolerance_is_nan():
     """|arg - pi| below 1e-7: the sign of the computed imaginary part is rounding noise
     (a defective negative eigenvalue splits by ~1.5e-8), so no logarithm is returned."""

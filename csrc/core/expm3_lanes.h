@@ -1,6 +1,6 @@
-// The lane bodies of SL3 and Aff2 exp and its backward (groups/sl3/sl3_blocks.cpp,
+// The lane bodies of SL3 and Aff2 exp, its backward and log (groups/sl3/sl3_blocks.cpp,
 // groups/aff2/aff2_blocks.cpp): the matrix exponential of hat(v) for n <= kCoeffBlock elements
-// lane-wise, so that the 3 x 3 products vectorise across elements. Same method as
+// lane-wise, so that the 3 x 3 products vectorise across elements (the log: at the end). Same method as
 // core/matrix_functions.h expm<3>: scaling to ||A / 2^s||_1 <= 1, the degree-18
 // Taylor polynomial by Paterson-Stockmeyer in As^4, s squarings. The squarings run for the
 // block's largest s with each lane's result kept once its own s is reached (a select, so
@@ -19,18 +19,6 @@ namespace torchlie {
 namespace {
 
 constexpr int kMaxLaneSquarings = 24;
-
-struct M3 {  // a 3 x 3 matrix by value (no pointers into lane-private arrays: the loops vectorise)
-  double m[9];
-};
-__attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
-  M3 C;
-#pragma GCC unroll 3
-  for (int i = 0; i < 3; ++i)
-#pragma GCC unroll 3
-    for (int j = 0; j < 3; ++j) C.m[i * 3 + j] = A.m[i * 3] * B.m[j] + A.m[i * 3 + 1] * B.m[3 + j] + A.m[i * 3 + 2] * B.m[6 + j];
-  return C;
-}
 
 // hat(v) of lane l from the staged tangents vs[k][l] (the generator table is constexpr: its zeros
 // fold away); by value, as M3
@@ -272,11 +260,98 @@ __attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v,
   }
 }
 
+// log of n <= kCoeffBlock elements (n x 3 x 3 -> n x K): the Gregory series of
+// core/matrix_functions.h (gregory_z, gregory_blocks, gregory_powers, gregory_step,
+// gregory_finish) lane-wise. The Paterson-Stockmeyer steps run for the block's largest m with the
+// steps above each lane's own m skipped (a select: every lane's value is what it would be alone);
+// lanes outside the series' bound take the scalar logarithm (the Schur form), a non-finite input
+// gives NaN.
+// the 3 x 3 matrix of lane l from lane-major storage A[e][l], by value
+__attribute__((always_inline)) inline M3 lane_m3(const double (*A)[kCoeffBlock], int l) {
+  M3 a;
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) a.m[e] = A[e][l];
+  return a;
+}
+
+// the scalar logarithm for one element, out of line (the elements outside the series' bound)
+template <class G>
+__attribute__((noinline)) void log_scalar(const real* X, real* v) {
+  G::log(X, v);
+}
+
+template <class G, class T>
+__attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, int n) {
+  constexpr int K = G::K;
+  const int np = padded_lanes(n);  // as above
+  alignas(64) double Zs[9][kCoeffBlock], Ss[9][kCoeffBlock], W1s[9][kCoeffBlock], W2s[9][kCoeffBlock],
+      W3s[9][kCoeffBlock], W4s[9][kCoeffBlock], ml[kCoeffBlock];
+  const uint64_t bad = nonfinite_elements(X, n, 9);
+  for (int l = 0; l < n; ++l)
+    for (int e = 0; e < 9; ++e) Ss[e][l] = X[l * 9 + e];
+  for (int l = n; l < np; ++l)  // padding: the identity (Z = 0, m = 0)
+    for (int e = 0; e < 9; ++e) Ss[e][l] = e % 4 == 0 ? 1 : 0;
+  // Z, its powers and each lane's m (-1 outside the bound); S = 0
+  double mmax = 0;
+#pragma omp simd reduction(max : mmax)
+  for (int l = 0; l < np; ++l) {
+    M3 A;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) A.m[e] = Ss[e][l];
+    double z;
+    const M3 Z = gregory_z(A, z);
+    const bool inside = z <= kGregoryMaxNorm;
+    const double m = gregory_blocks(z);
+    ml[l] = inside ? m : -1.0;
+    mmax = std::max(mmax, inside ? m : 0.0);
+    M3 W1, W2, W3, W4;
+    gregory_powers(Z, W1, W2, W3, W4);
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) {
+      Zs[e][l] = Z.m[e], Ss[e][l] = 0;
+      W1s[e][l] = W1.m[e], W2s[e][l] = W2.m[e], W3s[e][l] = W3.m[e], W4s[e][l] = W4.m[e];
+    }
+  }
+  for (int j = int(mmax); j >= 0; --j) {
+#pragma omp simd
+    for (int l = 0; l < np; ++l) {
+      const M3 S = lane_m3(Ss, l);
+      const M3 R = gregory_step(lane_m3(W1s, l), lane_m3(W2s, l), lane_m3(W3s, l), lane_m3(W4s, l), S, j);
+      const bool step = j <= ml[l];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) Ss[e][l] = step ? R.m[e] : S.m[e];
+    }
+  }
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const M3 L = gregory_finish(lane_m3(Zs, l), lane_m3(Ss, l));
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) Zs[e][l] = L.m[e];
+  }
+  for (int l = 0; l < n; ++l) {
+    real Lb[9], vb[K];
+    if (bad >> l & 1) {
+      for (int k = 0; k < K; ++k) v[l * K + k] = std::numeric_limits<T>::quiet_NaN();
+      continue;
+    }
+    if (ml[l] < 0) {  // outside the series' bound: the scalar logarithm
+      for (int e = 0; e < 9; ++e) Lb[e] = X[l * 9 + e];
+      log_scalar<G>(Lb, vb);
+    } else {
+      for (int e = 0; e < 9; ++e) Lb[e] = Zs[e][l];
+      Generic<G>::vee(Lb, vb);
+    }
+    for (int k = 0; k < K; ++k) v[l * K + k] = static_cast<T>(vb[k]);
+  }
+}
+
 template <class G, class T>
 TORCHLIE_LANE_BODY(Expm3Lanes, (const T* v, T* X, int n), expm3_block_impl<G, T>(v, X, n));
 template <class G, class T>
 TORCHLIE_LANE_BODY(Expm3BackwardLanes, (const T* v, const T* X, const T* g, T* gv, int n),
                    expm3_backward_block_impl<G, T>(v, X, g, gv, n));
+template <class G, class T>
+TORCHLIE_LANE_BODY(Logm3Lanes, (const T* X, T* v, int n), logm3_block_impl<G, T>(X, v, n));
 
 }  // namespace
 

@@ -328,48 +328,114 @@ struct Logm3 {
 // inputs, and shrink the error on ill-conditioned ones by ~2^11 (docs/accuracy-log-sl3-aff2.md).
 using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits == 64, long double, real>;
 
+// ---------------------------------------------------------------- the Gregory series
 // The principal logarithm of A near the identity by the Gregory series
 //   log A = 2 atanh(Z) = 2 Z sum_k W^k / (2k + 1),  Z = (A - I)(A + I)^-1,  W = Z^2,
-// in double; false (L untouched) where ||Z||_1 > 0.9 (or Z is not finite), the caller's Schur
-// path taking over. Within that bound the eigenvalues (1 + z) / (1 - z), |z| <= 0.9, lie in the
-// right half-plane, A + I has condition number at most 19, and the truncation bound holds for
-// any A, normal or not: with ||L|| >= 2 atan(||Z||) >= 1.6 ||Z|| (tanh's series is dominated by
-// tan's), the omitted terms are below 2^-59 ||L|| once ||W||^(n+1) / ((2n + 3)(1 - ||W||)) <= 2^-60.
-// Summed by Paterson-Stockmeyer in W^4; the measured error stays within a few eps of ||L|| on
-// normal and strongly non-normal elements alike (accuracy-log-sl3-aff2.md), at a fraction of the
-// Schur form's cost (docs/performance-notes.md).
-inline bool logm3_gregory(const real* A, real* L) {
-  real X[9], M[9], Minv[9], Z[9];
-  for (int i = 0; i < 9; ++i) X[i] = A[i] - (i % 4 == 0 ? 1 : 0), M[i] = A[i] + (i % 4 == 0 ? 1 : 0);
-  inv3(M, Minv);
-  matmul<3, 3, 3>(X, Minv, Z);  // X and (A + I)^-1 commute
-  const real z = norm1<3>(Z);
-  if (!(z <= 0.9)) return false;
-  // the degree n of the sum (see above)
-  const real w = z * z;
-  int n = 0;
-  for (real t = w; t > std::ldexp(real(2 * n + 3) * (1 - w), -60); t *= w) ++n;
-  real W[4][9], S[9], tmp[9];  // W[i] = W^(i+1)
-  matmul<3, 3, 3>(Z, Z, W[0]);
-  matmul<3, 3, 3>(W[0], W[0], W[1]);
-  matmul<3, 3, 3>(W[1], W[0], W[2]);
-  matmul<3, 3, 3>(W[1], W[1], W[3]);
-  // sum_{k <= 4m + 3} W^k / (2k + 1) = B_0 + W^4 (B_1 + ... + W^4 B_m), B_j = sum_{i < 4} W^i / (8j + 2i + 1)
-  const int m = n / 4;
-  const auto add_block = [&](int j, real* T) {  // T += B_j
-    for (int i = 0; i < 9; ++i)
-      T[i] += W[0][i] / real(8 * j + 3) + W[1][i] / real(8 * j + 5) + W[2][i] / real(8 * j + 7);
-    for (int i = 0; i < 9; i += 4) T[i] += 1 / real(8 * j + 1);
-  };
-  for (int i = 0; i < 9; ++i) S[i] = 0;
-  add_block(m, S);
-  for (int j = m - 1; j >= 0; --j) {
-    matmul<3, 3, 3>(W[3], S, tmp);
-    for (int i = 0; i < 9; ++i) S[i] = tmp[i];
-    add_block(j, S);
+// in double, where ||Z||_1 <= 0.9 (elsewhere the Schur form below). Within that bound the
+// eigenvalues (1 + z) / (1 - z), |z| <= 0.9, lie in the right half-plane, A + I has condition
+// number at most 19, and the truncation bound holds for any A, normal or not: with
+// ||L|| >= 2 atan(||Z||) >= 1.6 ||Z|| (tanh's series is dominated by tan's), the omitted terms
+// are below 2^-59 ||L|| once ||W||^(n+1) / ((2n + 3)(1 - ||W||)) <= 2^-60. The sum runs in
+// blocks of four terms, B_j = sum_{i < 4} W^i / (8j + 2i + 1), by Paterson-Stockmeyer in W^4:
+// sum = B_0 + W^4 (B_1 + ... + W^4 B_m), m the first j whose next term W^(4j+4) / (8j + 9) is
+// within the bound (44 at ||Z||_1 = 0.9, 6 at 0.5, 2 at 0.1). The measured error stays within a
+// few eps of ||L|| on normal and strongly non-normal elements alike (accuracy-log-sl3-aff2.md),
+// at a fraction of the Schur form's cost (docs/performance-notes.md). Written once for one
+// element by value (M3), so that the scalar path (logm3_gregory) and the lane body of the SL3 /
+// Aff2 log blocks (core/expm3_lanes.h) run the same arithmetic.
+constexpr real kGregoryMaxNorm = 0.9;
+constexpr int kGregoryBlocks = 45;  // m <= 44 within kGregoryMaxNorm
+struct GregoryTable {
+  real reciprocal[4 * (kGregoryBlocks + 1)];  // 1 / (2k + 1), k <= 4m + 3 for every m counted
+  real bound[kGregoryBlocks];                 // 2^-60 (8j + 9)
+  constexpr GregoryTable() : reciprocal(), bound() {
+    for (int k = 0; k < 4 * (kGregoryBlocks + 1); ++k) reciprocal[k] = 1.0 / (2 * k + 1);
+    for (int j = 0; j < kGregoryBlocks; ++j) bound[j] = (8 * j + 9) * 0x1p-60;
   }
-  matmul<3, 3, 3>(Z, S, L);
-  for (int i = 0; i < 9; ++i) L[i] *= 2;
+};
+inline constexpr GregoryTable kGregory{};
+
+struct M3 {  // a 3 x 3 matrix by value (no pointers into lane-private arrays: the lane loops vectorise)
+  real m[9];
+};
+__attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
+  M3 C;
+#pragma GCC unroll 3
+  for (int i = 0; i < 3; ++i)
+#pragma GCC unroll 3
+    for (int j = 0; j < 3; ++j) C.m[i * 3 + j] = A.m[i * 3] * B.m[j] + A.m[i * 3 + 1] * B.m[3 + j] + A.m[i * 3 + 2] * B.m[6 + j];
+  return C;
+}
+
+// Z = (A - I)(A + I)^-1 (the two factors commute; the inverse by the adjugate) and ||Z||_1
+__attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm) {
+  M3 X, M, adj;
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) X.m[e] = A.m[e] - (e % 4 == 0 ? 1 : 0), M.m[e] = A.m[e] + (e % 4 == 0 ? 1 : 0);
+  adj3(M.m, adj.m);
+  const real f = 1 / (M.m[0] * adj.m[0] + M.m[1] * adj.m[3] + M.m[2] * adj.m[6]);
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) adj.m[e] *= f;
+  const M3 Z = mul(X, adj);
+  const real c0 = std::abs(Z.m[0]) + std::abs(Z.m[3]) + std::abs(Z.m[6]);
+  const real c1 = std::abs(Z.m[1]) + std::abs(Z.m[4]) + std::abs(Z.m[7]);
+  const real c2 = std::abs(Z.m[2]) + std::abs(Z.m[5]) + std::abs(Z.m[8]);
+  norm = std::max(c0, std::max(c1, c2));
+  return Z;
+}
+
+// m for ||Z||_1 = z (see above), counted branch-free; kGregoryBlocks beyond kGregoryMaxNorm
+__attribute__((always_inline)) inline real gregory_blocks(real z) {
+  const real w = z * z, w4 = (w * w) * (w * w), slack = 1 - w;
+  real m = 0, t = w4;
+#pragma GCC unroll 45
+  for (int j = 0; j < kGregoryBlocks; ++j, t *= w4) m += t > kGregory.bound[j] * slack ? 1.0 : 0.0;
+  return m;
+}
+
+// W = Z^2 and its powers W^2, W^3, W^4 (separate values, not an array: the lane loops keep
+// each in registers)
+__attribute__((always_inline)) inline void gregory_powers(const M3& Z, M3& W1, M3& W2, M3& W3, M3& W4) {
+  W1 = mul(Z, Z);
+  W2 = mul(W1, W1);
+  W3 = mul(W2, W1);
+  W4 = mul(W2, W2);
+}
+
+// one Paterson-Stockmeyer step: W^4 S + B_j
+__attribute__((always_inline)) inline M3 gregory_step(const M3& W1, const M3& W2, const M3& W3, const M3& W4,
+                                                      const M3& S, int j) {
+  const M3 T = mul(W4, S);
+  const real c1 = kGregory.reciprocal[4 * j + 1], c2 = kGregory.reciprocal[4 * j + 2], c3 = kGregory.reciprocal[4 * j + 3];
+  M3 R;
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e)
+    R.m[e] = T.m[e] + (W1.m[e] * c1 + W2.m[e] * c2 + W3.m[e] * c3) + (e % 4 == 0 ? kGregory.reciprocal[4 * j] : 0.0);
+  return R;
+}
+
+// L = 2 Z S
+__attribute__((always_inline)) inline M3 gregory_finish(const M3& Z, const M3& S) {
+  M3 L = mul(Z, S);
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) L.m[e] *= 2;
+  return L;
+}
+
+// The series for one element; false (L untouched) where ||Z||_1 > kGregoryMaxNorm or Z is not
+// finite.
+inline bool logm3_gregory(const real* A, real* L) {
+  M3 Am;
+  for (int e = 0; e < 9; ++e) Am.m[e] = A[e];
+  real z;
+  const M3 Z = gregory_z(Am, z);
+  if (!(z <= kGregoryMaxNorm)) return false;
+  const int m = int(gregory_blocks(z));
+  M3 W1, W2, W3, W4, S = {};
+  gregory_powers(Z, W1, W2, W3, W4);
+  for (int j = m; j >= 0; --j) S = gregory_step(W1, W2, W3, W4, S, j);
+  const M3 Lm = gregory_finish(Z, S);
+  for (int e = 0; e < 9; ++e) L[e] = Lm.m[e];
   return true;
 }
 

@@ -10,11 +10,15 @@ namespace torchlie {
 // Block functions (groups/aff2/aff2_blocks.cpp, the lane body in core/expm3_lanes.h): exp of
 // n <= kCoeffBlock contiguous tangents (n x 6 -> n x 3 x 3), the 3 x 3 scaling-and-squaring Taylor
 // exponential lane-wise; its backward gv = dL/dv from v, X = exp(v), g = dL/dX by the Frechet
-// derivative of the same polynomial and squarings (X is read only by the scalar fallback).
+// derivative of the same polynomial and squarings (X is read only by the scalar fallback); log of
+// n elements (n x 3 x 3 -> n x 6) by the Gregory series lane-wise near the identity, the scalar
+// logm3 elsewhere.
 void aff2_exp_block(const double* v, double* X, int n);
 void aff2_exp_block(const float* v, float* X, int n);
 void aff2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
 void aff2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
+void aff2_log_block(const double* X, double* v, int n);
+void aff2_log_block(const float* X, float* v, int n);
 
 struct Aff2 {
   // the last row of every element is the structural [0 0 1] (written exactly by exp)
@@ -43,6 +47,8 @@ struct Aff2 {
   static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
     aff2_exp_backward_block(v, X, g, gv, n);
   }
+  template <class T>
+  static void log_block(const T* X, T* v, int n) { aff2_log_block(X, v, n); }
   static void log(const real* X, real* v) {
     real L[9];
     if (!logm3(X, L)) {  // no real principal logarithm

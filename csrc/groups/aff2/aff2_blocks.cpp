@@ -14,5 +14,7 @@ void aff2_exp_backward_block(const double* v, const double* X, const double* g, 
 void aff2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
   simd_dispatch<Expm3BackwardLanes<Aff2, float>>(v, X, g, gv, n);
 }
+void aff2_log_block(const double* X, double* v, int n) { simd_dispatch<Logm3Lanes<Aff2, double>>(X, v, n); }
+void aff2_log_block(const float* X, float* v, int n) { simd_dispatch<Logm3Lanes<Aff2, float>>(X, v, n); }
 
 }  // namespace torchlie

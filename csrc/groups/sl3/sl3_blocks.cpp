@@ -14,5 +14,7 @@ void sl3_exp_backward_block(const double* v, const double* X, const double* g, d
 void sl3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
   simd_dispatch<Expm3BackwardLanes<SL3, float>>(v, X, g, gv, n);
 }
+void sl3_log_block(const double* X, double* v, int n) { simd_dispatch<Logm3Lanes<SL3, double>>(X, v, n); }
+void sl3_log_block(const float* X, float* v, int n) { simd_dispatch<Logm3Lanes<SL3, float>>(X, v, n); }
 
 }  // namespace torchlie
