@@ -1,11 +1,11 @@
 // The lane bodies of SL3 and Aff2 exp, its backward and log (groups/sl3/sl3_blocks.cpp,
 // groups/aff2/aff2_blocks.cpp): the matrix exponential of hat(v) for n <= kCoeffBlock elements
-// lane-wise, so that the 3 x 3 products vectorise across elements (the log: at the end). Same method as
-// core/matrix_functions.h expm<3>: scaling to ||A / 2^s||_1 <= 1, the degree-18
-// Taylor polynomial by Paterson-Stockmeyer in As^4, s squarings. The squarings run for the
-// block's largest s with each lane's result kept once its own s is reached (a select, so
-// every lane's value is exactly what it would be alone); lanes with s > kMaxLaneSquarings
-// (norm > 2^24) or a non-finite entry take the scalar path / become NaN as before.
+// lane-wise, so that the 3 x 3 products vectorise across elements (the log at the end of the
+// file). The exponential is the method of core/matrix_functions.h expm<3>: scaling to
+// ||A / 2^s||_1 <= 1, the degree-18 Taylor polynomial by Paterson-Stockmeyer in As^4, s squarings.
+// The squarings run for the block's largest s with each lane's result kept once its own s is
+// reached (a select, so every lane's value is exactly what it would be alone); lanes with
+// s > kMaxLaneSquarings (norm > 2^24) take the scalar path, a non-finite entry gives NaN.
 #pragma once
 // (simd/lanes.h first: its no-trapping-math pragma covers everything the block files include)
 #include "simd/lanes.h"
@@ -260,12 +260,6 @@ __attribute__((always_inline)) inline void expm3_backward_block_impl(const T* v,
   }
 }
 
-// log of n <= kCoeffBlock elements (n x 3 x 3 -> n x K): the Gregory series of
-// core/matrix_functions.h (gregory_z, gregory_blocks, gregory_powers, gregory_step,
-// gregory_finish) lane-wise. The Paterson-Stockmeyer steps run for the block's largest m with the
-// steps above each lane's own m skipped (a select: every lane's value is what it would be alone);
-// lanes outside the series' bound take the scalar logarithm (the Schur form), a non-finite input
-// gives NaN.
 // the 3 x 3 matrix of lane l from lane-major storage A[e][l], by value
 __attribute__((always_inline)) inline M3 lane_m3(const double (*A)[kCoeffBlock], int l) {
   M3 a;
@@ -280,6 +274,12 @@ __attribute__((noinline)) void log_scalar(const real* X, real* v) {
   G::log(X, v);
 }
 
+// log of n <= kCoeffBlock elements (n x 3 x 3 -> n x K): the Gregory series of
+// core/matrix_functions.h (gregory_z, gregory_blocks, gregory_powers, gregory_step,
+// gregory_finish) lane-wise. The Paterson-Stockmeyer steps run for the block's largest m with the
+// steps above each lane's own m skipped (a select: every lane's value is what it would be alone);
+// lanes outside the series' bound take the scalar logarithm (the Schur form), a non-finite input
+// gives NaN.
 template <class G, class T>
 __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, int n) {
   constexpr int K = G::K;
