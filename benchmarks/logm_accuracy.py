@@ -27,7 +27,7 @@ import torchlie
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
-from test_log_sl3_aff2 import _algebra, _ill_conditioned, _mp_log, _near_axis, _rel  # noqa: E402
+from test_log_sl3_aff2 import _algebra, _ill_conditioned, _mp_log, _near_axis, _nilpotent_heavy, _rel  # noqa: E402
 
 
 _EPS = np.finfo(np.float64).eps
@@ -73,6 +73,9 @@ def main():
     for G in (torchlie.SL3, torchlie.Aff2):
         rows.append(_row(G, "exp(3 randn), scipy's expm", _random_elements(G, args.n, 3)))
         rows.append(_row(G, "exp(0.15 randn), near the identity", _random_elements(G, args.n, 4, scale=0.15)))
+        rows.append(_row(G, "exp(0.4 randn), the benchmarks' set", _random_elements(G, args.n, 5, scale=0.4)))
+        rng = np.random.default_rng(6)
+        rows.append(_row(G, "exp(Q (D + N) Q^T), N nilpotent up to 30", [_nilpotent_heavy(G.name, rng) for _ in range(args.n)]))
         for c in (10.0, 100.0, 300.0, 1000.0):
             rows.append(_row(G, f"non-normal, off-diagonal {c:g}",
                              [_ill_conditioned(c, s, affine=G is torchlie.Aff2) for s in range(8)]))

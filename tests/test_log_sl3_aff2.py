@@ -48,7 +48,7 @@ def _algebra(G, M):
 
 
 _EPS = np.finfo(np.float64).eps
-# near the identity the C++ logarithm is a series in double (see _series_norm); elsewhere its
+# near the identity the C++ logarithm is a series in double (see _series_domain); elsewhere its
 # Schur form works in x87 extended precision where long double has a 64-bit significand
 # (csrc/core/matrix_functions.h, LogmWorking): there every element is at least as accurate as
 # scipy's logm, or within the rounding of the float64 result (4 eps relative to its largest
@@ -162,11 +162,19 @@ def test_very_near_the_identity_at_least_as_accurate_as_scipy(name, scale):
         assert _at_least_as_accurate(ours, theirs, X), (scale, ours, theirs)
 
 
-def _series_norm(X):
-    """||(X - I)(X + I)^-1||_1: where it is <= 0.9 the logarithm is the Gregory series in double on
-    every platform (csrc/core/matrix_functions.h, logm3_gregory), elsewhere the Schur form."""
+def _series_domain(X):
+    """(||Z||_1, ||Z^4||_1^(1/2)) for Z = (X - I)(X + I)^-1: where the first is <= 2 and the second
+    <= 0.6 the logarithm is the Gregory series in double on every platform
+    (csrc/core/matrix_functions.h, logm3_gregory), elsewhere the Schur form."""
     eye = np.eye(3)
-    return float(np.abs((X - eye) @ np.linalg.inv(X + eye)).sum(0).max())
+    Z = (X - eye) @ np.linalg.inv(X + eye)
+    Z4 = np.linalg.matrix_power(Z, 4)
+    return float(np.abs(Z).sum(0).max()), float(np.abs(Z4).sum(0).max() ** 0.5)
+
+
+def _in_series_domain(X):
+    z, r = _series_domain(X)
+    return z <= 2 and r <= 0.6
 
 
 def _random_nonnormal(name, rng):
@@ -184,32 +192,51 @@ def _random_nonnormal(name, rng):
     return scipy.linalg.expm(L)
 
 
+def _nilpotent_heavy(name, rng):
+    """exp(Q (D + N) Q^T): N strictly upper triangular with entries up to ~30, D small, Q a random
+    rotation (for Aff2 of the 2 x 2 block): ||Z||_1 well above the series' rate ||Z^4||^(1/2)."""
+    N = np.triu(rng.standard_normal((3, 3)) * 10 ** rng.uniform(-1, 1.5), 1)
+    d = rng.standard_normal(3) * 10 ** rng.uniform(-3, -0.3)
+    Q = np.eye(3)
+    if name == "SL3":
+        d -= d.mean()
+        Q = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    else:
+        d[2], N[2] = 0, 0
+        Q[:2, :2] = np.linalg.qr(rng.standard_normal((2, 2)))[0]
+    return scipy.linalg.expm(Q @ (np.diag(d) + N) @ Q.T)
+
+
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
-@pytest.mark.parametrize("kind", ["exp(s randn)", "non-normal"])
+@pytest.mark.parametrize("kind", ["exp(s randn)", "non-normal", "nilpotent-heavy"])
 def test_series_domain_at_least_as_accurate_as_scipy(name, kind):
-    """On both sides of the series' bound ||(X - I)(X + I)^-1||_1 <= 0.9: inside it (double on
-    every platform) every element at least as accurate as scipy's logm or within the rounding of
-    the result, normal or strongly non-normal; outside it the Schur form's bound."""
+    """On both sides of the series' domain (||Z||_1 <= 2, ||Z^4||_1^(1/2) <= 0.6): inside it (double
+    on every platform) every element at least as accurate as scipy's logm or within the rounding
+    of the result, normal or strongly non-normal, including elements whose ||Z||_1 is far above
+    the rate; outside it the Schur form's bound."""
     G = getattr(torchlie, name)
     gens = G.generators(dtype=F64).numpy()
     rng = np.random.default_rng(11)
-    inside = outside = 0
+    inside = outside = wide = 0
     for _ in range(150):
         if kind == "non-normal":
             X = _random_nonnormal(name, rng)
+        elif kind == "nilpotent-heavy":
+            X = _nilpotent_heavy(name, rng)
         else:
-            s = rng.uniform(0.2, 0.8)
+            s = rng.uniform(0.2, 1.2)
             X = scipy.linalg.expm(np.einsum("k,kij->ij", s * rng.standard_normal(G.dof), gens))
-        z = _series_norm(X)
+        z, r = _series_domain(X)
         ref = _algebra(G, _mp_log(X))
         ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
-        if z <= 0.9:
+        if z <= 2 and r <= 0.6:
             inside += 1
-            assert ours <= max(theirs, 4 * _EPS), (z, ours, theirs)
+            wide += z > 0.9
+            assert ours <= max(theirs, 4 * _EPS), (z, r, ours, theirs)
         else:
             outside += 1
-            assert _at_least_as_accurate(ours, theirs, X), (z, ours, theirs)
-    assert inside >= 30 and outside >= 10, (inside, outside)
+            assert _at_least_as_accurate(ours, theirs, X), (z, r, ours, theirs)
+    assert inside >= 30 and outside >= 10 and wide >= 5, (inside, outside, wide)
 
 
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
@@ -222,8 +249,8 @@ def test_blocked_log_independent_of_neighbours(name, dtype):
     gen = torch.Generator().manual_seed(5)
     scales = torch.tensor([1e-6, 0.05, 0.2, 0.4, 1.0, 3.0], dtype=F64).repeat_interleave(40)
     X = G.exp(torch.randn(240, G.dof, generator=gen, dtype=F64) * scales[:, None]).to(dtype)
-    norms = [_series_norm(x) for x in X.double().numpy()]
-    assert sum(z <= 0.9 for z in norms) >= 100 and sum(z > 0.9 for z in norms) >= 40
+    inside = [_in_series_domain(x) for x in X.double().numpy()]
+    assert sum(inside) >= 100 and len(inside) - sum(inside) >= 40
     L = G.log(X)
     perm = torch.randperm(240, generator=gen)
     exact = dict(rtol=0, atol=0, equal_nan=True)  # (some elements of scale 3 have no real logarithm)

@@ -268,7 +268,7 @@ __attribute__((always_inline)) inline M3 lane_m3(const double (*A)[kCoeffBlock],
   return a;
 }
 
-// the scalar logarithm for one element, out of line (the elements outside the series' bound)
+// the scalar logarithm for one element, out of line (the elements outside the series' domain)
 template <class G>
 __attribute__((noinline)) void log_scalar(const real* X, real* v) {
   G::log(X, v);
@@ -278,7 +278,7 @@ __attribute__((noinline)) void log_scalar(const real* X, real* v) {
 // core/matrix_functions.h (gregory_z, gregory_blocks, gregory_powers, gregory_step,
 // gregory_finish) lane-wise. The Paterson-Stockmeyer steps run for the block's largest m with the
 // steps above each lane's own m skipped (a select: every lane's value is what it would be alone);
-// lanes outside the series' bound take the scalar logarithm (the Schur form), a non-finite input
+// lanes outside the series' domain take the scalar logarithm (the Schur form), a non-finite input
 // gives NaN.
 template <class G, class T>
 __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, int n) {
@@ -291,7 +291,7 @@ __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, in
     for (int e = 0; e < 9; ++e) Ss[e][l] = X[l * 9 + e];
   for (int l = n; l < np; ++l)  // padding: the identity (Z = 0, m = 0)
     for (int e = 0; e < 9; ++e) Ss[e][l] = e % 4 == 0 ? 1 : 0;
-  // Z, its powers and each lane's m (-1 outside the bound); S = 0
+  // Z, its powers and each lane's m (-1 outside the domain); S = 0
   double mmax = 0;
 #pragma omp simd reduction(max : mmax)
   for (int l = 0; l < np; ++l) {
@@ -300,12 +300,11 @@ __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, in
     for (int e = 0; e < 9; ++e) A.m[e] = Ss[e][l];
     double z;
     const M3 Z = gregory_z(A, z);
-    const bool inside = z <= kGregoryMaxNorm;
-    const double m = gregory_blocks(z);
-    ml[l] = inside ? m : -1.0;
-    mmax = std::max(mmax, inside ? m : 0.0);
     M3 W1, W2, W3, W4;
     gregory_powers(Z, W1, W2, W3, W4);
+    const double m = gregory_blocks(z, W1, W2);
+    ml[l] = m;
+    mmax = std::max(mmax, m);
 #pragma GCC unroll 9
     for (int e = 0; e < 9; ++e) {
       Zs[e][l] = Z.m[e], Ss[e][l] = 0;
@@ -334,7 +333,7 @@ __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, in
       for (int k = 0; k < K; ++k) v[l * K + k] = std::numeric_limits<T>::quiet_NaN();
       continue;
     }
-    if (ml[l] < 0) {  // outside the series' bound: the scalar logarithm
+    if (ml[l] < 0) {  // outside the series' domain: the scalar logarithm
       for (int e = 0; e < 9; ++e) Lb[e] = X[l * 9 + e];
       log_scalar<G>(Lb, vb);
     } else {

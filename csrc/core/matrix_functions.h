@@ -331,25 +331,33 @@ using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits 
 // ---------------------------------------------------------------- the Gregory series
 // The principal logarithm of A near the identity by the Gregory series
 //   log A = 2 atanh(Z) = 2 Z sum_k W^k / (2k + 1),  Z = (A - I)(A + I)^-1,  W = Z^2,
-// in double, where ||Z||_1 <= 0.9 (elsewhere the Schur form below). Within that bound the
-// eigenvalues (1 + z) / (1 - z), |z| <= 0.9, lie in the right half-plane, A + I has condition
-// number at most 19, and the truncation bound holds for any A, normal or not: with
-// ||L|| >= 2 atan(||Z||) >= 1.6 ||Z|| (tanh's series is dominated by tan's), the omitted terms
-// are below 2^-59 ||L|| once ||W||^(n+1) / ((2n + 3)(1 - ||W||)) <= 2^-60. The sum runs in
-// blocks of four terms, B_j = sum_{i < 4} W^i / (8j + 2i + 1), by Paterson-Stockmeyer in W^4:
-// sum = B_0 + W^4 (B_1 + ... + W^4 B_m), m the first j whose next term W^(4j+4) / (8j + 9) is
-// within the bound (44 at ||Z||_1 = 0.9, 6 at 0.5, 2 at 0.1). The measured error stays within a
-// few eps of ||L|| on normal and strongly non-normal elements alike (accuracy-log-sl3-aff2.md),
+// in double, where z = ||Z||_1 <= 2 and r = ||W^2||_1^(1/2) <= 0.6 (elsewhere the Schur form
+// below). The rate r bounds the spectral radius of W (rho(W)^2 = rho(W^2) <= ||W^2||), so the
+// eigenvalues of A are (1 + s) / (1 - s) with |s| <= 0.78: in the right half-plane, where the
+// series converges to the principal logarithm. It is the series' actual rate far more closely
+// than ||Z||_1, which overestimates it on non-normal elements (of SL3.exp(0.4 randn) elements,
+// 29 % have ||Z||_1 > 0.9, 2.5 % lie outside the two bounds). Within them A + I has condition
+// number at most 100 ((A + I)^-1 = (I - Z) / 2 and ||(I - Z)^-1|| <= (1 + z) sum ||W^k||), and
+// the truncation bound holds for any A, normal or not: ||W^k|| <= ||W|| r^(k-1) for k >= 1
+// (||W^2j|| <= ||W^2||^j, r <= ||W||), and ||L|| >= 2 atan(z) >= 2 z / (1 + z) (Z = tanh(L / 2)
+// and tanh's series is dominated by tan's), so the omitted terms k >= n + 1 of 2 Z S are below
+// 2^-59 ||L|| once ||W|| (1 + z) r^n / ((2n + 3)(1 - r)) <= 2^-59. The sum runs in blocks of
+// four terms, B_j = sum_{i < 4} W^i / (8j + 2i + 1), by Paterson-Stockmeyer in W^4:
+// sum = B_0 + W^4 (B_1 + ... + W^4 B_m), m the first j that meets that bound with n = 4j + 3
+// (at most 19 within the domain; on a normal element 18 at r = 0.6, 6 at r = 0.25, 2 at
+// r = 0.01). The measured error stays within 3 eps of ||L|| on normal and strongly non-normal
+// elements alike (it grows with r, which the rate bound keeps there; accuracy-log-sl3-aff2.md),
 // at a fraction of the Schur form's cost (docs/performance-notes.md). Written once for one
 // element by value (M3), so that the scalar path (logm3_gregory) and the lane body of the SL3 /
 // Aff2 log blocks (core/expm3_lanes.h) run the same arithmetic.
-constexpr real kGregoryMaxNorm = 0.9;
-constexpr int kGregoryBlocks = 45;  // m <= 44 within kGregoryMaxNorm
+constexpr real kGregoryMaxNorm = 2;     // ||Z||_1
+constexpr real kGregoryMaxRate = 0.6;   // ||W^2||_1^(1/2)
+constexpr int kGregoryBlocks = 20;      // m <= 19 within the two bounds
 struct GregoryTable {
-  real reciprocal[4 * (kGregoryBlocks + 1)];  // 1 / (2k + 1), k <= 4m + 3 for every m counted
-  real bound[kGregoryBlocks];                 // 2^-60 (8j + 9)
+  real reciprocal[4 * kGregoryBlocks];  // 1 / (2k + 1), k <= 4m + 3 for every m counted
+  real bound[kGregoryBlocks];           // 2^-60 (8j + 9)
   constexpr GregoryTable() : reciprocal(), bound() {
-    for (int k = 0; k < 4 * (kGregoryBlocks + 1); ++k) reciprocal[k] = 1.0 / (2 * k + 1);
+    for (int k = 0; k < 4 * kGregoryBlocks; ++k) reciprocal[k] = 1.0 / (2 * k + 1);
     for (int j = 0; j < kGregoryBlocks; ++j) bound[j] = (8 * j + 9) * 0x1p-60;
   }
 };
@@ -367,6 +375,14 @@ __attribute__((always_inline)) inline M3 mul(const M3& A, const M3& B) {
   return C;
 }
 
+// ||A||_1, the largest column sum
+__attribute__((always_inline)) inline real norm1(const M3& A) {
+  const real c0 = std::abs(A.m[0]) + std::abs(A.m[3]) + std::abs(A.m[6]);
+  const real c1 = std::abs(A.m[1]) + std::abs(A.m[4]) + std::abs(A.m[7]);
+  const real c2 = std::abs(A.m[2]) + std::abs(A.m[5]) + std::abs(A.m[8]);
+  return std::max(c0, std::max(c1, c2));
+}
+
 // Z = (A - I)(A + I)^-1 (the two factors commute; the inverse by the adjugate) and ||Z||_1
 __attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm) {
   M3 X, M, adj;
@@ -377,20 +393,8 @@ __attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm) {
 #pragma GCC unroll 9
   for (int e = 0; e < 9; ++e) adj.m[e] *= f;
   const M3 Z = mul(X, adj);
-  const real c0 = std::abs(Z.m[0]) + std::abs(Z.m[3]) + std::abs(Z.m[6]);
-  const real c1 = std::abs(Z.m[1]) + std::abs(Z.m[4]) + std::abs(Z.m[7]);
-  const real c2 = std::abs(Z.m[2]) + std::abs(Z.m[5]) + std::abs(Z.m[8]);
-  norm = std::max(c0, std::max(c1, c2));
+  norm = norm1(Z);
   return Z;
-}
-
-// m for ||Z||_1 = z (see above), counted branch-free; kGregoryBlocks beyond kGregoryMaxNorm
-__attribute__((always_inline)) inline real gregory_blocks(real z) {
-  const real w = z * z, w4 = (w * w) * (w * w), slack = 1 - w;
-  real m = 0, t = w4;
-#pragma GCC unroll 45
-  for (int j = 0; j < kGregoryBlocks; ++j, t *= w4) m += t > kGregory.bound[j] * slack ? 1.0 : 0.0;
-  return m;
 }
 
 // W = Z^2 and its powers W^2, W^3, W^4 (separate values, not an array: the lane loops keep
@@ -400,6 +404,16 @@ __attribute__((always_inline)) inline void gregory_powers(const M3& Z, M3& W1, M
   W2 = mul(W1, W1);
   W3 = mul(W2, W1);
   W4 = mul(W2, W2);
+}
+
+// m for Z (z = ||Z||_1), W = Z^2 and W^2 (see above), counted branch-free; -1 outside the
+// series' domain (or where Z is not finite)
+__attribute__((always_inline)) inline real gregory_blocks(real z, const M3& W1, const M3& W2) {
+  const real r = std::sqrt(norm1(W2)), r4 = (r * r) * (r * r), slack = 1 - r;
+  real m = 0, t = norm1(W1) * (1 + z) * 0.5 * (r * r * r);  // ||W|| (1 + z) r^(4j + 3) / 2
+#pragma GCC unroll 20
+  for (int j = 0; j < kGregoryBlocks; ++j, t *= r4) m += t > kGregory.bound[j] * slack ? 1.0 : 0.0;
+  return z <= kGregoryMaxNorm && r <= kGregoryMaxRate && m < kGregoryBlocks ? m : -1.0;
 }
 
 // one Paterson-Stockmeyer step: W^4 S + B_j
@@ -422,17 +436,17 @@ __attribute__((always_inline)) inline M3 gregory_finish(const M3& Z, const M3& S
   return L;
 }
 
-// The series for one element; false (L untouched) where ||Z||_1 > kGregoryMaxNorm or Z is not
-// finite.
+// The series for one element; false (L untouched) outside its domain or where Z is not finite.
 inline bool logm3_gregory(const real* A, real* L) {
   M3 Am;
   for (int e = 0; e < 9; ++e) Am.m[e] = A[e];
   real z;
   const M3 Z = gregory_z(Am, z);
-  if (!(z <= kGregoryMaxNorm)) return false;
-  const int m = int(gregory_blocks(z));
   M3 W1, W2, W3, W4, S = {};
   gregory_powers(Z, W1, W2, W3, W4);
+  const real mb = gregory_blocks(z, W1, W2);
+  if (mb < 0) return false;
+  const int m = int(mb);
   for (int j = m; j >= 0; --j) S = gregory_step(W1, W2, W3, W4, S, j);
   const M3 Lm = gregory_finish(Z, S);
   for (int e = 0; e < 9; ++e) L[e] = Lm.m[e];
