@@ -289,3 +289,54 @@ def test_random_elements_match_scipy_and_are_never_spuriously_nan():
             assert ours <= max(theirs, 4 * _EPS), (i, ours, theirs)
         worst_ours, worst_scipy = max(worst_ours, ours), max(worst_scipy, theirs)
     assert worst_ours <= worst_scipy * 1.5, (worst_ours, worst_scipy)
+
+
+def _mp_log_mp(M):
+    """The principal logarithm of an mpmath matrix (diagonalisable), in the working precision."""
+    E, V = mpmath.eig(M)
+    return V * mpmath.diag([mpmath.log(e) for e in E]) * mpmath.inverse(V)
+
+
+def _log_backward_reference(G, X, gv):
+    """gX = X^-T vee_star(jr_inv(v)^T gv) with jr_inv(v) from central differences of the 60-digit
+    logarithm along the group, d/de vee(log(X exp(e G_k))), e = 1e-25."""
+    gens = G.generators(dtype=F64).numpy()
+    pinv = np.linalg.pinv(np.stack([g.reshape(-1) for g in gens], 1))
+    with mpmath.workdps(60):
+        Xm, eps = mpmath.matrix(X.tolist()), mpmath.mpf("1e-25")
+        cols = []
+        for g in gens:
+            H = mpmath.matrix(g.tolist())
+            D = (_mp_log_mp(Xm * mpmath.expm(eps * H)) - _mp_log_mp(Xm * mpmath.expm(-eps * H))) / (2 * eps)
+            cols.append(pinv @ np.array([[float(mpmath.re(D[i, j])) for j in range(3)] for i in range(3)]).reshape(-1))
+    w = np.stack(cols, 1).T @ gv
+    W = sum(w[k] * gens[k] / (gens[k] ** 2).sum() for k in range(G.dof))
+    return np.linalg.inv(X).T @ W
+
+
+@pytest.mark.parametrize("name", ["SL3", "Aff2"])
+def test_log_backward_matches_the_derivative_of_the_logarithm(name):
+    """The C++ log backward against the derivative of a 60-digit logarithm, on random elements
+    near and far from the identity and on nilpotent-dominated ones (||Z||_1 far above the series'
+    rate): inside the series' domain (of X^T) the differentiated Gregory series, within a few eps
+    of the largest entry; elsewhere jr_inv(v) (the inverse of the 8 x 8 / 6 x 6 series of ad_v),
+    within its conditioning (errors up to ~4e-12 on this set)."""
+    G = getattr(torchlie, name)
+    gens = G.generators(dtype=F64).numpy()
+    rng = np.random.default_rng(8)
+    op = getattr(torch.ops.torchlie, name.lower() + "_log_backward")
+    Xs = [scipy.linalg.expm(np.einsum("k,kij->ij", s * rng.standard_normal(G.dof), gens))
+          for s in (1e-6, 0.05, 0.2, 0.4, 0.7, 1.0) for _ in range(5)]
+    Xs += [_nilpotent_heavy(name, rng) for _ in range(10)]
+    inside = wide = 0
+    for X in Xs:
+        z, r = _series_domain(X.T)
+        inside += z <= 2 and r <= 0.6
+        wide += 0.9 < z <= 2 and r <= 0.6
+        gv = rng.standard_normal(G.dof)
+        ref = _log_backward_reference(G, X, gv)
+        Xt = torch.as_tensor(X)[None]
+        ours = op(Xt, G.log(Xt), torch.as_tensor(gv)[None])[0].numpy()
+        bound = 1e-14 if z <= 2 and r <= 0.6 else 1e-11
+        assert np.abs(ours - ref).max() <= bound * np.abs(ref).max(), (z, r, np.abs(ours - ref).max() / np.abs(ref).max())
+    assert inside >= 20 and wide >= 3 and len(Xs) - inside >= 3, (inside, wide)

@@ -31,6 +31,10 @@ struct Ops {
       return kGrainLight;
   }();
 
+  // elements per parallel chunk of log and its backward: the 3 x 3 series and Schur forms of SL3 /
+  // Aff2 are heavy
+  static constexpr int64_t kLogGrain = (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight;
+
   // The float32 path of the heavy formulas (logarithms, series, Jacobians, their backward;
   // batch/loop.h): through the float64 instance, except for SO2, whose formulas are all cheap.
   static constexpr Float32Path kHeavy = K > 1 ? kFloat32ViaFloat64 : kFloat32Inline;
@@ -117,7 +121,7 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
-    constexpr int64_t grain = (K >= 6 && N == 3) ? kGrainHeavy : kGrainLight;  // SL3 / Aff2: heavy
+    constexpr int64_t grain = kLogGrain;
     if constexpr (HasLogBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
@@ -141,10 +145,10 @@ struct Ops {
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
     // (the checks above leave every operand of the one batch shape the block loops need)
-    if constexpr (HasLogBackwardBlock<G>) {  // all groups but SL3 and Aff2
+    if constexpr (HasLogBackwardBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      over_blocks_any_dtype<3, 1>(kGrainLight, {X, v, g}, {N * N, K, K}, out, {N * N},
+      over_blocks_any_dtype<3, 1>(kLogGrain, {X, v, g}, {N * N, K, K}, out, {N * N},
                                   [](const auto& p, const auto& o, int n) {
                                     G::log_backward_block(p[0], p[1], p[2], o[0], n);
                                   });

@@ -298,11 +298,11 @@ __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, in
     M3 A;
 #pragma GCC unroll 9
     for (int e = 0; e < 9; ++e) A.m[e] = Ss[e][l];
-    double z;
-    const M3 Z = gregory_z(A, z);
+    double z, cond;
+    const M3 Z = gregory_z(A, z, cond);
     M3 W1, W2, W3, W4;
     gregory_powers(Z, W1, W2, W3, W4);
-    const double m = gregory_blocks(z, W1, W2);
+    const double m = gregory_blocks(z, cond, W1, W2);
     ml[l] = m;
     mmax = std::max(mmax, m);
 #pragma GCC unroll 9
@@ -344,6 +344,143 @@ __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, in
   }
 }
 
+// the scalar log backward for one element, out of line (the elements outside the series' domain)
+template <class G>
+__attribute__((noinline)) void log_backward_scalar(const real* X, const real* v, const real* g, real* gX) {
+  Generic<G>::log_backward(X, v, g, gX);
+}
+
+__attribute__((always_inline)) inline M3 add(const M3& A, const M3& B) {
+  M3 C;
+#pragma GCC unroll 9
+  for (int e = 0; e < 9; ++e) C.m[e] = A.m[e] + B.m[e];
+  return C;
+}
+// d(PQ) = dP Q + P dQ
+__attribute__((always_inline)) inline M3 mul_derivative(const M3& P, const M3& dP, const M3& Q, const M3& dQ) {
+  return add(mul(dP, Q), mul(P, dQ));
+}
+
+// log backward of n <= kCoeffBlock elements: gX = X^-T vee_star(w), w = jr_inv(v)^T g, as
+// Generic::log_backward, with w from the Frechet derivative L of the logarithm instead of jr_inv:
+// log(X exp(hat xi)) = log X + hat(jr_inv(v) xi) + O(xi^2), so jr_inv(v) xi = vee(L(X, X hat xi)),
+// and L(X, .)'s adjoint in the Frobenius product is L(X^T, .), hence w = hat^T(X^T M) with
+// M = L(X^T, vee_star(g)). M is the Gregory series of A = X^T (core/matrix_functions.h)
+// differentiated product by product in the direction E = vee_star(g):
+//   dZ = 2 (A + I)^-1 E (A + I)^-1,  d(PQ) = dP Q + P dQ,  dL = 2 (dZ S + Z dS).
+// Its omitted terms: with ||W^i|| <= C r^i (C = max(1, ||W|| / r), i >= 0), d(W^k) is below
+// k C^2 r^(k-1) ||dW||, so past term n the error of dL is below
+// (||dZ|| C r + z C^2 ||dW||) r^n / (1 - r); the block count m is the first that puts it below
+// 2^-56 ||E|| e^-Lb, Lb = 2 z (1 + C r / (3 (1 - r))) >= ||L||, a lower bound of ||M||
+// (||L(A, E)|| >= ||E|| / ||L_exp(L)|| >= ||E|| e^-||L||). Lanes outside the series' domain (of
+// X^T) or past kGregoryDerivativeBlocks take the scalar formula, a non-finite operand gives NaN.
+template <class G, class T>
+__attribute__((always_inline)) inline void logm3_backward_block_impl(const T* X, const T* v, const T* g, T* gX,
+                                                                     int n) {
+  constexpr int K = G::K;
+  const int np = padded_lanes(n);  // as above
+  alignas(64) double Zs[9][kCoeffBlock], dZs[9][kCoeffBlock], Ss[9][kCoeffBlock], dSs[9][kCoeffBlock],
+      W1s[9][kCoeffBlock], W2s[9][kCoeffBlock], W3s[9][kCoeffBlock], W4s[9][kCoeffBlock], dW1s[9][kCoeffBlock],
+      dW2s[9][kCoeffBlock], dW3s[9][kCoeffBlock], dW4s[9][kCoeffBlock], zl[kCoeffBlock], wl[kCoeffBlock],
+      rl[kCoeffBlock], dzl[kCoeffBlock], dwl[kCoeffBlock], el[kCoeffBlock], cl[kCoeffBlock], ml[kCoeffBlock];
+  const uint64_t bad = nonfinite_elements(X, n, 9) | nonfinite_elements(v, n, K) | nonfinite_elements(g, n, K);
+  // A = X^T in Ss, E = vee_star(g) in dSs
+  for (int l = 0; l < n; ++l) {
+    real gb[K], Eb[9];
+    for (int k = 0; k < K; ++k) gb[k] = g[l * K + k];
+    Generic<G>::vee_star(gb, Eb);
+    for (int e = 0; e < 9; ++e) Ss[e][l] = X[l * 9 + e % 3 * 3 + e / 3], dSs[e][l] = Eb[e];
+  }
+  for (int l = n; l < np; ++l)  // padding: A = I, E = 0 (m = 0)
+    for (int e = 0; e < 9; ++e) Ss[e][l] = e % 4 == 0 ? 1 : 0, dSs[e][l] = 0;
+  // Z, dZ, the powers of W = Z^2 and their derivatives, the norms; S = dS = 0
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    const M3 A = lane_m3(Ss, l), E = lane_m3(dSs, l);
+    double z, cond;
+    M3 Ai;
+    const M3 Z = gregory_z(A, z, cond, Ai);
+    M3 dZ = mul(mul(Ai, E), Ai);
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) dZ.m[e] *= 2;
+    M3 W1, W2, W3, W4;
+    gregory_powers(Z, W1, W2, W3, W4);
+    const M3 dW1 = mul_derivative(Z, dZ, Z, dZ), dW2 = mul_derivative(W1, dW1, W1, dW1),
+             dW3 = mul_derivative(W2, dW2, W1, dW1), dW4 = mul_derivative(W2, dW2, W2, dW2);
+    zl[l] = z, wl[l] = norm1(W1), rl[l] = std::sqrt(norm1(W2)), dzl[l] = norm1(dZ), dwl[l] = norm1(dW1);
+    el[l] = norm1(E), cl[l] = cond;
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) {
+      Zs[e][l] = Z.m[e], dZs[e][l] = dZ.m[e], Ss[e][l] = 0, dSs[e][l] = 0;
+      W1s[e][l] = W1.m[e], W2s[e][l] = W2.m[e], W3s[e][l] = W3.m[e], W4s[e][l] = W4.m[e];
+      dW1s[e][l] = dW1.m[e], dW2s[e][l] = dW2.m[e], dW3s[e][l] = dW3.m[e], dW4s[e][l] = dW4.m[e];
+    }
+  }
+  // each lane's m (-1: the scalar formula), see above
+  double mmax = 0;
+  for (int l = 0; l < np; ++l) {
+    ml[l] = -1;
+    if (!gregory_domain(zl[l], rl[l], cl[l])) continue;
+    // r raised to 1e-4 where smaller: the bound ||W^i|| <= ||W|| r^(i-1) holds for any larger r,
+    // and C stays finite where W^2 = 0
+    const double r = std::max(rl[l], 1e-4), z = zl[l], C = std::max(1.0, wl[l] / r), r4 = (r * r) * (r * r);
+    const double Lb = 2 * z * (1 + C * r / (3 * (1 - r)));
+    const double threshold = 0x1p-56 * el[l] * std::exp(-Lb);
+    double t = (dzl[l] * C * r + z * C * C * dwl[l]) / (1 - r) * (r * r * r), m = 0;
+    for (int j = 0; j < kGregoryDerivativeBlocks && t > threshold; ++j, t *= r4) m += 1;
+    if (m < kGregoryDerivativeBlocks) ml[l] = m, mmax = std::max(mmax, m);
+  }
+  for (int j = int(mmax); j >= 0; --j) {
+#pragma omp simd
+    for (int l = 0; l < np; ++l) {
+      const M3 S = lane_m3(Ss, l), dS = lane_m3(dSs, l);
+      const M3 W1 = lane_m3(W1s, l), W2 = lane_m3(W2s, l), W3 = lane_m3(W3s, l), W4 = lane_m3(W4s, l);
+      const M3 R = gregory_step(W1, W2, W3, W4, S, j);
+      const M3 T1 = mul_derivative(W4, lane_m3(dW4s, l), S, dS), dW1 = lane_m3(dW1s, l), dW2 = lane_m3(dW2s, l),
+               dW3 = lane_m3(dW3s, l);
+      const double c1 = kGregory.reciprocal[4 * j + 1], c2 = kGregory.reciprocal[4 * j + 2],
+                   c3 = kGregory.reciprocal[4 * j + 3];
+      const bool step = j <= ml[l];
+#pragma GCC unroll 9
+      for (int e = 0; e < 9; ++e) {
+        const double dR = T1.m[e] + (dW1.m[e] * c1 + dW2.m[e] * c2 + dW3.m[e] * c3);
+        Ss[e][l] = step ? R.m[e] : S.m[e];
+        dSs[e][l] = step ? dR : dS.m[e];
+      }
+    }
+  }
+  // M = dL = 2 (dZ S + Z dS), in dZs
+#pragma omp simd
+  for (int l = 0; l < np; ++l) {
+    M3 M = mul_derivative(lane_m3(Zs, l), lane_m3(dZs, l), lane_m3(Ss, l), lane_m3(dSs, l));
+#pragma GCC unroll 9
+    for (int e = 0; e < 9; ++e) dZs[e][l] = 2 * M.m[e];
+  }
+  for (int l = 0; l < n; ++l) {
+    real Xb[9], gXb[9];
+    for (int e = 0; e < 9; ++e) Xb[e] = X[l * 9 + e];
+    if (bad >> l & 1) {
+      for (int e = 0; e < 9; ++e) gX[l * 9 + e] = std::numeric_limits<T>::quiet_NaN();
+      continue;
+    }
+    if (ml[l] < 0) {
+      real vb[K], gb[K];
+      for (int k = 0; k < K; ++k) vb[k] = v[l * K + k], gb[k] = g[l * K + k];
+      log_backward_scalar<G>(Xb, vb, gb, gXb);
+    } else {
+      // w = hat^T(X^T M), then gX = X^-T vee_star(w) (Generic::log_backward)
+      real M[9], P[9], w[K], Wm[9], Y[9];
+      for (int e = 0; e < 9; ++e) M[e] = dZs[e][l];
+      matmul_tn<3, 3, 3>(Xb, M, P);
+      Generic<G>::hat_transpose(P, w);
+      Generic<G>::vee_star(w, Wm);
+      G::inv(Xb, Y);
+      matmul_tn<3, 3, 3>(Y, Wm, gXb);
+    }
+    for (int e = 0; e < 9; ++e) gX[l * 9 + e] = static_cast<T>(gXb[e]);
+  }
+}
+
 template <class G, class T>
 TORCHLIE_LANE_BODY(Expm3Lanes, (const T* v, T* X, int n), expm3_block_impl<G, T>(v, X, n));
 template <class G, class T>
@@ -351,6 +488,9 @@ TORCHLIE_LANE_BODY(Expm3BackwardLanes, (const T* v, const T* X, const T* g, T* g
                    expm3_backward_block_impl<G, T>(v, X, g, gv, n));
 template <class G, class T>
 TORCHLIE_LANE_BODY(Logm3Lanes, (const T* X, T* v, int n), logm3_block_impl<G, T>(X, v, n));
+template <class G, class T>
+TORCHLIE_LANE_BODY(Logm3BackwardLanes, (const T* X, const T* v, const T* g, T* gX, int n),
+                   logm3_backward_block_impl<G, T>(X, v, g, gX, n));
 
 }  // namespace
 

@@ -331,8 +331,8 @@ using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits 
 // ---------------------------------------------------------------- the Gregory series
 // The principal logarithm of A near the identity by the Gregory series
 //   log A = 2 atanh(Z) = 2 Z sum_k W^k / (2k + 1),  Z = (A - I)(A + I)^-1,  W = Z^2,
-// in double, where z = ||Z||_1 <= 2 and r = ||W^2||_1^(1/2) <= 0.6 (elsewhere the Schur form
-// below). The rate r bounds the spectral radius of W (rho(W)^2 = rho(W^2) <= ||W^2||), so the
+// in double, where z = ||Z||_1 <= 2, r = ||W^2||_1^(1/2) <= 0.6 and the computed condition number
+// of A + I is at most 128 (elsewhere the Schur form below). The rate r bounds the spectral radius of W (rho(W)^2 = rho(W^2) <= ||W^2||), so the
 // eigenvalues of A are (1 + s) / (1 - s) with |s| <= 0.78: in the right half-plane, where the
 // series converges to the principal logarithm. It is the series' actual rate far more closely
 // than ||Z||_1, which overestimates it on non-normal elements (of SL3.exp(0.4 randn) elements,
@@ -345,19 +345,24 @@ using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits 
 // four terms, B_j = sum_{i < 4} W^i / (8j + 2i + 1), by Paterson-Stockmeyer in W^4:
 // sum = B_0 + W^4 (B_1 + ... + W^4 B_m), m the first j that meets that bound with n = 4j + 3
 // (at most 19 within the domain; on a normal element 18 at r = 0.6, 6 at r = 0.25, 2 at
-// r = 0.01). The measured error stays within 3 eps of ||L|| on normal and strongly non-normal
+// r = 0.01). The measured error stays within 4 eps of ||L|| on normal and strongly non-normal
 // elements alike (it grows with r, which the rate bound keeps there; accuracy-log-sl3-aff2.md),
 // at a fraction of the Schur form's cost (docs/performance-notes.md). Written once for one
 // element by value (M3), so that the scalar path (logm3_gregory) and the lane body of the SL3 /
 // Aff2 log blocks (core/expm3_lanes.h) run the same arithmetic.
 constexpr real kGregoryMaxNorm = 2;     // ||Z||_1
 constexpr real kGregoryMaxRate = 0.6;   // ||W^2||_1^(1/2)
+// the computed condition number of A + I: at most 100 within the two bounds (above); where the
+// computed one is larger, Z is not accurate enough for the bounds to decide the domain
+constexpr real kGregoryMaxCondition = 128;
 constexpr int kGregoryBlocks = 20;      // m <= 19 within the two bounds
+// blocks of the differentiated series (the log backward block, core/expm3_lanes.h)
+constexpr int kGregoryDerivativeBlocks = 32;
 struct GregoryTable {
-  real reciprocal[4 * kGregoryBlocks];  // 1 / (2k + 1), k <= 4m + 3 for every m counted
-  real bound[kGregoryBlocks];           // 2^-60 (8j + 9)
+  real reciprocal[4 * kGregoryDerivativeBlocks];  // 1 / (2k + 1), k <= 4m + 3 for every m counted
+  real bound[kGregoryBlocks];                     // 2^-60 (8j + 9)
   constexpr GregoryTable() : reciprocal(), bound() {
-    for (int k = 0; k < 4 * kGregoryBlocks; ++k) reciprocal[k] = 1.0 / (2 * k + 1);
+    for (int k = 0; k < 4 * kGregoryDerivativeBlocks; ++k) reciprocal[k] = 1.0 / (2 * k + 1);
     for (int j = 0; j < kGregoryBlocks; ++j) bound[j] = (8 * j + 9) * 0x1p-60;
   }
 };
@@ -383,8 +388,9 @@ __attribute__((always_inline)) inline real norm1(const M3& A) {
   return std::max(c0, std::max(c1, c2));
 }
 
-// Z = (A - I)(A + I)^-1 (the two factors commute; the inverse by the adjugate) and ||Z||_1
-__attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm) {
+// Z = (A - I)(A + I)^-1 (the two factors commute; the inverse by the adjugate), ||Z||_1, the
+// condition number ||A + I||_1 ||(A + I)^-1||_1 and (A + I)^-1
+__attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm, real& cond, M3& inverse) {
   M3 X, M, adj;
 #pragma GCC unroll 9
   for (int e = 0; e < 9; ++e) X.m[e] = A.m[e] - (e % 4 == 0 ? 1 : 0), M.m[e] = A.m[e] + (e % 4 == 0 ? 1 : 0);
@@ -394,7 +400,13 @@ __attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm) {
   for (int e = 0; e < 9; ++e) adj.m[e] *= f;
   const M3 Z = mul(X, adj);
   norm = norm1(Z);
+  cond = norm1(M) * norm1(adj);
+  inverse = adj;
   return Z;
+}
+__attribute__((always_inline)) inline M3 gregory_z(const M3& A, real& norm, real& cond) {
+  M3 inverse;
+  return gregory_z(A, norm, cond, inverse);
 }
 
 // W = Z^2 and its powers W^2, W^3, W^4 (separate values, not an array: the lane loops keep
@@ -406,14 +418,20 @@ __attribute__((always_inline)) inline void gregory_powers(const M3& Z, M3& W1, M
   W4 = mul(W2, W2);
 }
 
-// m for Z (z = ||Z||_1), W = Z^2 and W^2 (see above), counted branch-free; -1 outside the
-// series' domain (or where Z is not finite)
-__attribute__((always_inline)) inline real gregory_blocks(real z, const M3& W1, const M3& W2) {
+// Whether z = ||Z||_1, r = ||W^2||_1^(1/2) and the condition number of A + I put A in the series'
+// domain (false where Z is not finite)
+__attribute__((always_inline)) inline bool gregory_domain(real z, real r, real cond) {
+  return z <= kGregoryMaxNorm && r <= kGregoryMaxRate && cond <= kGregoryMaxCondition;
+}
+
+// m for Z (z = ||Z||_1, cond that of A + I), W = Z^2 and W^2 (see above), counted branch-free; -1
+// outside the series' domain
+__attribute__((always_inline)) inline real gregory_blocks(real z, real cond, const M3& W1, const M3& W2) {
   const real r = std::sqrt(norm1(W2)), r4 = (r * r) * (r * r), slack = 1 - r;
   real m = 0, t = norm1(W1) * (1 + z) * 0.5 * (r * r * r);  // ||W|| (1 + z) r^(4j + 3) / 2
 #pragma GCC unroll 20
   for (int j = 0; j < kGregoryBlocks; ++j, t *= r4) m += t > kGregory.bound[j] * slack ? 1.0 : 0.0;
-  return z <= kGregoryMaxNorm && r <= kGregoryMaxRate && m < kGregoryBlocks ? m : -1.0;
+  return gregory_domain(z, r, cond) && m < kGregoryBlocks ? m : -1.0;
 }
 
 // one Paterson-Stockmeyer step: W^4 S + B_j
@@ -440,11 +458,11 @@ __attribute__((always_inline)) inline M3 gregory_finish(const M3& Z, const M3& S
 inline bool logm3_gregory(const real* A, real* L) {
   M3 Am;
   for (int e = 0; e < 9; ++e) Am.m[e] = A[e];
-  real z;
-  const M3 Z = gregory_z(Am, z);
+  real z, cond;
+  const M3 Z = gregory_z(Am, z, cond);
   M3 W1, W2, W3, W4, S = {};
   gregory_powers(Z, W1, W2, W3, W4);
-  const real mb = gregory_blocks(z, W1, W2);
+  const real mb = gregory_blocks(z, cond, W1, W2);
   if (mb < 0) return false;
   const int m = int(mb);
   for (int j = m; j >= 0; --j) S = gregory_step(W1, W2, W3, W4, S, j);

@@ -16,5 +16,11 @@ void aff2_exp_backward_block(const float* v, const float* X, const float* g, flo
 }
 void aff2_log_block(const double* X, double* v, int n) { simd_dispatch<Logm3Lanes<Aff2, double>>(X, v, n); }
 void aff2_log_block(const float* X, float* v, int n) { simd_dispatch<Logm3Lanes<Aff2, float>>(X, v, n); }
+void aff2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
+  simd_dispatch<Logm3BackwardLanes<Aff2, double>>(X, v, gv, gX, n);
+}
+void aff2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
+  simd_dispatch<Logm3BackwardLanes<Aff2, float>>(X, v, gv, gX, n);
+}
 
 }  // namespace torchlie

@@ -11,13 +11,16 @@ namespace torchlie {
 // exponential lane-wise; its backward gv = dL/dv from v, X = exp(v), g = dL/dX by the Frechet
 // derivative of the same polynomial and squarings (X is read only by the scalar fallback); log of
 // n elements (n x 3 x 3 -> n x 8) by the Gregory series lane-wise near the identity, the scalar
-// logm3 elsewhere.
+// logm3 elsewhere; its backward gX from X, v = log(X), gv by the Frechet derivative of the same
+// series (v is read only by the scalar fallback).
 void sl3_exp_block(const double* v, double* X, int n);
 void sl3_exp_block(const float* v, float* X, int n);
 void sl3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
 void sl3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 void sl3_log_block(const double* X, double* v, int n);
 void sl3_log_block(const float* X, float* v, int n);
+void sl3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
+void sl3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
 
 struct SL3 {
   // the last row of every element is the structural [0 0 1] (written exactly by exp)
@@ -49,6 +52,10 @@ struct SL3 {
   }
   template <class T>
   static void log_block(const T* X, T* v, int n) { sl3_log_block(X, v, n); }
+  template <class T>
+  static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
+    sl3_log_backward_block(X, v, gv, gX, n);
+  }
   static void log(const real* X, real* v) {
     real L[9];
     if (!logm3(X, L)) {  // no real principal logarithm
