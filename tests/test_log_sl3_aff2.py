@@ -242,9 +242,10 @@ def test_series_domain_at_least_as_accurate_as_scipy(name, kind):
 @pytest.mark.parametrize("name", ["SL3", "Aff2"])
 @pytest.mark.parametrize("dtype", [F64, torch.float32], ids=["float64", "float32"])
 def test_blocked_log_independent_of_neighbours(name, dtype):
-    """The lane-wise series runs each block of elements for its largest degree, skipping the steps
-    above each element's own: an element's logarithm is bit for bit the same alone, in a shuffled
-    batch and beside elements of other degrees or outside the series' bound (the Schur form)."""
+    """The lane-wise series (and its derivative in the backward) runs each block of elements for
+    its largest degree, skipping the steps above each element's own: an element's logarithm and
+    log backward are bit for bit the same alone, in a shuffled batch and beside elements of other
+    degrees or outside the series' domain (the Schur form, jr_inv)."""
     G = getattr(torchlie, name)
     gen = torch.Generator().manual_seed(5)
     scales = torch.tensor([1e-6, 0.05, 0.2, 0.4, 1.0, 3.0], dtype=F64).repeat_interleave(40)
@@ -257,6 +258,12 @@ def test_blocked_log_independent_of_neighbours(name, dtype):
     torch.testing.assert_close(G.log(X[perm]), L[perm], **exact)
     for i in range(0, 240, 7):
         torch.testing.assert_close(G.log(X[i : i + 1]), L[i : i + 1], **exact)
+    backward = getattr(torch.ops.torchlie, name.lower() + "_log_backward")
+    gv = torch.randn(240, G.dof, generator=gen, dtype=F64).to(dtype)
+    gX = backward(X, L, gv)
+    torch.testing.assert_close(backward(X[perm], L[perm], gv[perm]), gX[perm], **exact)
+    for i in range(0, 240, 7):
+        torch.testing.assert_close(backward(X[i : i + 1], L[i : i + 1], gv[i : i + 1]), gX[i : i + 1], **exact)
 
 
 def test_within_the_axis_tolerance_is_nan():
