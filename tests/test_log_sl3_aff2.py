@@ -20,11 +20,16 @@ F64 = torch.float64
 pytestmark = pytest.mark.filterwarnings("ignore:logm result may be inaccurate", "ignore:.*may be nearly singular")
 
 
+def _mp_log_mp(M):
+    """The principal logarithm of an mpmath matrix (diagonalisable), in the working precision."""
+    E, V = mpmath.eig(M)
+    return V * mpmath.diag([mpmath.log(e) for e in E]) * mpmath.inverse(V)
+
+
 def _mp_log(A):
     """log of the float64 matrix A in 80-digit arithmetic (A diagonalisable)."""
     with mpmath.workdps(80):
-        E, V = mpmath.eig(mpmath.matrix(A.tolist()))
-        R = V * mpmath.diag([mpmath.log(e) for e in E]) * mpmath.inverse(V)
+        R = _mp_log_mp(mpmath.matrix(A.tolist()))
         return np.array([[float(mpmath.re(R[i, j])) for j in range(3)] for i in range(3)])
 
 
@@ -172,8 +177,8 @@ def _series_domain(X):
     return float(np.abs(Z).sum(0).max()), float(np.abs(Z4).sum(0).max() ** 0.5)
 
 
-def _in_series_domain(X):
-    z, r = _series_domain(X)
+def _in_domain(z, r):
+    """Whether (||Z||_1, ||Z^4||_1^(1/2)) of _series_domain lie in the series' domain."""
     return z <= 2 and r <= 0.6
 
 
@@ -229,7 +234,7 @@ def test_series_domain_at_least_as_accurate_as_scipy(name, kind):
         z, r = _series_domain(X)
         ref = _algebra(G, _mp_log(X))
         ours, theirs = _rel(_log_matrix(G, X), ref), _rel(_algebra(G, _scipy_log(X)), ref)
-        if z <= 2 and r <= 0.6:
+        if _in_domain(z, r):
             inside += 1
             wide += z > 0.9
             assert ours <= max(theirs, 4 * _EPS), (z, r, ours, theirs)
@@ -250,7 +255,7 @@ def test_blocked_log_independent_of_neighbours(name, dtype):
     gen = torch.Generator().manual_seed(5)
     scales = torch.tensor([1e-6, 0.05, 0.2, 0.4, 1.0, 3.0], dtype=F64).repeat_interleave(40)
     X = G.exp(torch.randn(240, G.dof, generator=gen, dtype=F64) * scales[:, None]).to(dtype)
-    inside = [_in_series_domain(x) for x in X.double().numpy()]
+    inside = [_in_domain(*_series_domain(x)) for x in X.double().numpy()]
     assert sum(inside) >= 100 and len(inside) - sum(inside) >= 40
     L = G.log(X)
     perm = torch.randperm(240, generator=gen)
@@ -298,12 +303,6 @@ def test_random_elements_match_scipy_and_are_never_spuriously_nan():
     assert worst_ours <= worst_scipy * 1.5, (worst_ours, worst_scipy)
 
 
-def _mp_log_mp(M):
-    """The principal logarithm of an mpmath matrix (diagonalisable), in the working precision."""
-    E, V = mpmath.eig(M)
-    return V * mpmath.diag([mpmath.log(e) for e in E]) * mpmath.inverse(V)
-
-
 def _log_backward_reference(G, X, gv):
     """gX = X^-T vee_star(jr_inv(v)^T gv) with jr_inv(v) from central differences of the 60-digit
     logarithm along the group, d/de vee(log(X exp(e G_k))), e = 1e-25."""
@@ -338,12 +337,12 @@ def test_log_backward_matches_the_derivative_of_the_logarithm(name):
     inside = wide = 0
     for X in Xs:
         z, r = _series_domain(X.T)
-        inside += z <= 2 and r <= 0.6
-        wide += 0.9 < z <= 2 and r <= 0.6
+        inside += _in_domain(z, r)
+        wide += _in_domain(z, r) and z > 0.9
         gv = rng.standard_normal(G.dof)
         ref = _log_backward_reference(G, X, gv)
         Xt = torch.as_tensor(X)[None]
         ours = op(Xt, G.log(Xt), torch.as_tensor(gv)[None])[0].numpy()
-        bound = 1e-14 if z <= 2 and r <= 0.6 else 1e-11
+        bound = 1e-14 if _in_domain(z, r) else 1e-11
         assert np.abs(ours - ref).max() <= bound * np.abs(ref).max(), (z, r, np.abs(ours - ref).max() / np.abs(ref).max())
     assert inside >= 20 and wide >= 3 and len(Xs) - inside >= 3, (inside, wide)

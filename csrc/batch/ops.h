@@ -121,14 +121,13 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
-    constexpr int64_t grain = kLogGrain;
     if constexpr (HasLogBlock<G>) {  // all groups
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
-      over_blocks_any_dtype<1, 1>(grain, {X}, {N * N}, out, {K},
+      over_blocks_any_dtype<1, 1>(kLogGrain, {X}, {N * N}, out, {K},
                                   [](const auto& p, const auto& o, int n) { G::log_block(p[0], o[0], n); });
     } else {
-      run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, grain,
+      run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, kLogGrain,
                                 [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     }
     return out[0];

@@ -295,9 +295,7 @@ __attribute__((always_inline)) inline void logm3_block_impl(const T* X, T* v, in
   double mmax = 0;
 #pragma omp simd reduction(max : mmax)
   for (int l = 0; l < np; ++l) {
-    M3 A;
-#pragma GCC unroll 9
-    for (int e = 0; e < 9; ++e) A.m[e] = Ss[e][l];
+    const M3 A = lane_m3(Ss, l);
     double z, cond;
     const M3 Z = gregory_z(A, z, cond);
     M3 W1, W2, W3, W4;

@@ -332,9 +332,9 @@ using LogmWorking = std::conditional_t<std::numeric_limits<long double>::digits 
 // The principal logarithm of A near the identity by the Gregory series
 //   log A = 2 atanh(Z) = 2 Z sum_k W^k / (2k + 1),  Z = (A - I)(A + I)^-1,  W = Z^2,
 // in double, where z = ||Z||_1 <= 2, r = ||W^2||_1^(1/2) <= 0.6 and the computed condition number
-// of A + I is at most 128 (elsewhere the Schur form below). The rate r bounds the spectral radius of W (rho(W)^2 = rho(W^2) <= ||W^2||), so the
-// eigenvalues of A are (1 + s) / (1 - s) with |s| <= 0.78: in the right half-plane, where the
-// series converges to the principal logarithm. It is the series' actual rate far more closely
+// of A + I is at most 128 (elsewhere the Schur form below). The rate r bounds the spectral radius
+// of W (rho(W)^2 = rho(W^2) <= ||W^2||), so the eigenvalues of A are (1 + s) / (1 - s) with
+// |s| <= 0.78: in the right half-plane, where the series converges to the principal logarithm. It is the series' actual rate far more closely
 // than ||Z||_1, which overestimates it on non-normal elements (of SL3.exp(0.4 randn) elements,
 // 29 % have ||Z||_1 > 0.9, 2.5 % lie outside the two bounds). Within them A + I has condition
 // number at most 100 ((A + I)^-1 = (I - Z) / 2 and ||(I - Z)^-1|| <= (1 + z) sum ||W^k||), and
