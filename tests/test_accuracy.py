@@ -969,6 +969,60 @@ def test_baseline_avx2_and_avx512_bodies_agree(tmp_path):
                 assert torch.allclose(a[fin], b[fin], rtol=8 * eps, atol=8 * eps * scale), (name, dt, first, second)
 
 
+_FLOAT32_BLOCKS_SCRIPT = r"""
+import sys
+import torch
+import torchlie
+ops = torch.ops.torchlie
+gen = torch.Generator().manual_seed(3)
+bad = []
+def bits(t):
+    return t.view(torch.int32)
+for key in ("so2", "se2", "sim2", "aff2", "sl3", "so3", "se3", "sim3"):
+    G = getattr(torchlie, {"sim2": "Sim2", "sim3": "Sim3", "aff2": "Aff2"}.get(key, key.upper()))
+    v = (0.7 * torch.randn(67, G.dof, generator=gen, dtype=torch.float64)).float().double()
+    v[5, 0] = float("nan")
+    X = getattr(ops, key + "_exp")(v).float().double()
+    gX = torch.randn(X.shape, generator=gen, dtype=torch.float64).float().double()
+    gv = torch.randn(v.shape, generator=gen, dtype=torch.float64).float().double()
+    cases = {"exp": (v,), "log": (X,), "exp_backward": (v, X, gX), "log_backward": (X, v, gv)}
+    if key in ("se3", "sim3"):
+        p = torch.randn(67, 3, generator=gen, dtype=torch.float64).float().double()
+        gp = torch.randn(67, 3, generator=gen, dtype=torch.float64).float().double()
+        gJ = torch.randn(67, 3, G.dof, generator=gen, dtype=torch.float64).float().double()
+        cases.update({"act": (X, p), "act_backward": (X, p, gp), "act_jacobian": (X, p),
+                      "act_jacobian_backward": (X, p, gJ)})
+    for op, args in cases.items():
+        f = getattr(ops, key + "_" + op)
+        want = f(*args)
+        got = f(*(a.float() for a in args))
+        for w, g in zip(want if isinstance(want, (tuple, list)) else (want,), got if isinstance(got, (tuple, list)) else (got,)):
+            w = w.float()
+            same = torch.equal(w.isnan(), g.isnan()) and torch.equal(bits(w[~w.isnan()]), bits(g[~g.isnan()]))
+            if not same:
+                bad.append(key + "_" + op)
+print(" ".join(bad))
+sys.exit(1 if bad else 0)
+"""
+
+
+@pytest.mark.parametrize("level", ["default", "baseline"])
+def test_float32_blocks_are_the_rounded_float64_blocks(level):
+    """The block functions compute in double for either dtype: a float32 call (a float32 instance
+    or, where the block function has none and at the baseline level, the float32 block widened for
+    the float64 instance) gives bit for bit the float64 result of the same values rounded to
+    float32, for every group's exp, log, their backward and SE3 / Sim3's action ops, a NaN
+    element and a padded tail included."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("TORCHLIE_DISABLE_AVX2", "TORCHLIE_DISABLE_AVX512")}
+    if level == "baseline":
+        env["TORCHLIE_DISABLE_AVX2"] = "1"
+    run = subprocess.run([sys.executable, "-c", _FLOAT32_BLOCKS_SCRIPT], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
 @pytest.mark.parametrize("name", ["SO3", "SE3"])
 def test_blocked_log_matches_exp_and_isolates_non_finite(name):
     """The blocked log kernel (vectorised Shepperd quaternion + atan, groups/so3/so3_lanes.h): every

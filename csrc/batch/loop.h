@@ -142,6 +142,10 @@ struct LoopPartsImpl {
       }
     }
   }
+  // count float32 entries widened to double
+  __attribute__((always_inline)) static void widen_dense(const float* src, int64_t count, real* dst) {
+    for (int64_t k = 0; k < count; ++k) dst[k] = src[k];
+  }
   // count doubles rounded to float32
   __attribute__((always_inline)) static void narrow(const real* src, int64_t count, float* dst) {
     for (int64_t k = 0; k < count; ++k) dst[k] = static_cast<float>(src[k]);
@@ -162,6 +166,9 @@ struct LoopPartsImpl {
                                                         int64_t n, real* dst) {                           \
       LoopPartsImpl::widen(src, idx, b, n, dst);                                                          \
     }                                                                                                     \
+    target __attribute__((noinline)) static void widen_dense(const float* src, int64_t count, real* dst) { \
+      LoopPartsImpl::widen_dense(src, count, dst);                                                        \
+    }                                                                                                     \
     target __attribute__((noinline)) static void narrow(const real* src, int64_t count, float* dst) {   \
       LoopPartsImpl::narrow(src, count, dst);                                                             \
     }                                                                                                     \
@@ -171,6 +178,21 @@ TORCHLIE_LOOP_PARTS(LoopPartsBaseline, );
 TORCHLIE_LOOP_PARTS(LoopPartsAvx2, TORCHLIE_TARGET_AVX2);
 #endif
 #undef TORCHLIE_LOOP_PARTS
+
+// count float32 entries widened to double, count doubles rounded to float32, by the LoopParts of
+// the running CPU's level (avx2: cpu_has_avx2_fma())
+inline void widen_dense(bool avx2, const float* src, int64_t count, real* dst) {
+#if TORCHLIE_X86
+  if (avx2) return LoopPartsAvx2::widen_dense(src, count, dst);
+#endif
+  LoopPartsBaseline::widen_dense(src, count, dst);
+}
+inline void narrow_dense(bool avx2, const real* src, int64_t count, float* dst) {
+#if TORCHLIE_X86
+  if (avx2) return LoopPartsAvx2::narrow(src, count, dst);
+#endif
+  LoopPartsBaseline::narrow(src, count, dst);
+}
 
 // f over the n elements of a run (point_at(l, in, out) sets element l's operand pointers)
 template <int NIN, int NOUT, class PointAt, class F>

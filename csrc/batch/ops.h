@@ -8,6 +8,8 @@
 
 #include <array>
 #include <tuple>
+#include <type_traits>
+#include <utility>
 
 #include "batch/blocks.h"
 #include "batch/loop.h"
@@ -15,6 +17,11 @@
 #include "core/generic.h"
 
 namespace torchlie {
+
+// One block function call over one block, for Ops::over_blocks: run(p, o, n) with the operand
+// pointers p, the output pointers o and the element count n. Its return type names the call, so
+// that over_blocks can ask whether the block function takes float32 operands.
+#define TORCHLIE_BLOCK_CALL(...) [](const auto& p, const auto& o, int n) -> decltype(__VA_ARGS__) { __VA_ARGS__; }
 
 // ============================================================== the operations
 template <class G>
@@ -41,7 +48,13 @@ struct Ops {
 
   // A block function over the batch (float / double operands, contiguous, of one batch shape):
   // run(operand pointers, output pointers, n) for each block of n elements, operand i advancing by
-  // in_elem[i] entries an element and output j by out_elem[j].
+  // in_elem[i] entries an element and output j by out_elem[j]; run is a TORCHLIE_BLOCK_CALL.
+  // float32 blocks run through the float64 instance where the block function has no float32
+  // overload (the heavy SL3 / Aff2 bodies, whose time the widening does not change) and, on x86,
+  // on a CPU without AVX2+FMA (the block functions have no float32 baseline instance there,
+  // simd/dispatch.h): each block is widened into stack buffers, run, and its outputs rounded
+  // back. The lane bodies compute in double for either dtype, so the results are those of a
+  // float32 instance (the widening is exact, the rounding the one its store applies).
   template <int NIN, int NOUT, class Run>
   static void over_blocks(int64_t grain, const std::array<at::Tensor, NIN>& ins,
                           const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, NOUT>& outs,
@@ -52,14 +65,44 @@ struct Ops {
       std::array<scalar_t*, NOUT> op;
       for (int i = 0; i < NIN; ++i) ip[i] = ins[i].template const_data_ptr<scalar_t>();
       for (int j = 0; j < NOUT; ++j) op[j] = outs[j].template mutable_data_ptr<scalar_t>();
+      // (a block function without a float32 overload always runs float32 widened)
+      constexpr bool kFloat32 = std::is_same_v<scalar_t, float>;
+      constexpr bool kFloat32Instance =
+          std::is_invocable_v<Run&, const std::array<const float*, NIN>&, const std::array<float*, NOUT>&, int>;
+      const bool widened = kFloat32 && (!kFloat32Instance || (TORCHLIE_X86 && !cpu_has_avx2_fma()));
       for_each_block(B, grain, [&](int64_t s, int n) {
         std::array<const scalar_t*, NIN> p;
         std::array<scalar_t*, NOUT> o;
         for (int i = 0; i < NIN; ++i) p[i] = ip[i] + s * in_elem[i];
         for (int j = 0; j < NOUT; ++j) o[j] = op[j] + s * out_elem[j];
-        run(p, o, n);
+        if constexpr (kFloat32) {
+          if (widened) return run_widened<NIN, NOUT>(p, in_elem, o, out_elem, n, run);
+        }
+        if constexpr (!kFloat32 || kFloat32Instance) run(p, o, n);
       });
     });
+  }
+  // run on one float32 block widened to double (over_blocks)
+  template <int NIN, int NOUT, class Run>
+  static void run_widened(const std::array<const float*, NIN>& p, const std::array<int64_t, NIN>& in_elem,
+                          const std::array<float*, NOUT>& o, const std::array<int64_t, NOUT>& out_elem, int n,
+                          Run& run) {
+    alignas(64) double inb[NIN][kCoeffBlock * kMaxBlockElem];
+    alignas(64) double outb[NOUT][kCoeffBlock * kMaxBlockElem];
+    std::array<const double*, NIN> pd;
+    std::array<double*, NOUT> od;
+    const bool avx2 = cpu_has_avx2_fma();
+    for (int i = 0; i < NIN; ++i) {
+      TORCH_INTERNAL_ASSERT(in_elem[i] <= kMaxBlockElem);
+      widen_dense(avx2, p[i], n * in_elem[i], inb[i]);
+      pd[i] = inb[i];
+    }
+    for (int j = 0; j < NOUT; ++j) {
+      TORCH_INTERNAL_ASSERT(out_elem[j] <= kMaxBlockElem);
+      od[j] = outb[j];
+    }
+    run(pd, od, n);
+    for (int j = 0; j < NOUT; ++j) narrow_dense(avx2, outb[j], n * out_elem[j], o[j]);
   }
   // ... and for every dtype: float16 / bfloat16 through float32
   template <int NIN, int NOUT, class Run>
@@ -82,7 +125,7 @@ struct Ops {
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<1, 1>(kExpBlockGrain, {v}, {K}, out, {N * N},
-                                  [](const auto& p, const auto& o, int n) { G::exp_block(p[0], o[0], n); });
+                                  TORCHLIE_BLOCK_CALL(G::exp_block(p[0], o[0], n)));
     } else {
       run_batched<1, 1, kHeavy>("exp", {v}, {1}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
@@ -104,9 +147,7 @@ struct Ops {
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<3, 1>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, {K},
-                                  [](const auto& p, const auto& o, int n) {
-                                    G::exp_backward_block(p[0], p[1], p[2], o[0], n);
-                                  });
+                                  TORCHLIE_BLOCK_CALL(G::exp_backward_block(p[0], p[1], p[2], o[0], n)));
     } else {
       run_batched<3, 1, kHeavy>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
@@ -125,7 +166,7 @@ struct Ops {
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<1, 1>(kLogGrain, {X}, {N * N}, out, {K},
-                                  [](const auto& p, const auto& o, int n) { G::log_block(p[0], o[0], n); });
+                                  TORCHLIE_BLOCK_CALL(G::log_block(p[0], o[0], n)));
     } else {
       run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, kLogGrain,
                                 [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
@@ -148,9 +189,7 @@ struct Ops {
       const int64_t B = numel_of(batch);
       if (B == 0) return out[0];
       over_blocks_any_dtype<3, 1>(kLogGrain, {X, v, g}, {N * N, K, K}, out, {N * N},
-                                  [](const auto& p, const auto& o, int n) {
-                                    G::log_backward_block(p[0], p[1], p[2], o[0], n);
-                                  });
+                                  TORCHLIE_BLOCK_CALL(G::log_backward_block(p[0], p[1], p[2], o[0], n)));
     } else {
       run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
@@ -229,7 +268,7 @@ struct Ops {
       if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return out[0];
         over_blocks_any_dtype<2, 1>(kGrainLight, {X, p}, {N * N, G::D}, out, {G::D},
-                                    [](const auto& q, const auto& o, int n) { G::act_block(q[0], q[1], o[0], n); });
+                                    TORCHLIE_BLOCK_CALL(G::act_block(p[0], p[1], o[0], n)));
         return out[0];
       }
     }
@@ -261,9 +300,7 @@ struct Ops {
       if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return {out[0], out[1]};
         over_blocks_any_dtype<3, 2>(kGrainLight, {X, p, g}, {N * N, G::D, G::D}, out, {N * N, G::D},
-                                    [](const auto& q, const auto& o, int n) {
-                                      G::act_backward_block(q[0], q[1], q[2], o[0], o[1], n);
-                                    });
+                                    TORCHLIE_BLOCK_CALL(G::act_backward_block(p[0], p[1], p[2], o[0], o[1], n)));
         return {out[0], out[1]};
       }
     }
@@ -288,9 +325,7 @@ struct Ops {
       if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return out[0];
         over_blocks_any_dtype<2, 1>(kGrainLight, {X, p}, {N * N, G::D}, out, {G::D * K},
-                                    [](const auto& q, const auto& o, int n) {
-                                      G::act_jacobian_block(q[0], q[1], o[0], n);
-                                    });
+                                    TORCHLIE_BLOCK_CALL(G::act_jacobian_block(p[0], p[1], o[0], n)));
         return out[0];
       }
     }
@@ -320,9 +355,7 @@ struct Ops {
       if (euclidean_one_batch(pd, X, p, batch)) {  // the group's block function
         if (numel_of(batch) == 0) return {out[0], out[1]};
         over_blocks_any_dtype<3, 2>(kGrainLight, {X, p, g}, {N * N, G::D, G::D * K}, out, {N * N, G::D},
-                                    [](const auto& q, const auto& o, int n) {
-                                      G::act_jacobian_backward_block(q[0], q[1], q[2], o[0], o[1], n);
-                                    });
+                                    TORCHLIE_BLOCK_CALL(G::act_jacobian_backward_block(p[0], p[1], p[2], o[0], o[1], n)));
         return {out[0], out[1]};
       }
     }

@@ -74,6 +74,22 @@ inline void simd_dispatch(A... a) {
   run_baseline<Body>(a...);
 }
 
+// The float32 instances of a Body (the groups' block functions for float32 operands): on x86
+// the AVX-512 and AVX2 ones only. A CPU without AVX2+FMA runs float32 blocks widened to double
+// through the float64 baseline instance (Ops::over_blocks, batch/ops.h; the per-element loop does
+// the same at that level, batch/loop.h), so the baseline code of a block function is compiled
+// once, not once per dtype. Elsewhere the baseline instance is the only one, for either dtype.
+template <class Body, class... A>
+inline void simd_dispatch_float32(A... a) {
+#if TORCHLIE_X86
+  if (simd_level() >= kSimdAvx512) return run_avx512<Body>(a...);
+  if (simd_level() >= kSimdAvx2) return run_avx2<Body>(a...);
+  __builtin_trap();  // (never reached: Ops::over_blocks widens float32 at the baseline level)
+#else
+  run_baseline<Body>(a...);
+#endif
+}
+
 // The Body of every block function: one expression, the same code in every instance; in it,
 // Staging names the four-element staging primitives of the instance (simd/lanes.h: StagingAvx2
 // in simd, StagingPortable in baseline) for the lane bodies that take them as a parameter:

@@ -7,20 +7,15 @@
 namespace torchlie {
 
 void aff2_exp_block(const double* v, double* X, int n) { simd_dispatch<Expm3Lanes<Aff2, double>>(v, X, n); }
-void aff2_exp_block(const float* v, float* X, int n) { simd_dispatch<Expm3Lanes<Aff2, float>>(v, X, n); }
 void aff2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<Expm3BackwardLanes<Aff2, double>>(v, X, g, gv, n);
 }
 void aff2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<Expm3BackwardLanes<Aff2, float>>(v, X, g, gv, n);
+  simd_dispatch_float32<Expm3BackwardLanes<Aff2, float>>(v, X, g, gv, n);
 }
 void aff2_log_block(const double* X, double* v, int n) { simd_dispatch<Logm3Lanes<Aff2, double>>(X, v, n); }
-void aff2_log_block(const float* X, float* v, int n) { simd_dispatch<Logm3Lanes<Aff2, float>>(X, v, n); }
 void aff2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<Logm3BackwardLanes<Aff2, double>>(X, v, gv, gX, n);
-}
-void aff2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<Logm3BackwardLanes<Aff2, float>>(X, v, gv, gX, n);
 }
 
 }  // namespace torchlie

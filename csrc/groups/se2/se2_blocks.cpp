@@ -106,20 +106,20 @@ TORCHLIE_LANE_BODY(Se2LogLanes, (const T* X, T* v, int n), planar_log_block_impl
 }  // namespace
 
 void se2_exp_block(const double* v, double* X, int n) { simd_dispatch<Se2ExpLanes<double>>(v, X, n); }
-void se2_exp_block(const float* v, float* X, int n) { simd_dispatch<Se2ExpLanes<float>>(v, X, n); }
+void se2_exp_block(const float* v, float* X, int n) { simd_dispatch_float32<Se2ExpLanes<float>>(v, X, n); }
 void se2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<Se2ExpBackwardLanes<double>>(v, X, g, gv, n);
 }
 void se2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<Se2ExpBackwardLanes<float>>(v, X, g, gv, n);
+  simd_dispatch_float32<Se2ExpBackwardLanes<float>>(v, X, g, gv, n);
 }
 void se2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<Se2LogBackwardLanes<double>>(X, v, gv, gX, n);
 }
 void se2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<Se2LogBackwardLanes<float>>(X, v, gv, gX, n);
+  simd_dispatch_float32<Se2LogBackwardLanes<float>>(X, v, gv, gX, n);
 }
 void se2_log_block(const double* X, double* v, int n) { simd_dispatch<Se2LogLanes<double>>(X, v, n); }
-void se2_log_block(const float* X, float* v, int n) { simd_dispatch<Se2LogLanes<float>>(X, v, n); }
+void se2_log_block(const float* X, float* v, int n) { simd_dispatch_float32<Se2LogLanes<float>>(X, v, n); }
 
 }  // namespace torchlie

@@ -261,20 +261,20 @@ TORCHLIE_LANE_BODY(Sim2LogBackwardLanes, (const T* X, const T* v, const T* gv, T
 }  // namespace
 
 void sim2_exp_block(const double* v, double* X, int n) { simd_dispatch<Sim2ExpLanes<double>>(v, X, n); }
-void sim2_exp_block(const float* v, float* X, int n) { simd_dispatch<Sim2ExpLanes<float>>(v, X, n); }
+void sim2_exp_block(const float* v, float* X, int n) { simd_dispatch_float32<Sim2ExpLanes<float>>(v, X, n); }
 void sim2_log_block(const double* X, double* v, int n) { simd_dispatch<Sim2LogLanes<double>>(X, v, n); }
-void sim2_log_block(const float* X, float* v, int n) { simd_dispatch<Sim2LogLanes<float>>(X, v, n); }
+void sim2_log_block(const float* X, float* v, int n) { simd_dispatch_float32<Sim2LogLanes<float>>(X, v, n); }
 void sim2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<Sim2ExpBackwardLanes<double>>(v, X, g, gv, n);
 }
 void sim2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<Sim2ExpBackwardLanes<float>>(v, X, g, gv, n);
+  simd_dispatch_float32<Sim2ExpBackwardLanes<float>>(v, X, g, gv, n);
 }
 void sim2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<Sim2LogBackwardLanes<double>>(X, v, gv, gX, n);
 }
 void sim2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<Sim2LogBackwardLanes<float>>(X, v, gv, gX, n);
+  simd_dispatch_float32<Sim2LogBackwardLanes<float>>(X, v, gv, gX, n);
 }
 
 }  // namespace torchlie

@@ -399,47 +399,47 @@ TORCHLIE_LANE_BODY(Sim3ActJacobianBackwardLanes, (const T* X, const T* p, const 
 }  // namespace
 
 void sim3_exp_block(const double* v, double* X, int n) { simd_dispatch<Sim3ExpLanes<double>>(v, X, n); }
-void sim3_exp_block(const float* v, float* X, int n) { simd_dispatch<Sim3ExpLanes<float>>(v, X, n); }
+void sim3_exp_block(const float* v, float* X, int n) { simd_dispatch_float32<Sim3ExpLanes<float>>(v, X, n); }
 void sim3_log_block(const double* X, double* v, int n) { simd_dispatch<Sim3LogLanes<double>>(X, v, n); }
-void sim3_log_block(const float* X, float* v, int n) { simd_dispatch<Sim3LogLanes<float>>(X, v, n); }
+void sim3_log_block(const float* X, float* v, int n) { simd_dispatch_float32<Sim3LogLanes<float>>(X, v, n); }
 void sim3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<Sim3ExpBackwardLanes<double>>(v, X, g, gv, n);
 }
 void sim3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<Sim3ExpBackwardLanes<float>>(v, X, g, gv, n);
+  simd_dispatch_float32<Sim3ExpBackwardLanes<float>>(v, X, g, gv, n);
 }
 void sim3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<Sim3LogBackwardLanes<double>>(X, v, gv, gX, n);
 }
 void sim3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<Sim3LogBackwardLanes<float>>(X, v, gv, gX, n);
+  simd_dispatch_float32<Sim3LogBackwardLanes<float>>(X, v, gv, gX, n);
 }
 
 void sim3_act_block(const double* X, const double* p, double* out, int n) {
   simd_dispatch<Sim3ActLanes<double>>(X, p, out, n);
 }
 void sim3_act_block(const float* X, const float* p, float* out, int n) {
-  simd_dispatch<Sim3ActLanes<float>>(X, p, out, n);
+  simd_dispatch_float32<Sim3ActLanes<float>>(X, p, out, n);
 }
 void sim3_act_backward_block(const double* X, const double* p, const double* g, double* gX, double* gp, int n) {
   simd_dispatch<Sim3ActBackwardLanes<double>>(X, p, g, gX, gp, n);
 }
 void sim3_act_backward_block(const float* X, const float* p, const float* g, float* gX, float* gp, int n) {
-  simd_dispatch<Sim3ActBackwardLanes<float>>(X, p, g, gX, gp, n);
+  simd_dispatch_float32<Sim3ActBackwardLanes<float>>(X, p, g, gX, gp, n);
 }
 
 void sim3_act_jacobian_block(const double* X, const double* p, double* J, int n) {
   simd_dispatch<Sim3ActJacobianLanes<double>>(X, p, J, n);
 }
 void sim3_act_jacobian_block(const float* X, const float* p, float* J, int n) {
-  simd_dispatch<Sim3ActJacobianLanes<float>>(X, p, J, n);
+  simd_dispatch_float32<Sim3ActJacobianLanes<float>>(X, p, J, n);
 }
 void sim3_act_jacobian_backward_block(const double* X, const double* p, const double* gJ, double* gX, double* gp,
                                      int n) {
   simd_dispatch<Sim3ActJacobianBackwardLanes<double>>(X, p, gJ, gX, gp, n);
 }
 void sim3_act_jacobian_backward_block(const float* X, const float* p, const float* gJ, float* gX, float* gp, int n) {
-  simd_dispatch<Sim3ActJacobianBackwardLanes<float>>(X, p, gJ, gX, gp, n);
+  simd_dispatch_float32<Sim3ActJacobianBackwardLanes<float>>(X, p, gJ, gX, gp, n);
 }
 
 }  // namespace torchlie

@@ -14,13 +14,10 @@ namespace torchlie {
 // logm3 elsewhere; its backward gX from X, v = log(X), gv by the Frechet derivative of the same
 // series (v is read only by the scalar fallback).
 void sl3_exp_block(const double* v, double* X, int n);
-void sl3_exp_block(const float* v, float* X, int n);
 void sl3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
 void sl3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 void sl3_log_block(const double* X, double* v, int n);
-void sl3_log_block(const float* X, float* v, int n);
 void sl3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
-void sl3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
 
 struct SL3 {
   // the last row of every element is the structural [0 0 1] (written exactly by exp)
@@ -42,18 +39,17 @@ struct SL3 {
     Generic<SL3>::hat(v, H);
     expm<3>(H, X);  // exp alone (core/matrix_functions.h)
   }
-  template <class T>  // float / double: n <= kCoeffBlock elements at once (declared above)
-  static void exp_block(const T* v, T* X, int n) { sl3_exp_block(v, X, n); }
+  // n <= kCoeffBlock elements at once (declared above; float32 widened by the caller, except in
+  // the exp backward, batch/ops.h)
+  static void exp_block(const double* v, double* X, int n) { sl3_exp_block(v, X, n); }
   // elements per parallel chunk of the exp / exp backward blocks: the Taylor exponential is heavy
   static constexpr int64_t kExpBlockGrain = 256;
   template <class T>
   static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
     sl3_exp_backward_block(v, X, g, gv, n);
   }
-  template <class T>
-  static void log_block(const T* X, T* v, int n) { sl3_log_block(X, v, n); }
-  template <class T>
-  static void log_backward_block(const T* X, const T* v, const T* gv, T* gX, int n) {
+  static void log_block(const double* X, double* v, int n) { sl3_log_block(X, v, n); }
+  static void log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
     sl3_log_backward_block(X, v, gv, gX, n);
   }
   static void log(const real* X, real* v) {

@@ -7,20 +7,15 @@
 namespace torchlie {
 
 void sl3_exp_block(const double* v, double* X, int n) { simd_dispatch<Expm3Lanes<SL3, double>>(v, X, n); }
-void sl3_exp_block(const float* v, float* X, int n) { simd_dispatch<Expm3Lanes<SL3, float>>(v, X, n); }
 void sl3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<Expm3BackwardLanes<SL3, double>>(v, X, g, gv, n);
 }
 void sl3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<Expm3BackwardLanes<SL3, float>>(v, X, g, gv, n);
+  simd_dispatch_float32<Expm3BackwardLanes<SL3, float>>(v, X, g, gv, n);
 }
 void sl3_log_block(const double* X, double* v, int n) { simd_dispatch<Logm3Lanes<SL3, double>>(X, v, n); }
-void sl3_log_block(const float* X, float* v, int n) { simd_dispatch<Logm3Lanes<SL3, float>>(X, v, n); }
 void sl3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<Logm3BackwardLanes<SL3, double>>(X, v, gv, gX, n);
-}
-void sl3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<Logm3BackwardLanes<SL3, float>>(X, v, gv, gX, n);
 }
 
 }  // namespace torchlie

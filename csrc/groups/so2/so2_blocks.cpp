@@ -59,20 +59,20 @@ TORCHLIE_LANE_BODY(So2LogLanes, (const T* X, T* v, int n), planar_log_block_impl
 }  // namespace
 
 void so2_exp_block(const double* v, double* X, int n) { simd_dispatch<So2ExpLanes<double>>(v, X, n); }
-void so2_exp_block(const float* v, float* X, int n) { simd_dispatch<So2ExpLanes<float>>(v, X, n); }
+void so2_exp_block(const float* v, float* X, int n) { simd_dispatch_float32<So2ExpLanes<float>>(v, X, n); }
 void so2_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<So2ExpBackwardLanes<double>>(v, X, g, gv, n);
 }
 void so2_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch<So2ExpBackwardLanes<float>>(v, X, g, gv, n);
+  simd_dispatch_float32<So2ExpBackwardLanes<float>>(v, X, g, gv, n);
 }
 void so2_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<So2LogBackwardLanes<double>>(X, v, gv, gX, n);
 }
 void so2_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n) {
-  simd_dispatch<So2LogBackwardLanes<float>>(X, v, gv, gX, n);
+  simd_dispatch_float32<So2LogBackwardLanes<float>>(X, v, gv, gX, n);
 }
 void so2_log_block(const double* X, double* v, int n) { simd_dispatch<So2LogLanes<double>>(X, v, n); }
-void so2_log_block(const float* X, float* v, int n) { simd_dispatch<So2LogLanes<float>>(X, v, n); }
+void so2_log_block(const float* X, float* v, int n) { simd_dispatch_float32<So2LogLanes<float>>(X, v, n); }
 
 }  // namespace torchlie

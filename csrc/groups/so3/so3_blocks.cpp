@@ -14,7 +14,7 @@ TORCHLIE_LANE_BODY(So3ExpLanes, (const T* w, T* R, int n), rot_exp_block_impl<T,
 
 
 void so3_exp_block(const double* w, double* R, int n) { simd_dispatch<So3ExpLanes<double>>(w, R, n); }
-void so3_exp_block(const float* w, float* R, int n) { simd_dispatch<So3ExpLanes<float>>(w, R, n); }
+void so3_exp_block(const float* w, float* R, int n) { simd_dispatch_float32<So3ExpLanes<float>>(w, R, n); }
 
 // The whole SO3 log of n <= kCoeffBlock contiguous 3 x 3 matrices: staged entry-wise,
 // so3_log_block_impl, w stored rounded once; a matrix with a non-finite entry gives NaN.
@@ -38,7 +38,7 @@ template <class T>
 TORCHLIE_LANE_BODY(So3LogMatricesLanes, (const T* R, T* w, int n), so3_log_matrices_impl<T, Staging>(R, w, n));
 }  // namespace
 void so3_log_matrices_block(const double* R, double* w, int n) { simd_dispatch<So3LogMatricesLanes<double>>(R, w, n); }
-void so3_log_matrices_block(const float* R, float* w, int n) { simd_dispatch<So3LogMatricesLanes<float>>(R, w, n); }
+void so3_log_matrices_block(const float* R, float* w, int n) { simd_dispatch_float32<So3LogMatricesLanes<float>>(R, w, n); }
 
 namespace {
 // ------------------------------------------------------------------ SO3
@@ -126,13 +126,13 @@ void so3_exp_backward_block(const double* w, const double* R, const double* g, d
   simd_dispatch<So3ExpBackwardLanes<double>>(w, R, g, gw, n);
 }
 void so3_exp_backward_block(const float* w, const float* R, const float* g, float* gw, int n) {
-  simd_dispatch<So3ExpBackwardLanes<float>>(w, R, g, gw, n);
+  simd_dispatch_float32<So3ExpBackwardLanes<float>>(w, R, g, gw, n);
 }
 void so3_log_backward_block(const double* R, const double* w, const double* gv, double* gR, int n) {
   simd_dispatch<So3LogBackwardLanes<double>>(R, w, gv, gR, n);
 }
 void so3_log_backward_block(const float* R, const float* w, const float* gv, float* gR, int n) {
-  simd_dispatch<So3LogBackwardLanes<float>>(R, w, gv, gR, n);
+  simd_dispatch_float32<So3LogBackwardLanes<float>>(R, w, gv, gR, n);
 }
 
 }  // namespace torchlie
