@@ -5,6 +5,8 @@
 #include <ATen/core/Tensor.h>
 #include <ATen/Parallel.h>
 
+#include <array>
+
 #include "batch/loop.h"
 #include "core/small_matrix.h"
 
@@ -33,8 +35,35 @@ template <class G>
 concept HasActJacobianBackwardBlock =
     requires(const double* a, double* b) { G::act_jacobian_backward_block(a, a, a, b, b, 1); };
 // The largest operand of a block function, in entries an element: Sim3's 3 x 7 action Jacobian
-// (the float32 path widens a block of each operand into a stack buffer of this size, batch/ops.h)
+// (the widened float32 path below holds a block of each operand in a stack buffer of this size)
 constexpr int kMaxBlockElem = 21;
+
+// Whether a block function's operands (in_elem / out_elem entries an element) fit those buffers
+template <int NIN, int NOUT>
+void check_widened_block_operands(const std::array<int64_t, NIN>& in_elem, const std::array<int64_t, NOUT>& out_elem) {
+  for (int i = 0; i < NIN; ++i) TORCH_INTERNAL_ASSERT(in_elem[i] <= kMaxBlockElem);
+  for (int j = 0; j < NOUT; ++j) TORCH_INTERNAL_ASSERT(out_elem[j] <= kMaxBlockElem);
+}
+
+// run(double operand pointers, double output pointers, n) on one block of n float32 elements (p,
+// o): the operands widened into stack buffers, the outputs rounded back (Ops::over_blocks, after
+// check_widened_block_operands)
+template <int NIN, int NOUT, class Run>
+void run_block_widened(const std::array<const float*, NIN>& p, const std::array<int64_t, NIN>& in_elem,
+                       const std::array<float*, NOUT>& o, const std::array<int64_t, NOUT>& out_elem, int n, Run& run) {
+  alignas(64) double inb[NIN][kCoeffBlock * kMaxBlockElem];
+  alignas(64) double outb[NOUT][kCoeffBlock * kMaxBlockElem];
+  std::array<const double*, NIN> pd;
+  std::array<double*, NOUT> od;
+  const bool avx2 = cpu_has_avx2_fma();
+  for (int i = 0; i < NIN; ++i) {
+    widen_dense(avx2, p[i], n * in_elem[i], inb[i]);
+    pd[i] = inb[i];
+  }
+  for (int j = 0; j < NOUT; ++j) od[j] = outb[j];
+  run(pd, od, n);
+  for (int j = 0; j < NOUT; ++j) narrow_dense(avx2, outb[j], n * out_elem[j], o[j]);
+}
 
 // The block functions run over the batch split across the threads: f(first element, count).
 template <class F>

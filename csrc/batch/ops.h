@@ -70,39 +70,18 @@ struct Ops {
       constexpr bool kFloat32Instance =
           std::is_invocable_v<Run&, const std::array<const float*, NIN>&, const std::array<float*, NOUT>&, int>;
       const bool widened = kFloat32 && (!kFloat32Instance || (TORCHLIE_X86 && !cpu_has_avx2_fma()));
+      if (widened) check_widened_block_operands<NIN, NOUT>(in_elem, out_elem);
       for_each_block(B, grain, [&](int64_t s, int n) {
         std::array<const scalar_t*, NIN> p;
         std::array<scalar_t*, NOUT> o;
         for (int i = 0; i < NIN; ++i) p[i] = ip[i] + s * in_elem[i];
         for (int j = 0; j < NOUT; ++j) o[j] = op[j] + s * out_elem[j];
         if constexpr (kFloat32) {
-          if (widened) return run_widened<NIN, NOUT>(p, in_elem, o, out_elem, n, run);
+          if (widened) return run_block_widened<NIN, NOUT>(p, in_elem, o, out_elem, n, run);
         }
         if constexpr (!kFloat32 || kFloat32Instance) run(p, o, n);
       });
     });
-  }
-  // run on one float32 block widened to double (over_blocks)
-  template <int NIN, int NOUT, class Run>
-  static void run_widened(const std::array<const float*, NIN>& p, const std::array<int64_t, NIN>& in_elem,
-                          const std::array<float*, NOUT>& o, const std::array<int64_t, NOUT>& out_elem, int n,
-                          Run& run) {
-    alignas(64) double inb[NIN][kCoeffBlock * kMaxBlockElem];
-    alignas(64) double outb[NOUT][kCoeffBlock * kMaxBlockElem];
-    std::array<const double*, NIN> pd;
-    std::array<double*, NOUT> od;
-    const bool avx2 = cpu_has_avx2_fma();
-    for (int i = 0; i < NIN; ++i) {
-      TORCH_INTERNAL_ASSERT(in_elem[i] <= kMaxBlockElem);
-      widen_dense(avx2, p[i], n * in_elem[i], inb[i]);
-      pd[i] = inb[i];
-    }
-    for (int j = 0; j < NOUT; ++j) {
-      TORCH_INTERNAL_ASSERT(out_elem[j] <= kMaxBlockElem);
-      od[j] = outb[j];
-    }
-    run(pd, od, n);
-    for (int j = 0; j < NOUT; ++j) narrow_dense(avx2, outb[j], n * out_elem[j], o[j]);
   }
   // ... and for every dtype: float16 / bfloat16 through float32
   template <int NIN, int NOUT, class Run>
@@ -501,5 +480,7 @@ struct Ops {
     return torchlie::project_normal_equations_backward<G>(X, p, uv, K, weight, grad_H, grad_g, grad_cost);
   }
 };
+
+#undef TORCHLIE_BLOCK_CALL
 
 }  // namespace torchlie

@@ -82,8 +82,9 @@ inline void simd_dispatch(A... a) {
 template <class Body, class... A>
 inline void simd_dispatch_float32(A... a) {
 #if TORCHLIE_X86
-  if (simd_level() >= kSimdAvx512) return run_avx512<Body>(a...);
-  if (simd_level() >= kSimdAvx2) return run_avx2<Body>(a...);
+  const int level = simd_level();
+  if (level >= kSimdAvx512) return run_avx512<Body>(a...);
+  if (level >= kSimdAvx2) return run_avx2<Body>(a...);
   __builtin_trap();  // (never reached: Ops::over_blocks widens float32 at the baseline level)
 #else
   run_baseline<Body>(a...);
