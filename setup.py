@@ -36,6 +36,14 @@ if sanitize:
     link = ["-fopenmp", "-fsanitize=address,undefined"]
 
 
+# One compile job per CPU unless MAX_JOBS says otherwise: ninja's default (CPUs + 2) runs more
+# compilers than cores, and these template-heavy units then contend for caches and memory
+# (docs/performance-notes.md, "Build").
+if "MAX_JOBS" not in os.environ:
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    os.environ["MAX_JOBS"] = str(cpus)
+
+
 class PersistentBuildExtension(BuildExtension):
     """BuildExtension whose object files live in a fixed folder under the project root."""
 

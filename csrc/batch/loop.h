@@ -10,6 +10,7 @@
 #pragma once
 #include <ATen/core/Tensor.h>
 #include <ATen/Parallel.h>
+#include <c10/util/FunctionRef.h>
 
 #include <array>
 #include <limits>
@@ -33,26 +34,7 @@ struct Indexer {
 
   Indexer() = default;
   // t must be contiguous; its batch dims are aligned to `batch` from the right (numpy rules).
-  Indexer(const at::Tensor& t, int trailing, at::IntArrayRef batch) {
-    elem = 1;
-    for (int64_t i = t.dim() - trailing; i < t.dim(); ++i) elem *= t.size(i);
-    const auto bs = batch_of(t, trailing);
-    dense = bs.equals(batch);
-    if (dense) return;
-    TORCH_CHECK_VALUE(batch.size() <= kMaxBatchDims, "torchlie: at most ", kMaxBatchDims, " batch dimensions");
-    nd = static_cast<int>(batch.size());
-    int64_t stride = elem;
-    for (int d = nd - 1; d >= 0; --d) {
-      const int od = d - (nd - static_cast<int>(bs.size()));
-      sizes[d] = batch[d];
-      if (od < 0) {
-        strides[d] = 0;
-        continue;
-      }
-      strides[d] = bs[od] == 1 ? 0 : stride;
-      stride *= bs[od];
-    }
-  }
+  Indexer(const at::Tensor& t, int trailing, at::IntArrayRef batch);  // (batch/loop.cpp)
   inline int64_t offset(int64_t b) const {
     if (dense) return b * elem;
     int64_t o = 0;
@@ -73,10 +55,10 @@ struct Indexer {
 // non-finite entry is tested element by element.
 //
 // The parts of the loops that do not depend on the formula (that test, the widening of float32
-// operands and the rounding back) are out-of-line functions, compiled once per instruction set
-// and translation unit (LoopParts) instead of inlined into the loop instance of every op, dtype
-// and instruction set: their runtime-length vectorised loops made up about a fifth of the build
-// time of the kernel units, and a call per run of elements costs nothing measurable.
+// operands and the rounding back) are out-of-line functions, compiled once per instruction set for
+// the whole library (LoopParts, batch/loop.cpp) instead of inlined into the loop instance of every
+// op, dtype and instruction set: their runtime-length vectorised loops made up about a fifth of
+// the build time of the kernel units, and a call per run of elements costs nothing measurable.
 
 // Elements per run of the float64 loop: its inputs (at most 3 x 64 doubles an element) stay in L1
 // between f and the non-finite test.
@@ -91,87 +73,25 @@ inline const T* element_at(const void* base, const Indexer& idx, int64_t b) {
 // Each of the elements [s, s + n) whose operands ip (doubles, indexed by idx) hold a NaN or +-Inf
 // gets all-NaN outputs op (out_elem entries an element). The rare path, shared by every loop
 // instance.
-__attribute__((noinline, cold)) inline void fill_nan_where_nonfinite(int nin, const Indexer* idx,
-                                                                      const void* const* ip, int nout,
-                                                                      void* const* op, const int64_t* out_elem,
-                                                                      int64_t s, int64_t n) {
-  for (int64_t l = 0; l < n; ++l) {
-    bool nonfinite = false;
-    for (int i = 0; i < nin; ++i) nonfinite |= has_nonfinite(element_at<real>(ip[i], idx[i], s + l), idx[i].elem);
-    if (!nonfinite) continue;
-    for (int j = 0; j < nout; ++j) {
-      real* o = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
-      for (int64_t e = 0; e < out_elem[j]; ++e) o[e] = std::numeric_limits<real>::quiet_NaN();
-    }
-  }
-}
+__attribute__((cold)) void fill_nan_where_nonfinite(int nin, const Indexer* idx, const void* const* ip, int nout,
+                                                   void* const* op, const int64_t* out_elem, int64_t s, int64_t n);
 
-// The formula-independent parts, written once (LoopPartsImpl) and inlined into the out-of-line
-// members of LoopPartsBaseline and LoopPartsAvx2, so that each is vectorised for its target.
-struct LoopPartsImpl {
-  // do elements [s, s + n) of the nin operands ip (doubles, indexed by idx) hold a NaN or +-Inf?
-  __attribute__((always_inline)) static bool any_nonfinite(int nin, const Indexer* idx, const void* const* ip,
-                                                           int64_t s, int64_t n) {
-    bool nonfinite = false;
-    for (int i = 0; i < nin; ++i) {
-      if (idx[i].dense) {
-        nonfinite |= has_nonfinite(element_at<real>(ip[i], idx[i], s), n * idx[i].elem);
-      } else {
-        for (int64_t l = 0; l < n; ++l) nonfinite |= has_nonfinite(element_at<real>(ip[i], idx[i], s + l), idx[i].elem);
-      }
-    }
-    return nonfinite;
-  }
-  // ... of nin contiguous buffers x[i] of count[i] entries each
-  __attribute__((always_inline)) static bool any_nonfinite_dense(int nin, const real* const* x, const int64_t* count) {
-    bool nonfinite = false;
-    for (int i = 0; i < nin; ++i) nonfinite |= has_nonfinite(x[i], count[i]);
-    return nonfinite;
-  }
-  // the n elements from batch element b on of a float32 operand (indexed by idx) as doubles, dense
-  __attribute__((always_inline)) static void widen(const void* src, const Indexer& idx, int64_t b, int64_t n,
-                                                   real* dst) {
-    const int64_t e = idx.elem;
-    if (idx.dense) {
-      const float* x = element_at<float>(src, idx, b);
-      for (int64_t k = 0; k < n * e; ++k) dst[k] = x[k];
-    } else {
-      for (int64_t l = 0; l < n; ++l) {
-        const float* x = element_at<float>(src, idx, b + l);
-        for (int64_t k = 0; k < e; ++k) dst[l * e + k] = x[k];
-      }
-    }
-  }
-  // count float32 entries widened to double
-  __attribute__((always_inline)) static void widen_dense(const float* src, int64_t count, real* dst) {
-    for (int64_t k = 0; k < count; ++k) dst[k] = src[k];
-  }
-  // count doubles rounded to float32
-  __attribute__((always_inline)) static void narrow(const real* src, int64_t count, float* dst) {
-    for (int64_t k = 0; k < count; ++k) dst[k] = static_cast<float>(src[k]);
-  }
-};
-#define TORCHLIE_LOOP_PARTS(Name, target)                                                                 \
-  struct Name {                                                                                           \
-    target __attribute__((noinline)) static bool any_nonfinite(int nin, const Indexer* idx,             \
-                                                                const void* const* ip, int64_t s,        \
-                                                                int64_t n) {                              \
-      return LoopPartsImpl::any_nonfinite(nin, idx, ip, s, n);                                            \
-    }                                                                                                     \
-    target __attribute__((noinline)) static bool any_nonfinite_dense(int nin, const real* const* x,      \
-                                                                      const int64_t* count) {             \
-      return LoopPartsImpl::any_nonfinite_dense(nin, x, count);                                           \
-    }                                                                                                     \
-    target __attribute__((noinline)) static void widen(const void* src, const Indexer& idx, int64_t b,  \
-                                                        int64_t n, real* dst) {                           \
-      LoopPartsImpl::widen(src, idx, b, n, dst);                                                          \
-    }                                                                                                     \
-    target __attribute__((noinline)) static void widen_dense(const float* src, int64_t count, real* dst) { \
-      LoopPartsImpl::widen_dense(src, count, dst);                                                        \
-    }                                                                                                     \
-    target __attribute__((noinline)) static void narrow(const real* src, int64_t count, float* dst) {   \
-      LoopPartsImpl::narrow(src, count, dst);                                                             \
-    }                                                                                                     \
+// The formula-independent parts, one out-of-line instance per instruction set for the whole
+// library (batch/loop.cpp):
+//   any_nonfinite(nin, idx, ip, s, n)  do elements [s, s + n) of the nin operands ip (doubles,
+//                                      indexed by idx) hold a NaN or +-Inf?
+//   any_nonfinite_dense(nin, x, count) ... of nin contiguous buffers x[i] of count[i] entries each
+//   widen(src, idx, b, n, dst)         the n elements from batch element b on of a float32 operand
+//                                      (indexed by idx) as doubles, dense
+//   widen_dense(src, count, dst)       count float32 entries widened to double
+//   narrow(src, count, dst)            count doubles rounded to float32
+#define TORCHLIE_LOOP_PARTS(Name, target)                                                                     \
+  struct Name {                                                                                               \
+    target static bool any_nonfinite(int nin, const Indexer* idx, const void* const* ip, int64_t s, int64_t n); \
+    target static bool any_nonfinite_dense(int nin, const real* const* x, const int64_t* count);               \
+    target static void widen(const void* src, const Indexer& idx, int64_t b, int64_t n, real* dst);           \
+    target static void widen_dense(const float* src, int64_t count, real* dst);                               \
+    target static void narrow(const real* src, int64_t count, float* dst);                                    \
   }
 TORCHLIE_LOOP_PARTS(LoopPartsBaseline, );
 #if TORCHLIE_X86
@@ -258,16 +178,6 @@ TORCHLIE_BASELINE_LOOP void run_chunk_base(const std::array<Indexer, NIN>& idx,
                                                       int64_t b1, F& f) {
   run_chunk<LoopPartsBaseline, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
 }
-template <int NIN, int NOUT, class F>
-inline void run_chunk_dispatched(bool avx2, const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
-                                 const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem,
-                                 int64_t b0, int64_t b1, F& f) {
-#if TORCHLIE_X86
-  if (avx2) return run_chunk_avx2<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
-#endif
-  run_chunk_base<NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
-}
-
 // How a formula runs float32 operands. Both widen a run of elements at a time into double stack
 // buffers and round the outputs back; they differ in where the formula is compiled:
 //   kFloat32Inline     the formula inlined into the widening loop: an instance of its own for
@@ -352,27 +262,42 @@ TORCHLIE_BASELINE_LOOP void run_float32_base(const std::array<Indexer, NIN>& idx
   run_float32<LoopPartsBaseline, Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f,
                                                   [](auto&&... a) { run_chunk_base<NIN, NOUT>(a...); });
 }
-// Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
-// elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
-// dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
-// pointers go straight into the tensors (no copies); float32 is widened into stack buffers
-// and rounded back on store.
-template <class T, Float32Path Path, int NIN, int NOUT, class F>
-void run_typed(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
-               const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t B,
-               int64_t grain, F& f) {
-  const bool avx2 = cpu_has_avx2_fma();
-  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) {
-    if constexpr (std::is_same_v<T, real>) {
-      run_chunk_dispatched<NIN, NOUT>(avx2, idx, ip, op, out_elem, b0, b1, f);
-    } else {
+// The formula-dependent part of a batched loop: the chunk loops of one formula f (its float64
+// and its float32 instance for the running CPU's level) as plain function pointers, and f. The
+// rest of the loop (operand set-up, the float16 path, the threads: run_loops below) is compiled
+// once per operand count, not once per formula.
+template <int NIN, int NOUT>
+struct ChunkLoops {
+  using Loop = void (*)(const std::array<Indexer, NIN>&, const std::array<const void*, NIN>&,
+                        const std::array<void*, NOUT>&, const std::array<int64_t, NOUT>&, int64_t, int64_t,
+                        const void*);
+  Loop float64, float32;
+  const void* f;
+};
+
+// Instance(..., formula) called with the formula as const void* (a ChunkLoops::Loop): the
+// instances keep their own signature (the formula by reference), so that each is compiled as a
+// function of its own, whatever calls it.
+template <auto Instance, int NIN, int NOUT, class F>
+void call_with_formula(const std::array<Indexer, NIN>& idx, const std::array<const void*, NIN>& ip,
+                       const std::array<void*, NOUT>& op, const std::array<int64_t, NOUT>& out_elem, int64_t b0,
+                       int64_t b1, const void* f) {
+  Instance(idx, ip, op, out_elem, b0, b1, *const_cast<F*>(static_cast<const F*>(f)));
+}
+
+template <Float32Path Path, int NIN, int NOUT, class F>
+ChunkLoops<NIN, NOUT> chunk_loops(const F& f) {
 #if TORCHLIE_X86
-      if (avx2) return run_float32_avx2<Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
+  if (cpu_has_avx2_fma())
+    return {&call_with_formula<&run_chunk_avx2<NIN, NOUT, F>, NIN, NOUT, F>,
+            &call_with_formula<&run_float32_avx2<Path, NIN, NOUT, F>, NIN, NOUT, F>, &f};
+  // (the baseline's float32 always through its float64 instance, see run_chunk_base)
+  return {&call_with_formula<&run_chunk_base<NIN, NOUT, F>, NIN, NOUT, F>,
+          &call_with_formula<&run_float32_base<kFloat32ViaFloat64, NIN, NOUT, F>, NIN, NOUT, F>, &f};
+#else
+  return {&call_with_formula<&run_chunk_base<NIN, NOUT, F>, NIN, NOUT, F>,
+          &call_with_formula<&run_float32_base<Path, NIN, NOUT, F>, NIN, NOUT, F>, &f};
 #endif
-      // (x86: the baseline's float32 always through its float64 instance, see run_chunk_base)
-      run_float32_base<TORCHLIE_X86 ? kFloat32ViaFloat64 : Path, NIN, NOUT>(idx, ip, op, out_elem, b0, b1, f);
-    }
-  });
 }
 
 inline bool float_or_double(const at::Tensor& t) {
@@ -383,8 +308,9 @@ inline bool float_or_double(const at::Tensor& t) {
 // is the float32 kernel on exact float32 widenings of the operands, and its results are rounded
 // to the outputs' dtype (double -> float -> half, the rounding every kernel applies to them), so
 // the per-element and block loops are compiled for two dtypes, not four.
-template <int NIN, int NOUT, class F>
-void through_float32(const std::array<at::Tensor, NIN>& ins, std::array<at::Tensor, NOUT>& outs, F run) {
+template <int NIN, int NOUT>
+void through_float32(const std::array<at::Tensor, NIN>& ins, std::array<at::Tensor, NOUT>& outs,
+                     c10::function_ref<void(const std::array<at::Tensor, NIN>&, std::array<at::Tensor, NOUT>&)> run) {
   std::array<at::Tensor, NIN> fin;
   std::array<at::Tensor, NOUT> fout;
   for (int i = 0; i < NIN; ++i) fin[i] = ins[i].to(at::kFloat);
@@ -393,15 +319,18 @@ void through_float32(const std::array<at::Tensor, NIN>& ins, std::array<at::Tens
   for (int j = 0; j < NOUT; ++j) outs[j].copy_(fout[j]);
 }
 
-template <int NIN, int NOUT, Float32Path Path = kFloat32Inline, class F>
-void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
-                 at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
+// The part of run_batched (below) that does not depend on the formula: the operands' indexers
+// and pointers, the float16 path, and the formula's chunk loop (loops) over the broadcast batch
+// split across the threads.
+template <int NIN, int NOUT>
+void run_loops(const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing, at::IntArrayRef batch,
+               std::array<at::Tensor, NOUT>& outs, int64_t grain, const ChunkLoops<NIN, NOUT>& loops) {
   const int64_t B = numel_of(batch);
   if (B == 0) return;
   const auto dtype = ins[0].scalar_type();
   if (dtype != at::kDouble && dtype != at::kFloat)
     return through_float32<NIN, NOUT>(ins, outs, [&](const auto& fin, auto& fout) {
-      run_batched<NIN, NOUT, Path>(name, fin, in_trailing, batch, fout, grain, f);
+      run_loops<NIN, NOUT>(fin, in_trailing, batch, fout, grain, loops);
     });
   std::array<Indexer, NIN> idx;
   for (int i = 0; i < NIN; ++i) idx[i] = Indexer(ins[i], in_trailing[i], batch);
@@ -411,10 +340,19 @@ void run_batched(const char* name, const std::array<at::Tensor, NIN>& ins, const
   std::array<void*, NOUT> op;
   for (int i = 0; i < NIN; ++i) ip[i] = ins[i].const_data_ptr();
   for (int j = 0; j < NOUT; ++j) op[j] = outs[j].mutable_data_ptr();
-  if (dtype == at::kDouble)
-    run_typed<double, Path, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
-  else
-    run_typed<float, Path, NIN, NOUT>(idx, ip, op, out_elem, B, grain, f);
+  const auto loop = dtype == at::kDouble ? loops.float64 : loops.float32;
+  at::parallel_for(0, B, grain, [&](int64_t b0, int64_t b1) { loop(idx, ip, op, out_elem, b0, b1, loops.f); });
+}
+
+// Run f(in, out) over the broadcast batch: in[i] / out[j] point to the operand's trailing
+// elements as doubles. Inputs must be contiguous (their batch dims may be broadcast) and of one
+// dtype; outputs are fresh contiguous tensors of shape batch + trailing. For float64 the
+// pointers go straight into the tensors (no copies); float32 is widened into stack buffers
+// and rounded back on store (Path), float16 / bfloat16 go through float32.
+template <int NIN, int NOUT, Float32Path Path = kFloat32Inline, class F>
+void run_batched(const std::array<at::Tensor, NIN>& ins, const std::array<int, NIN>& in_trailing,
+                 at::IntArrayRef batch, std::array<at::Tensor, NOUT>& outs, int64_t grain, F f) {
+  run_loops<NIN, NOUT>(ins, in_trailing, batch, outs, grain, chunk_loops<Path, NIN, NOUT>(f));
 }
 
 // grain sizes: elements per task, so that a task is tens of microseconds

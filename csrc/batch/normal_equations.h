@@ -588,8 +588,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_normal_equati
   return {A, g, c, count};
 }
 
-// project_normal_equations_backward over problems [b0, b1) (P points each), compiled for each
-// instruction set through simd_dispatch (ProjectionBackwardBody)
+// project_normal_equations_backward over problems [b0, b1) (P points each), compiled for AVX2+FMA
+// and baseline through simd_dispatch_avx2 (ProjectionBackwardBody)
 template <class G, class T>
 __attribute__((always_inline)) inline void projection_backward_range(
     const T* Xp, const T* pp, const T* up, const T* Cp, const T* wp, const T* gHp, const T* ggp, const T* gcp, T* gXp,
@@ -673,8 +673,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> project_n
              *guvp = guv.mutable_data_ptr<scalar_t>(), *gCp = gC.mutable_data_ptr<scalar_t>(),
              *gwp = gw.mutable_data_ptr<scalar_t>();
     at::parallel_for(0, B, std::max<int64_t>(1, 4096 / std::max<int64_t>(P, 1)), [&](int64_t b0, int64_t b1) {
-      simd_dispatch<ProjectionBackwardBody<G, scalar_t>>(Xp, pp, up, Cp, wp, gHp, ggp, gcp, gXp, gpp, guvp, gCp, gwp, P,
-                                                          b0, b1);
+      simd_dispatch_avx2<ProjectionBackwardBody<G, scalar_t>>(Xp, pp, up, Cp, wp, gHp, ggp, gcp, gXp, gpp, guvp, gCp,
+                                                               gwp, P, b0, b1);
     });
   });
   return {gX, gp, guv, gC, gw};

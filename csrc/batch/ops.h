@@ -20,7 +20,7 @@ namespace torchlie {
 
 // One block function call over one block, for Ops::over_blocks: run(p, o, n) with the operand
 // pointers p, the output pointers o and the element count n. Its return type names the call, so
-// that over_blocks can ask whether the block function takes float32 operands.
+// that block_functions (batch/blocks.h) can ask whether the block function takes float32 operands.
 #define TORCHLIE_BLOCK_CALL(...) [](const auto& p, const auto& o, int n) -> decltype(__VA_ARGS__) { __VA_ARGS__; }
 
 // ============================================================== the operations
@@ -46,52 +46,22 @@ struct Ops {
   // batch/loop.h): through the float64 instance, except for SO2, whose formulas are all cheap.
   static constexpr Float32Path kHeavy = K > 1 ? kFloat32ViaFloat64 : kFloat32Inline;
 
-  // A block function over the batch (float / double operands, contiguous, of one batch shape):
-  // run(operand pointers, output pointers, n) for each block of n elements, operand i advancing by
-  // in_elem[i] entries an element and output j by out_elem[j]; run is a TORCHLIE_BLOCK_CALL.
-  // float32 blocks run through the float64 instance where the block function has no float32
-  // overload (the heavy SL3 / Aff2 bodies, whose time the widening does not change) and, on x86,
-  // on a CPU without AVX2+FMA (the block functions have no float32 baseline instance there,
-  // simd/dispatch.h): each block is widened into stack buffers, run, and its outputs rounded
-  // back. The lane bodies compute in double for either dtype, so the results are those of a
-  // float32 instance (the widening is exact, the rounding the one its store applies).
+  // The block function of run (a TORCHLIE_BLOCK_CALL) over the batch (run_blocks, batch/blocks.h)
   template <int NIN, int NOUT, class Run>
   static void over_blocks(int64_t grain, const std::array<at::Tensor, NIN>& ins,
                           const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, NOUT>& outs,
                           const std::array<int64_t, NOUT>& out_elem, Run run) {
-    const int64_t B = outs[0].numel() / out_elem[0];
-    AT_DISPATCH_FLOATING_TYPES(ins[0].scalar_type(), "block", [&] {
-      std::array<const scalar_t*, NIN> ip;
-      std::array<scalar_t*, NOUT> op;
-      for (int i = 0; i < NIN; ++i) ip[i] = ins[i].template const_data_ptr<scalar_t>();
-      for (int j = 0; j < NOUT; ++j) op[j] = outs[j].template mutable_data_ptr<scalar_t>();
-      // (a block function without a float32 overload always runs float32 widened)
-      constexpr bool kFloat32 = std::is_same_v<scalar_t, float>;
-      constexpr bool kFloat32Instance =
-          std::is_invocable_v<Run&, const std::array<const float*, NIN>&, const std::array<float*, NOUT>&, int>;
-      const bool widened = kFloat32 && (!kFloat32Instance || (TORCHLIE_X86 && !cpu_has_avx2_fma()));
-      if (widened) check_widened_block_operands<NIN, NOUT>(in_elem, out_elem);
-      for_each_block(B, grain, [&](int64_t s, int n) {
-        std::array<const scalar_t*, NIN> p;
-        std::array<scalar_t*, NOUT> o;
-        for (int i = 0; i < NIN; ++i) p[i] = ip[i] + s * in_elem[i];
-        for (int j = 0; j < NOUT; ++j) o[j] = op[j] + s * out_elem[j];
-        if constexpr (kFloat32) {
-          if (widened) return run_block_widened<NIN, NOUT>(p, in_elem, o, out_elem, n, run);
-        }
-        if constexpr (!kFloat32 || kFloat32Instance) run(p, o, n);
-      });
-    });
+    run_blocks<NIN, NOUT>(grain, ins, in_elem, outs, out_elem, block_functions<NIN, NOUT>(run));
   }
   // ... and for every dtype: float16 / bfloat16 through float32
   template <int NIN, int NOUT, class Run>
   static void over_blocks_any_dtype(int64_t grain, const std::array<at::Tensor, NIN>& ins,
                                     const std::array<int64_t, NIN>& in_elem, std::array<at::Tensor, NOUT>& outs,
                                     const std::array<int64_t, NOUT>& out_elem, Run run) {
-    if (float_or_double(ins[0]))
-      return over_blocks<NIN, NOUT>(grain, ins, in_elem, outs, out_elem, run);
+    const auto fns = block_functions<NIN, NOUT>(run);
+    if (float_or_double(ins[0])) return run_blocks<NIN, NOUT>(grain, ins, in_elem, outs, out_elem, fns);
     through_float32<NIN, NOUT>(ins, outs, [&](const auto& in, auto& o) {
-      over_blocks<NIN, NOUT>(grain, in, in_elem, o, out_elem, run);
+      run_blocks<NIN, NOUT>(grain, in, in_elem, o, out_elem, fns);
     });
   }
 
@@ -106,7 +76,7 @@ struct Ops {
       over_blocks_any_dtype<1, 1>(kExpBlockGrain, {v}, {K}, out, {N * N},
                                   TORCHLIE_BLOCK_CALL(G::exp_block(p[0], o[0], n)));
     } else {
-      run_batched<1, 1, kHeavy>("exp", {v}, {1}, batch, out, kGrainLight,
+      run_batched<1, 1, kHeavy>({v}, {1}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) { G::exp(in[0], o[0]); });
     }
     return out[0];
@@ -128,7 +98,7 @@ struct Ops {
       over_blocks_any_dtype<3, 1>(kExpBlockGrain, {v, X, g}, {K, N * N, N * N}, out, {K},
                                   TORCHLIE_BLOCK_CALL(G::exp_backward_block(p[0], p[1], p[2], o[0], n)));
     } else {
-      run_batched<3, 1, kHeavy>("exp_backward", {v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
+      run_batched<3, 1, kHeavy>({v, X, g}, {1, 2, 2}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
                                   Gen::exp_backward(in[0], in[1], in[2], o[0]);
                                 });
@@ -147,7 +117,7 @@ struct Ops {
       over_blocks_any_dtype<1, 1>(kLogGrain, {X}, {N * N}, out, {K},
                                   TORCHLIE_BLOCK_CALL(G::log_block(p[0], o[0], n)));
     } else {
-      run_batched<1, 1, kHeavy>("log", {X}, {2}, batch, out, kLogGrain,
+      run_batched<1, 1, kHeavy>({X}, {2}, batch, out, kLogGrain,
                                 [](const real* const* in, real* const* o) { G::log(in[0], o[0]); });
     }
     return out[0];
@@ -170,7 +140,7 @@ struct Ops {
       over_blocks_any_dtype<3, 1>(kLogGrain, {X, v, g}, {N * N, K, K}, out, {N * N},
                                   TORCHLIE_BLOCK_CALL(G::log_backward_block(p[0], p[1], p[2], o[0], n)));
     } else {
-      run_batched<3, 1, kHeavy>("log_backward", {X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
+      run_batched<3, 1, kHeavy>({X, v, g}, {2, 1, 1}, batch, out, kGrainLight,
                                 [](const real* const* in, real* const* o) {
                                   Gen::log_backward(in[0], in[1], in[2], o[0]);
                                 });
@@ -183,7 +153,7 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
-    run_batched<1, 1>("inv", {X}, {2}, batch, out, kGrainLight,
+    run_batched<1, 1>({X}, {2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::inv(in[0], o[0]); });
     return out[0];
   }
@@ -194,7 +164,7 @@ struct Ops {
     const auto Y = Y_.contiguous(), g = g_.to(Y.scalar_type()).contiguous();
     const auto batch = batch_of(Y, 2);
     std::array<at::Tensor, 1> out{new_output(Y.sizes(), Y.options())};
-    run_batched<2, 1>("inv_backward", {Y, g}, {2, 2}, batch, out, kGrainLight,
+    run_batched<2, 1>({Y, g}, {2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { Gen::inv_backward(in[0], in[1], o[0]); });
     return out[0];
   }
@@ -206,7 +176,7 @@ struct Ops {
     const auto X = X_.contiguous(), Y = Y_.contiguous();
     const auto batch = broadcast_batch(G::name, "compose", batch_of(X, 2), batch_of(Y, 2), X_, Y_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
-    run_batched<2, 1>("compose", {X, Y}, {2, 2}, batch, out, kGrainLight,
+    run_batched<2, 1>({X, Y}, {2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { matmul<N, N, N>(in[0], in[1], o[0]); });
     return out[0];
   }
@@ -222,7 +192,7 @@ struct Ops {
     const auto X = X_.contiguous(), Y = Y_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{new_output(g.sizes(), X.options()), new_output(g.sizes(), X.options())};
-    run_batched<3, 2>("compose_backward", {X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
+    run_batched<3, 2>({X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
                         matmul_tn<N, N, N>(in[0], in[2], o[1]);  // X^T gZ
@@ -251,7 +221,7 @@ struct Ops {
         return out[0];
       }
     }
-    run_batched<2, 1>("act", {X, p}, {2, 1}, batch, out, kGrainLight,
+    run_batched<2, 1>({X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         // pd as a constant of each branch: the point's lift then lives in registers
                         // (a run-time pd left it on the stack, and the AVX2 body's vector loads of
@@ -283,7 +253,7 @@ struct Ops {
         return {out[0], out[1]};
       }
     }
-    run_batched<3, 2>("act_backward", {X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
+    run_batched<3, 2>({X, p, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
                           Gen::act_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
@@ -308,7 +278,7 @@ struct Ops {
         return out[0];
       }
     }
-    run_batched<2, 1>("act_jacobian", {X, p}, {2, 1}, batch, out, kGrainLight,
+    run_batched<2, 1>({X, p}, {2, 1}, batch, out, kGrainLight,
                       [pd](const real* const* in, real* const* o) {
                         if (pd == G::D)  // (pd constant in each branch, as in act)
                           Gen::act_jacobian(in[0], in[1], G::D, o[0]);
@@ -338,7 +308,7 @@ struct Ops {
         return {out[0], out[1]};
       }
     }
-    run_batched<3, 2, kHeavy>("act_jacobian_backward", {X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
+    run_batched<3, 2, kHeavy>({X, p, g}, {2, 1, 2}, batch, out, kGrainLight,
                               [pd](const real* const* in, real* const* o) {
                                 if (pd == G::D)  // (pd constant in each branch, as in act)
                                   Gen::act_jacobian_backward(in[0], in[1], in[2], G::D, o[0], o[1]);
@@ -353,7 +323,7 @@ struct Ops {
     const auto X = X_.contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), X.options())};
-    run_batched<1, 1>("adjoint", {X}, {2}, batch, out, kGrainLight,
+    run_batched<1, 1>({X}, {2}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) { G::adjoint(in[0], o[0]); });
     return out[0];
   }
@@ -364,7 +334,7 @@ struct Ops {
     const auto X = X_.contiguous(), g = g_.to(X.scalar_type()).contiguous();
     const auto batch = batch_of(X, 2);
     std::array<at::Tensor, 1> out{new_output(X.sizes(), X.options())};
-    run_batched<2, 1, kHeavy>("adjoint_backward", {X, g}, {2, 2}, batch, out, kGrainLight,
+    run_batched<2, 1, kHeavy>({X, g}, {2, 2}, batch, out, kGrainLight,
                               [](const real* const* in, real* const* o) {
                                 Gen::adjoint_backward(in[0], in[1], o[0]);
                               });
@@ -379,7 +349,7 @@ struct Ops {
     const auto X = X_.contiguous(), a = a_.contiguous();
     const auto batch = broadcast_batch(G::name, op, batch_of(X, 2), batch_of(a, 1), X_, a_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K}), X.options())};
-    run_batched<2, 1>(op, {X, a}, {2, 1}, batch, out, kGrainLight,
+    run_batched<2, 1>({X, a}, {2, 1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (Transpose)
                           Gen::adjoint_transpose_apply(in[0], in[1], o[0]);
@@ -399,7 +369,7 @@ struct Ops {
     const auto batch = batch_of(g, 1);
     std::array<at::Tensor, 2> out{new_output(concat(batch, {N, N}), X.options()),
                                   new_output(concat(batch, {K}), X.options())};
-    run_batched<3, 2>(op, {X, a, g}, {2, 1, 1}, batch, out, kGrainLight,
+    run_batched<3, 2>({X, a, g}, {2, 1, 1}, batch, out, kGrainLight,
                       [](const real* const* in, real* const* o) {
                         if constexpr (Transpose)
                           Gen::adjoint_transpose_apply_backward(in[0], in[1], in[2], o[0], o[1]);
@@ -432,7 +402,7 @@ struct Ops {
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {K, K}), v.options())};
     const int k = static_cast<int>(kind);
-    run_batched<1, 1, kHeavy>("jacobian", {v}, {1}, batch, out, kGrainHeavy,
+    run_batched<1, 1, kHeavy>({v}, {1}, batch, out, kGrainHeavy,
                               [k](const real* const* in, real* const* o) {
                                 switch (k) {
                                   case 0: G::jl(in[0], o[0]); break;
@@ -452,7 +422,7 @@ struct Ops {
     const auto batch = batch_of(v, 1);
     std::array<at::Tensor, 1> out{new_output(v.sizes(), v.options())};
     const int k = static_cast<int>(kind);
-    run_batched<2, 1, kHeavy>("jacobian_backward", {v, g}, {1, 2}, batch, out, kGrainHeavy,
+    run_batched<2, 1, kHeavy>({v, g}, {1, 2}, batch, out, kGrainHeavy,
                               [k](const real* const* in, real* const* o) {
                                 Gen::jacobian_backward(in[0], in[1], k, o[0]);
                               });

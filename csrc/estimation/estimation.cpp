@@ -12,6 +12,7 @@
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -189,31 +190,42 @@ __attribute__((always_inline)) inline void cholesky_solve(const real* L, const r
   }
 }
 
-// solve_spd over problems [e0, e1) for systems of size K
-template <int K, class T>
-void solve_spd_range(const T* Ap, const T* bp, const T* dp, T* xp, int32_t* ip, int64_t e0, int64_t e1) {
-  real Ae[K * K], L[K * K], d_inv[K], xe[K];
-  for (int64_t e = e0; e < e1; ++e) {
-    for (int i = 0; i < K * K; ++i) Ae[i] = static_cast<real>(Ap[e * K * K + i]);
-    real damping[K];
-    for (int i = 0; i < K; ++i) {
-      xe[i] = static_cast<real>(bp[e * K + i]);
-      damping[i] = static_cast<real>(dp[e * K + i]);
-      Ae[i * K + i] += damping[i];
-    }
-    int fail = cholesky<K>(Ae, L, d_inv);
-    // a finite A + diag(damping) but a non-finite b or damping: NaN, info 0
-    if (fail == 0 && (has_nonfinite(xe, K) || has_nonfinite(damping, K))) fail = -1;
-    if (fail == 0) cholesky_solve<K>(L, d_inv, xe);
-    for (int i = 0; i < K; ++i) xp[e * K + i] = static_cast<T>(fail == 0 ? xe[i] : kNaN);
-    ip[e] = fail > 0 ? fail : 0;
-  }
+// One problem of size K in double: A (K x K, row-major, its diagonal overwritten with A +
+// diag(damping)) and the right-hand side x, overwritten with the solution; returns solve_spd's
+// info, or -1 where A + diag(damping) is finite and positive definite but b or the damping is not
+// finite (the solution is then NaN, the info 0). Compiled once per size, for either dtype.
+template <int K>
+__attribute__((noinline)) int solve_spd_one(real* A, const real* damping, real* x) {
+  real L[K * K], d_inv[K];
+  for (int i = 0; i < K; ++i) A[i * K + i] += damping[i];
+  int fail = cholesky<K>(A, L, d_inv);
+  if (fail == 0 && (has_nonfinite(x, K) || has_nonfinite(damping, K))) fail = -1;
+  if (fail == 0) cholesky_solve<K>(L, d_inv, x);
+  return fail;
 }
 
-template <class T, int... Ks>
-void solve_spd_sized(int k, const T* Ap, const T* bp, const T* dp, T* xp, int32_t* ip, int64_t e0, int64_t e1,
-                     std::integer_sequence<int, Ks...>) {
-  ((k == Ks + 1 ? solve_spd_range<Ks + 1>(Ap, bp, dp, xp, ip, e0, e1) : void()), ...);
+using SolveOne = int (*)(real*, const real*, real*);
+template <int... Ks>
+constexpr std::array<SolveOne, sizeof...(Ks)> solvers(std::integer_sequence<int, Ks...>) {
+  return {&solve_spd_one<Ks + 1>...};
+}
+constexpr auto kSolvers = solvers(std::make_integer_sequence<int, kMaxSystem>{});
+
+// solve_spd over problems [e0, e1) for systems of size k: each widened to double, solved, rounded
+template <class T>
+void solve_spd_range(int k, const T* Ap, const T* bp, const T* dp, T* xp, int32_t* ip, int64_t e0, int64_t e1) {
+  const SolveOne solve = kSolvers[k - 1];
+  real Ae[kMaxSystem * kMaxSystem], xe[kMaxSystem], damping[kMaxSystem];
+  for (int64_t e = e0; e < e1; ++e) {
+    for (int i = 0; i < k * k; ++i) Ae[i] = static_cast<real>(Ap[e * k * k + i]);
+    for (int i = 0; i < k; ++i) {
+      xe[i] = static_cast<real>(bp[e * k + i]);
+      damping[i] = static_cast<real>(dp[e * k + i]);
+    }
+    const int fail = solve(Ae, damping, xe);
+    for (int i = 0; i < k; ++i) xp[e * k + i] = static_cast<T>(fail == 0 ? xe[i] : kNaN);
+    ip[e] = fail > 0 ? fail : 0;
+  }
 }
 
 std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Tensor& b_, const at::Tensor& d_) {
@@ -242,7 +254,7 @@ std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Ten
     scalar_t* xp = x.mutable_data_ptr<scalar_t>();
     int32_t* ip = info.mutable_data_ptr<int32_t>();
     at::parallel_for(0, B, grain_for(k * k * k / 4), [&](int64_t b0, int64_t b1) {
-      solve_spd_sized<scalar_t>(k, Ap, bp, dp, xp, ip, b0, b1, std::make_integer_sequence<int, kMaxSystem>{});
+      solve_spd_range<scalar_t>(k, Ap, bp, dp, xp, ip, b0, b1);
     });
   });
   return {x, info};

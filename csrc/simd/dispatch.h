@@ -74,9 +74,21 @@ inline void simd_dispatch(A... a) {
   run_baseline<Body>(a...);
 }
 
+// simd_dispatch without the AVX-512 instance: AVX-512 CPUs run the AVX2+FMA one. For bodies that
+// the compiler vectorises within one element only (project_normal_equations' backward, a point
+// at a time), for which 512-bit registers buy nothing: both instances give the same bits in the
+// same time.
+template <class Body, class... A>
+inline void simd_dispatch_avx2(A... a) {
+#if TORCHLIE_X86
+  if (simd_level() >= kSimdAvx2) return run_avx2<Body>(a...);
+#endif
+  run_baseline<Body>(a...);
+}
+
 // The float32 instances of a Body (the groups' block functions for float32 operands): on x86
 // the AVX-512 and AVX2 ones only. A CPU without AVX2+FMA runs float32 blocks widened to double
-// through the float64 baseline instance (Ops::over_blocks, batch/ops.h; the per-element loop does
+// through the float64 baseline instance (run_blocks, batch/blocks.h; the per-element loop does
 // the same at that level, batch/loop.h), so the baseline code of a block function is compiled
 // once, not once per dtype. Elsewhere the baseline instance is the only one, for either dtype.
 template <class Body, class... A>
@@ -85,7 +97,7 @@ inline void simd_dispatch_float32(A... a) {
   const int level = simd_level();
   if (level >= kSimdAvx512) return run_avx512<Body>(a...);
   if (level >= kSimdAvx2) return run_avx2<Body>(a...);
-  __builtin_trap();  // (never reached: Ops::over_blocks widens float32 at the baseline level)
+  __builtin_trap();  // (never reached: run_blocks widens float32 at the baseline level)
 #else
   run_baseline<Body>(a...);
 #endif
