@@ -404,12 +404,15 @@ struct Ops {
     const int k = static_cast<int>(kind);
     run_batched<1, 1, kHeavy>({v}, {1}, batch, out, kGrainHeavy,
                               [k](const real* const* in, real* const* o) {
-                                switch (k) {
-                                  case 0: G::jl(in[0], o[0]); break;
-                                  case 1: Gen::jr(in[0], o[0]); break;
-                                  case 2: G::jl_inv(in[0], o[0]); break;
-                                  default: Gen::jr_inv(in[0], o[0]); break;
-                                }
+                                // jr(v) = jl(-v), jr_inv(v) = jl_inv(-v) (Generic::jr, jr_inv):
+                                // each closed form inlined once, for both signs
+                                real neg[K];
+                                for (int i = 0; i < K; ++i) neg[i] = -in[0][i];
+                                const real* arg = (k == 1 || k == 3) ? neg : in[0];
+                                if (k < 2)
+                                  G::jl(arg, o[0]);
+                                else
+                                  G::jl_inv(arg, o[0]);
                               });
     return out[0];
   }
