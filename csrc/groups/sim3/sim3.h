@@ -13,9 +13,9 @@ void sim3_exp_block(const float* v, float* X, int n);
 void sim3_log_block(const double* X, double* v, int n);
 void sim3_log_block(const float* X, float* v, int n);
 // ... and the exp and log backward of n elements (the formulas of Sim3::exp_backward and
-// Sim3::log_backward below, lane-wise)
+// Sim3::log_backward below, lane-wise); the exp backward for double only: float32 runs widened
+// through it (run_blocks, batch/blocks.h), in the same time as a float32 instance of its own
 void sim3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n);
-void sim3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n);
 void sim3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n);
 void sim3_log_backward_block(const float* X, const float* v, const float* gv, float* gX, int n);
 // the point action and its backward on Euclidean points (n, 3): SE3's lane body (core/action_lanes.h)
@@ -186,8 +186,7 @@ struct Sim3 {
   static void exp_block(const T* v, T* X, int n) { sim3_exp_block(v, X, n); }
   template <class T>
   static void log_block(const T* X, T* v, int n) { sim3_log_block(X, v, n); }
-  template <class T>
-  static void exp_backward_block(const T* v, const T* X, const T* g, T* gv, int n) {
+  static void exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
     sim3_exp_backward_block(v, X, g, gv, n);
   }
   template <class T>

@@ -405,9 +405,6 @@ void sim3_log_block(const float* X, float* v, int n) { simd_dispatch_float32<Sim
 void sim3_exp_backward_block(const double* v, const double* X, const double* g, double* gv, int n) {
   simd_dispatch<Sim3ExpBackwardLanes<double>>(v, X, g, gv, n);
 }
-void sim3_exp_backward_block(const float* v, const float* X, const float* g, float* gv, int n) {
-  simd_dispatch_float32<Sim3ExpBackwardLanes<float>>(v, X, g, gv, n);
-}
 void sim3_log_backward_block(const double* X, const double* v, const double* gv, double* gX, int n) {
   simd_dispatch<Sim3LogBackwardLanes<double>>(X, v, gv, gX, n);
 }
