@@ -291,13 +291,11 @@ ChunkLoops<NIN, NOUT> chunk_loops(const F& f) {
   if (cpu_has_avx2_fma())
     return {&call_with_formula<&run_chunk_avx2<NIN, NOUT, F>, NIN, NOUT, F>,
             &call_with_formula<&run_float32_avx2<Path, NIN, NOUT, F>, NIN, NOUT, F>, &f};
-  // (the baseline's float32 always through its float64 instance, see run_chunk_base)
-  return {&call_with_formula<&run_chunk_base<NIN, NOUT, F>, NIN, NOUT, F>,
-          &call_with_formula<&run_float32_base<kFloat32ViaFloat64, NIN, NOUT, F>, NIN, NOUT, F>, &f};
-#else
-  return {&call_with_formula<&run_chunk_base<NIN, NOUT, F>, NIN, NOUT, F>,
-          &call_with_formula<&run_float32_base<Path, NIN, NOUT, F>, NIN, NOUT, F>, &f};
 #endif
+  // (x86: the baseline's float32 always through its float64 instance, see run_chunk_base)
+  constexpr Float32Path kBaselinePath = TORCHLIE_X86 ? kFloat32ViaFloat64 : Path;
+  return {&call_with_formula<&run_chunk_base<NIN, NOUT, F>, NIN, NOUT, F>,
+          &call_with_formula<&run_float32_base<kBaselinePath, NIN, NOUT, F>, NIN, NOUT, F>, &f};
 }
 
 inline bool float_or_double(const at::Tensor& t) {

@@ -64,43 +64,46 @@ template <class Body, class... A>
 __attribute__((noinline)) void run_baseline(A... a) {
   Body::baseline(a...);
 }
-template <class Body, class... A>
-inline void simd_dispatch(A... a) {
+// The instances a Body is compiled for on x86, and the one dispatch over them: the running
+// CPU's level picks the widest instance it can run.
+//   kAllInstances     AVX-512, AVX2+FMA and baseline (simd_dispatch),
+//   kNoAvx512         AVX2+FMA and baseline; AVX-512 CPUs run the AVX2 one (simd_dispatch_avx2:
+//                     bodies the compiler vectorises within one element only, such as
+//                     project_normal_equations' backward, a point at a time, for which 512-bit
+//                     registers buy nothing; both instances gave the same bits in the same time),
+//   kNoBaseline       AVX-512 and AVX2+FMA (simd_dispatch_float32: the groups' float32 block
+//                     bodies; a CPU without AVX2+FMA runs float32 blocks widened to double through
+//                     the float64 baseline instance, run_blocks in batch/blocks.h, as the
+//                     per-element loop does at that level, batch/loop.h, so the baseline code of
+//                     a block function is compiled once, not once per dtype).
+// Elsewhere the baseline instance is the only one, whatever the set.
+enum SimdInstances { kAllInstances, kNoAvx512, kNoBaseline };
+template <class Body, SimdInstances I, class... A>
+inline void dispatch_instances(A... a) {
 #if TORCHLIE_X86
   const int level = simd_level();
-  if (level >= kSimdAvx512) return run_avx512<Body>(a...);
+  if constexpr (I != kNoAvx512)
+    if (level >= kSimdAvx512) return run_avx512<Body>(a...);
   if (level >= kSimdAvx2) return run_avx2<Body>(a...);
-#endif
-  run_baseline<Body>(a...);
-}
-
-// simd_dispatch without the AVX-512 instance: AVX-512 CPUs run the AVX2+FMA one. For bodies that
-// the compiler vectorises within one element only (project_normal_equations' backward, a point
-// at a time), for which 512-bit registers buy nothing: both instances give the same bits in the
-// same time.
-template <class Body, class... A>
-inline void simd_dispatch_avx2(A... a) {
-#if TORCHLIE_X86
-  if (simd_level() >= kSimdAvx2) return run_avx2<Body>(a...);
-#endif
-  run_baseline<Body>(a...);
-}
-
-// The float32 instances of a Body (the groups' block functions for float32 operands): on x86
-// the AVX-512 and AVX2 ones only. A CPU without AVX2+FMA runs float32 blocks widened to double
-// through the float64 baseline instance (run_blocks, batch/blocks.h; the per-element loop does
-// the same at that level, batch/loop.h), so the baseline code of a block function is compiled
-// once, not once per dtype. Elsewhere the baseline instance is the only one, for either dtype.
-template <class Body, class... A>
-inline void simd_dispatch_float32(A... a) {
-#if TORCHLIE_X86
-  const int level = simd_level();
-  if (level >= kSimdAvx512) return run_avx512<Body>(a...);
-  if (level >= kSimdAvx2) return run_avx2<Body>(a...);
-  __builtin_trap();  // (never reached: run_blocks widens float32 at the baseline level)
+  if constexpr (I == kNoBaseline)
+    __builtin_trap();  // (never reached: run_blocks widens float32 at the baseline level)
+  else
+    run_baseline<Body>(a...);
 #else
   run_baseline<Body>(a...);
 #endif
+}
+template <class Body, class... A>
+inline void simd_dispatch(A... a) {
+  dispatch_instances<Body, kAllInstances>(a...);
+}
+template <class Body, class... A>
+inline void simd_dispatch_avx2(A... a) {
+  dispatch_instances<Body, kNoAvx512>(a...);
+}
+template <class Body, class... A>
+inline void simd_dispatch_float32(A... a) {
+  dispatch_instances<Body, kNoBaseline>(a...);
 }
 
 // The Body of every block function: one expression, the same code in every instance; in it,

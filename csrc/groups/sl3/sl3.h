@@ -39,8 +39,8 @@ struct SL3 {
     Generic<SL3>::hat(v, H);
     expm<3>(H, X);  // exp alone (core/matrix_functions.h)
   }
-  // n <= kCoeffBlock elements at once (declared above; float32 widened by the caller, except in
-  // the exp backward, batch/ops.h)
+  // n <= kCoeffBlock elements at once (declared above); float32 widened for them by run_blocks
+  // (batch/blocks.h), except in the exp backward
   static void exp_block(const double* v, double* X, int n) { sl3_exp_block(v, X, n); }
   // elements per parallel chunk of the exp / exp backward blocks: the Taylor exponential is heavy
   static constexpr int64_t kExpBlockGrain = 256;
