@@ -3,19 +3,14 @@
     pip install -e . --no-build-isolation      # uses the torch already installed
 
 TORCHLIE_SANITIZE=1 builds with AddressSanitizer + UndefinedBehaviorSanitizer (see README).
-
-Object files are kept in build/temp.<platform>-<python>[-sanitize]/ (a sanitizer build's module
-in build/lib.<platform>-<python>-sanitize/) under this folder, also
-for editable installs (whose build otherwise runs in a fresh temporary folder), so a rebuild
-recompiles only the sources whose inputs changed (torch's ninja build).
 """
 import glob
 import os
 import sys
 import sysconfig
 
-from setuptools import setup
-from torch.utils.cpp_extension import BuildExtension, CppExtension
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 
@@ -43,9 +38,23 @@ if "MAX_JOBS" not in os.environ:
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     os.environ["MAX_JOBS"] = str(cpus)
 
+# Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
+sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
+extension = Extension("torchlie._C", sources)
 
-class PersistentBuildExtension(BuildExtension):
-    """BuildExtension whose object files live in a fixed folder under the project root."""
+
+class TorchlieBuildExtension(build_ext):
+    """build_ext: setuptools' own until it runs, then torch's BuildExtension (ninja, torch's flags).
+
+    Object files are kept in build/temp.<platform>-<python>[-sanitize]/ (a sanitizer build's
+    module in build/lib.<platform>-<python>-sanitize/) under this folder, also for editable
+    installs (whose build otherwise runs in a fresh temporary folder), so a rebuild recompiles
+    only the sources whose inputs changed.
+
+    torch is imported by run() only: pip loads setup.py once for the package's metadata (which
+    also asks build_ext for the extension's sources) and once for the build, and importing torch
+    takes seconds.
+    """
 
     def finalize_options(self):
         super().finalize_options()
@@ -56,19 +65,26 @@ class PersistentBuildExtension(BuildExtension):
             # plain build would find it up to date and copy it into the package
             self.build_lib = os.path.join(ROOT, "build", "lib." + tag)
 
+    def run(self):
+        from torch.utils.cpp_extension import BuildExtension, CppExtension
 
-# Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
-sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
-
-setup(
-    ext_modules=[
-        CppExtension(
-            "torchlie._C",
-            sources,
+        # the extension completed by torch's CppExtension: torch's include and library paths
+        # and libraries (in place: this command and the editable wheel hold this object)
+        torch_extension = CppExtension(
+            extension.name,
+            extension.sources,
             include_dirs=[os.path.join(ROOT, "csrc")],
             extra_compile_args={"cxx": cxx},
             extra_link_args=link,
         )
-    ],
-    cmdclass={"build_ext": PersistentBuildExtension},
-)
+        vars(extension).update(vars(torch_extension))
+        # torch's command with this one's finalised options (output folders, inplace, editable
+        # mode, the extensions); force as BuildExtension.finalize_options sets it: ninja decides
+        # what is out of date, headers included
+        command = BuildExtension(self.distribution)
+        vars(command).update(vars(self))
+        command.force = command.force or command.use_ninja
+        command.run()
+
+
+setup(ext_modules=[extension], cmdclass={"build_ext": TorchlieBuildExtension})

@@ -75,6 +75,21 @@ def sdist(tmp_path_factory):
     return tracked, members, pkg_info, csrc
 
 
+def test_metadata_without_torch(tmp_path):
+    """The package's metadata (pip's first call into setup.py: egg_info / dist_info, which also
+    asks build_ext for the extension's sources) is written without importing torch: torch is
+    made unimportable in the child process."""
+    code = (
+        "import runpy, sys; sys.modules['torch'] = None; sys.argv = ['setup.py', '-q', 'egg_info', '--egg-base', "
+        f"{str(tmp_path)!r}]; runpy.run_path('setup.py', run_name='__main__')"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (sources_txt,) = tmp_path.glob("*.egg-info/SOURCES.txt")
+    listed = sources_txt.read_text().split()
+    assert "csrc/library/registration.cpp" in listed and "setup.py" in listed
+
+
 def test_sdist_has_every_tracked_source(sdist):
     tracked, members, _, _ = sdist
     assert any(p.endswith(".h") for p in tracked) and any(p.endswith(".cpp") for p in tracked)
