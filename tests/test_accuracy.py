@@ -410,7 +410,7 @@ def test_so2_log_block_atan2(dtype):
             worst = max(worst, abs(th[b] - ref) / (eps * max(abs(ref), 1e-300)))
     pi = float(torch.tensor(math.pi, dtype=dtype))
     assert th[:3].tolist() == [pi, pi, 0.0]
-    # measured: 1.26 ulp (float64), 0.47 (float32: the double result rounded once)
+    # measured: 1.63 ulp (float64), 0.47 (float32: the double result rounded once)
     assert worst <= (2.0 if dtype == torch.float64 else 1.0), worst
     Xb = Xt.clone()
     Xb[7, 0, 1] = float("nan")

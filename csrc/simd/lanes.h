@@ -95,6 +95,35 @@ struct InvOdd {  // 1 / (2k + 1)
 };
 constexpr InvOdd kInvOddTable{};
 constexpr const double* kInvOdd = kInvOddTable.v;
+// atan(z) = z P(z^2) for |z| <= tan(pi/8): P of degree 12, minimax in relative error on
+// [0, tan^2(pi/8)] (Remez, 60-digit mpmath); with the coefficients rounded to double, |P - atan(z)/z|
+// <= 1.8e-18 there, against 3e-18 for the 21 terms of the Taylor series sum (-u)^k / (2k + 1)
+constexpr double kAtanPoly[13] = {
+    1.0,
+    -0.33333333333333326,
+    0.19999999999997164,
+    -0.14285714285345977,
+    0.11111111086234791,
+    -0.09090908089243596,
+    0.07692281734014912,
+    -0.06666214020896226,
+    0.058769147610624684,
+    -0.05217804287059713,
+    0.045013995233727434,
+    -0.0334299490527468,
+    0.01515465377610028,
+};
+// P(u) as Pe(u^2) + u Po(u^2): two independent Horner chains of half the length (the lane loops
+// are latency-bound otherwise)
+__attribute__((always_inline)) inline double atan_poly(double u) {
+  const double u2 = u * u;
+  double Pe = 0, Po = 0;
+#pragma GCC unroll 7
+  for (int k = 6; k >= 0; --k) Pe = kAtanPoly[2 * k] + u2 * Pe;
+#pragma GCC unroll 6
+  for (int k = 5; k >= 0; --k) Po = kAtanPoly[2 * k + 1] + u2 * Po;
+  return Pe + u * Po;
+}
 }  // namespace
 
 // e^x lane-wise for |x| <= kMaxExpLane (the caller patches other lanes): x = n ln 2 + r by

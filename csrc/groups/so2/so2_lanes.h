@@ -125,8 +125,8 @@ __attribute__((always_inline)) inline void planar_exp_block_impl(const T* v, T* 
       }
 }
 
-// atan2(y, x) in (-pi, pi] lane-wise: atan on [0, tan(pi/8)] by the Taylor series of
-// so3_log_block_impl after the same reductions, pi/4, pi/2 and pi added as two-part constants (so
+// atan2(y, x) in (-pi, pi] lane-wise: atan on [0, tan(pi/8)] by atan_poly (simd/lanes.h) after
+// the reductions of so3_log_block_impl, pi/4, pi/2 and pi added as two-part constants (so
 // that the sum is rounded once); y = -0, or a y < 0 so small that the angle rounds to -pi, gives
 // +pi (as SO2::log). x = y = 0 gives 0.
 __attribute__((always_inline)) inline double atan2_lane(double y, double x) {
@@ -137,13 +137,7 @@ __attribute__((always_inline)) inline double atan2_lane(double y, double x) {
   const bool red = mn > kTanPi8 * mx;
   const double den = red ? mn + mx : mx;
   const double z = (red ? mn - mx : mn) / (den > 0 ? den : 1.0);
-  const double u = z * z, u2 = u * u;
-  double Pe = 0, Po = 0;
-#pragma GCC unroll 11
-  for (int k = 10; k >= 0; --k) Pe = kInvOdd[2 * k] + u2 * Pe;
-#pragma GCC unroll 10
-  for (int k = 9; k >= 0; --k) Po = kInvOdd[2 * k + 1] + u2 * Po;
-  const double zp = z * (Pe - u * Po);                   // atan(z)
+  const double zp = z * atan_poly(z * z);               // atan(z)
   const double at = red ? kPi4 + (zp + kPi4Lo) : zp;     // atan(mn / mx) in [0, pi/4]
   const double a = ay <= ax ? at : kPi2 - (at - kPi2Lo);  // atan2(|y|, |x|) in [0, pi/2]
   const double b = x < 0 ? kPi - (a - kPiLo) : a;        // atan2(|y|, x) in [0, pi]

@@ -29,7 +29,7 @@ __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* 
   stage_elements<Stg, 9>(S.R, n, R);
   for (int l = n; l < padded_lanes(n); ++l)  // identity padding (see padded_lanes)
     for (int k = 0; k < 9; ++k) S.R[k][l] = (k % 4 == 0);
-  so3_log_block_impl(S.R, S.w, S.th, S.vi, padded_lanes(n));
+  so3_log_block_impl<false>(S.R, S.w, S.th, nullptr, padded_lanes(n));
   for (int l = 0; l < n; ++l)
     for (int k = 0; k < 3; ++k) w[l * 3 + k] = static_cast<T>(S.w[k][l]);
   nan_fill(bad, w, n, 3);

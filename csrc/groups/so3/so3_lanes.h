@@ -88,10 +88,11 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
 // vinv = (1 - (theta/2) cot(theta/2)) / theta^2 (eq 125, series below theta^2 = 1). Branch-free
 // Shepperd quaternion (the largest of trace, R00, R11, R22 picks the stable formula, by blends),
 // kept unnormalised (scaled by 2 sqrt(d): no sqrt or division, the rest is scale-invariant), then
-// theta/2 = atan2(|q_v|, q0) with atan on [0, tan(pi/8)] by its Taylor series (21 terms,
-// truncation < 3e-18) after the reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and
+// theta/2 = atan2(|q_v|, q0) with atan on [0, tan(pi/8)] by its minimax polynomial (atan_poly,
+// simd/lanes.h: 13 terms, within 1.8e-18 of atan(z)/z) after the reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and
 // atan2(n, q0) = pi/2 - atan(q0/n); theta/|q_v| is formed without dividing by |q_v| near 0. One
-// sqrt and three divisions a lane.
+// sqrt and three divisions a lane (two without vinv: kWithVinv = false, vinv unused).
+template <bool kWithVinv = true>
 __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
                                                               double* theta, double* vinv, int n) {
 #pragma omp simd
@@ -130,16 +131,7 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
     // denominator and the operands are selected before it, so the loop stays vectorised)
     const bool red = mn > kTanPi8 * mx;
     const double z = (red ? mn - mx : mn) / (red ? mn + mx : mx);
-    const double u = z * z;
-    // atan(z) = z P(u), P(u) = sum_k (-u)^k / (2k + 1), as Pe(u^2) - u Po(u^2): two
-    // independent Horner chains of half the length (the loop is latency-bound otherwise)
-    const double u2 = u * u;
-    double Pe = 0, Po = 0;
-#pragma GCC unroll 11
-    for (int k = 10; k >= 0; --k) Pe = kInvOdd[2 * k] + u2 * Pe;
-#pragma GCC unroll 10
-    for (int k = 9; k >= 0; --k) Po = kInvOdd[2 * k + 1] + u2 * Po;
-    const double P = Pe - u * Po;
+    const double P = atan_poly(z * z);  // atan(z) = z P(z^2)
     const double at = (red ? kPi4 : 0.0) + z * P;
     const double half = lo ? at : kPi2 - at;
     const double th = 2 * half;
@@ -149,16 +141,18 @@ __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[
     const double f = (direct ? 2 * P : th) / (direct ? (q0 > 0 ? q0 : 1.0) : (nv > 0 ? nv : 1.0));
     w[0][l] = f * q1, w[1][l] = f * q2, w[2][l] = f * q3;
     theta[l] = th;
-    const double t2 = th * th, hc = 0.5 * f * q0;  // (theta/2) cot(theta/2) = (theta/nv) q0 / 2
-    const double t4 = t2 * t2;  // the series in even and odd powers of t2, as above
-    double ve = 0, vo = 0;
+    if constexpr (kWithVinv) {
+      const double t2 = th * th, hc = 0.5 * f * q0;  // (theta/2) cot(theta/2) = (theta/nv) q0 / 2
+      const double t4 = t2 * t2;  // the series in even and odd powers of t2, as above
+      double ve = 0, vo = 0;
 #pragma GCC unroll 6
-    for (int j = 5; j >= 0; --j) ve = kVinv[2 * j] + t4 * ve;
+      for (int j = 5; j >= 0; --j) ve = kVinv[2 * j] + t4 * ve;
 #pragma GCC unroll 5
-    for (int j = 4; j >= 0; --j) vo = kVinv[2 * j + 1] + t4 * vo;
-    const double vs = ve + t2 * vo;
-    const double it2 = 1 / (t2 < kTrigSeriesT2 ? 1.0 : t2);
-    vinv[l] = t2 < kTrigSeriesT2 ? vs : (1 - hc) * it2;
+      for (int j = 4; j >= 0; --j) vo = kVinv[2 * j + 1] + t4 * vo;
+      const double vs = ve + t2 * vo;
+      const double it2 = 1 / (t2 < kTrigSeriesT2 ? 1.0 : t2);
+      vinv[l] = t2 < kTrigSeriesT2 ? vs : (1 - hc) * it2;
+    }
   }
 }
 
