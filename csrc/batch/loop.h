@@ -190,9 +190,9 @@ TORCHLIE_BASELINE_LOOP void run_chunk_base(const std::array<Indexer, NIN>& idx,
 //                      does not change).
 enum Float32Path { kFloat32Inline, kFloat32ViaFloat64 };
 
-// Elements per run of the widening loops: 8 for the inlined formulas (an element's double
-// outputs are rounded back before they leave L1), one float64 run of kCheckRun for the calls into
-// the float64 instance (fewer calls).
+// Elements per run of the widening loops, either path: one float64 run (kCheckRun), so a run's
+// double operands and outputs stay in L1 (at most 3 x 64 doubles an element) and the float64
+// instance is called once per run.
 template <Float32Path Path>
 constexpr int kWidenRun = kCheckRun;
 
