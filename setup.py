@@ -40,7 +40,6 @@ if "MAX_JOBS" not in os.environ:
 
 # Every source under csrc/, whatever its subfolder; headers are included relative to csrc/.
 sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
-extension = Extension("torchlie._C", sources)
 
 
 class TorchlieBuildExtension(build_ext):
@@ -68,16 +67,17 @@ class TorchlieBuildExtension(build_ext):
     def run(self):
         from torch.utils.cpp_extension import BuildExtension, CppExtension
 
-        # the extension completed by torch's CppExtension: torch's include and library paths
-        # and libraries (in place: this command and the editable wheel hold this object)
-        torch_extension = CppExtension(
-            extension.name,
-            extension.sources,
-            include_dirs=[os.path.join(ROOT, "csrc")],
-            extra_compile_args={"cxx": cxx},
-            extra_link_args=link,
-        )
-        vars(extension).update(vars(torch_extension))
+        # each extension completed by torch's CppExtension: torch's include and library paths
+        # and libraries (in place: this command and the editable wheel hold these objects)
+        for ext in self.extensions:
+            complete = CppExtension(
+                ext.name,
+                ext.sources,
+                include_dirs=[os.path.join(ROOT, "csrc")],
+                extra_compile_args={"cxx": cxx},
+                extra_link_args=link,
+            )
+            vars(ext).update(vars(complete))
         # torch's command with this one's finalised options (output folders, inplace, editable
         # mode, the extensions); force as BuildExtension.finalize_options sets it: ninja decides
         # what is out of date, headers included
@@ -87,4 +87,4 @@ class TorchlieBuildExtension(build_ext):
         command.run()
 
 
-setup(ext_modules=[extension], cmdclass={"build_ext": TorchlieBuildExtension})
+setup(ext_modules=[Extension("torchlie._C", sources)], cmdclass={"build_ext": TorchlieBuildExtension})

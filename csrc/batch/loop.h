@@ -193,10 +193,9 @@ enum Float32Path { kFloat32Inline, kFloat32ViaFloat64 };
 // Elements per run of the widening loops, either path: one float64 run (kCheckRun), so a run's
 // double operands and outputs stay in L1 (at most 3 x 64 doubles an element) and the float64
 // instance is called once per run.
-template <Float32Path Path>
 constexpr int kWidenRun = kCheckRun;
 
-// The float32 loop over [b0, b1) by Path (above): kWidenRun<Path> elements at a time widened into
+// The float32 loop over [b0, b1) by Path (above): kWidenRun elements at a time widened into
 // stack buffers, computed, rounded back; instance64(indexers, inputs, outputs, out_elem, b0, b1,
 // f) is the float64 instance of the same instruction set, Parts its LoopParts.
 template <class Parts, Float32Path Path, int NIN, int NOUT, class F, class Instance64>
@@ -205,7 +204,7 @@ __attribute__((always_inline)) inline void run_float32(const std::array<Indexer,
                                                        const std::array<void*, NOUT>& op,
                                                        const std::array<int64_t, NOUT>& out_elem, int64_t b0,
                                                        int64_t b1, F& f, const Instance64& instance64) {
-  constexpr int run = kWidenRun<Path>;
+  constexpr int run = kWidenRun;
   alignas(64) real inb[NIN][run * kMaxElem];
   alignas(64) real outb[NOUT][run * kMaxElem];
   for (int64_t b = b0; b < b1; b += run) {

@@ -87,10 +87,10 @@ __attribute__((always_inline)) inline SinCosLane sincos_lane(double x) {
 namespace {
 constexpr double kPi4 = 7.85398163397448309616e-01, kPi2 = 1.57079632679489661923e+00;
 constexpr double kTanPi8 = 4.14213562373095048802e-01;
-struct InvOdd {  // 1 / (2k + 1)
-  double v[21];
+struct InvOdd {  // 1 / (2k + 1): the atanh series of log_lane
+  double v[12];
   constexpr InvOdd() : v() {
-    for (int k = 0; k < 21; ++k) v[k] = 1.0 / (2 * k + 1);
+    for (int k = 0; k < 12; ++k) v[k] = 1.0 / (2 * k + 1);
   }
 };
 constexpr InvOdd kInvOddTable{};

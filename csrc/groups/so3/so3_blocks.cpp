@@ -20,7 +20,7 @@ void so3_exp_block(const float* w, float* R, int n) { simd_dispatch_float32<So3E
 // so3_log_block_impl, w stored rounded once; a matrix with a non-finite entry gives NaN.
 namespace {
 struct So3LogStage {
-  alignas(64) double R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock], vi[kCoeffBlock];
+  alignas(64) double R[9][kCoeffBlock], w[3][kCoeffBlock], th[kCoeffBlock];
 };
 template <class T, class Stg>
 __attribute__((always_inline)) inline void so3_log_matrices_impl(const T* R, T* w, int n) {

@@ -89,8 +89,8 @@ __attribute__((always_inline)) inline void rot_coeffs_block_impl(const double* t
 // Shepperd quaternion (the largest of trace, R00, R11, R22 picks the stable formula, by blends),
 // kept unnormalised (scaled by 2 sqrt(d): no sqrt or division, the rest is scale-invariant), then
 // theta/2 = atan2(|q_v|, q0) with atan on [0, tan(pi/8)] by its minimax polynomial (atan_poly,
-// simd/lanes.h: 13 terms, within 1.8e-18 of atan(z)/z) after the reductions atan(y) = pi/4 + atan((y-1)/(y+1)) and
-// atan2(n, q0) = pi/2 - atan(q0/n); theta/|q_v| is formed without dividing by |q_v| near 0. One
+// simd/lanes.h: 13 terms, within 1.8e-18 of atan(z)/z) after the reductions
+// atan(y) = pi/4 + atan((y-1)/(y+1)) and atan2(n, q0) = pi/2 - atan(q0/n); theta/|q_v| is formed without dividing by |q_v| near 0. One
 // sqrt and three divisions a lane (two without vinv: kWithVinv = false, vinv unused).
 template <bool kWithVinv = true>
 __attribute__((always_inline)) inline void so3_log_block_impl(const double (*R)[kCoeffBlock], double (*w)[kCoeffBlock],
