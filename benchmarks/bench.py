@@ -145,6 +145,16 @@ def load_theseus(path: Optional[str] = None):
     return mod
 
 
+def import_pypose():
+    """pypose, imported on a torch without torch.jit.script (which pypose 0.9.5 applies to one
+    sparse-matrix helper at import; no benchmarked call reaches it): the decorator as the
+    identity there."""
+    if not hasattr(torch.jit, "script"):
+        torch.jit.script = lambda fn: fn
+    import pypose
+    return pypose
+
+
 def load_peers(theseus_path: Optional[str] = None):
     global kornia_lg, pp, theseus, cv2, scipy_linalg
     try:
@@ -157,8 +167,7 @@ def load_peers(theseus_path: Optional[str] = None):
     except Exception as e:  # pragma: no cover - depends on the environment
         _import_failure("kornia", "kornia", e)
     try:
-        import pypose
-        pp = pypose
+        pp = import_pypose()
     except Exception as e:
         _import_failure("PyPose", "pypose", e)
     try:

@@ -16,13 +16,15 @@ Every correspondence comes with a feature vector (descriptor similarity, a noisy
 features to weights w_i, and the layer runs K unrolled, weighted Gauss-Newton steps
 on SE(3), starting from the identity:
 
-    r_i = act(T, p_i) - q_i                       torchlie.SE3.act           (B,N,3)
-    J_i = d act(exp(delta) T, p_i)/d delta         torchlie.SE3.act_jacobian  (B,N,3,6)
-    (sum_i w_i J_i^T J_i + mu I) delta = -sum_i w_i J_i^T r_i
+    r_i = act(T, p_i) - q_i                       torchlie.SE3.act (the weights' input)
+    J_i = d act(exp(delta) T, p_i)/d delta
+    H, g = sum_i w_i J_i^T J_i, sum_i w_i J_i^T r_i  torchlie.SE3.act_normal_equations
+    (H + mu I) delta = -g                          torchlie.solve_spd (Cholesky)
     T  <-  exp(delta) T                            torchlie.SE3.retract
 
-The loss on the final pose is back-propagated through all K solver steps (through
-act, act_jacobian, the 6x6 solves and retract) into the MLP.  On held-out data the
+The normal equations are one fused pass over the points (no (B,N,3,6) Jacobian), and so are
+their backward and the Cholesky solve's.  The loss on the final pose is back-propagated through
+all K solver steps (through act, the normal equations, the 6x6 solves and retract) into the MLP.  On held-out data the
 pose error of the learned-weight solver is compared with the same solver with unit
 weights (and, for reference, with a hand-tuned Cauchy IRLS).  If pypose (or kornia)
 is importable, the same layer is built on it and its training step is timed.
@@ -139,16 +141,13 @@ def gn_solve_se3(p, q, weight_fn, steps=4, mu=1e-4, T0=None):
     """
     B, N = p.shape[:2]
     T = SE3.identity(B, dtype=p.dtype) if T0 is None else T0
-    eye = torch.eye(6, dtype=p.dtype)
+    damping = torch.full((6,), mu * N, dtype=p.dtype)
     for k in range(steps):
         r = SE3.act(T[:, None], p) - q                                # (B,N,3)
         w = weight_fn(k, (r * r).sum(-1))
         w = w / w.mean(-1, keepdim=True).clamp_min(1e-8)            # only relative weights matter
-        J = SE3.act_jacobian(T[:, None], p).reshape(B, 3 * N, 6)      # (B,3N,6)
-        JwT = (J * w.repeat_interleave(3, dim=1)[..., None]).transpose(1, 2)
-        A = JwT @ J + mu * N * eye
-        g = JwT @ r.reshape(B, 3 * N, 1)
-        delta = -torch.linalg.solve(A, g)[..., 0]
+        H, g, _ = SE3.act_normal_equations(T, p, q, w)                # (B,6,6), (B,6)
+        delta = -torchlie.solve_spd(H, g, damping)[0]                 # (H + mu N I)^-1 g
         T = SE3.retract(T, delta)
     return T
 
@@ -188,10 +187,21 @@ def _skew(v):
                        -1).reshape(*v.shape[:-1], 3, 3)
 
 
+def import_pypose():
+    """pypose, imported on a torch without torch.jit.script (which pypose 0.9.5 applies to one
+    sparse-matrix helper at import; none of the calls below reaches it): the decorator as the
+    identity there."""
+    if not hasattr(torch.jit, "script"):
+        torch.jit.script = lambda fn: fn
+    import pypose
+    return pypose
+
+
 def make_peer_solver(name):
-    """Return gn(p, q, w, steps) built on pypose or kornia, with the same math as gn_solve_se3."""
+    """Return gn(p, q, w, steps) built on pypose or kornia, with the same math as gn_solve_se3
+    (the Jacobian stacked, the normal equations by bmm, torch.linalg.solve)."""
     if name == "pypose":
-        import pypose as pp
+        pp = import_pypose()
 
         def gn(p, q, weight_fn, steps=4, mu=1e-4):
             B, N = p.shape[:2]
@@ -237,7 +247,7 @@ def available_peers():
     for name in ("pypose", "kornia"):
         try:
             if name == "pypose":
-                import pypose  # noqa: F401
+                import_pypose()
             else:
                 from kornia.geometry.liegroup import Se3  # noqa: F401
             out.append(name)
@@ -247,7 +257,7 @@ def available_peers():
 
 
 def time_train_steps(solver, net, data, n_steps, steps, warmup=3):
-    """Mean wall time (ms) of a full training step (forward through solver, backward, Adam)."""
+    """Median wall time (ms) of a full training step (forward through solver, backward, Adam)."""
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     p, q, f, T_gt, _ = data
     ts = []
@@ -262,6 +272,35 @@ def time_train_steps(solver, net, data, n_steps, steps, warmup=3):
             ts.append(time.perf_counter() - t0)
     ts.sort()
     return 1e3 * ts[len(ts) // 2]
+
+
+def time_weight_net(net, data, n_steps, steps, warmup=3):
+    """Median wall time (ms) of the training step's weight-net share: its `steps` forward calls
+    (one per Gauss-Newton step), their backward and the Adam step, without any solver -- the
+    same work in a training step on any library."""
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    p, q, f, _, _ = data
+    e2 = ((p - q) ** 2).sum(-1)
+    ts = []
+    for i in range(n_steps + warmup):
+        t0 = time.perf_counter()
+        loss = sum(net(f, e2, k).mean() for k in range(steps))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if i >= warmup:
+            ts.append(time.perf_counter() - t0)
+    ts.sort()
+    return 1e3 * ts[len(ts) // 2]
+
+
+def time_alternated(timers, rounds=4):
+    """{name: median over rounds of timer()}, the timers run in turn within each round."""
+    samples = {name: [] for name in timers}
+    for _ in range(rounds):
+        for name, timer in timers.items():
+            samples[name].append(timer())
+    return {name: sorted(v)[len(v) // 2] for name, v in samples.items()}
 
 
 # --------------------------------------------------------------------------------------
@@ -328,10 +367,14 @@ def main(argv=None):
         w = wl[-1]
         w_in, w_out = w[test[4]].mean().item(), w[~test[4]].mean().item()
 
-    # the same layer on a peer library: same forward result? training-step time
-    peer_ms, peer_name, peer_dev = {}, None, {}
+    # the same layer on a peer library: same forward result? training-step time, alternated with
+    # torchlie's and with the weight net's share of it
+    peer_ms, peer_name, peer_dev, t_ms_same, net_ms = {}, None, {}, None, None
     if not args.no_peer:
         data = make_batch(args.batch, args.n_points, torch.Generator().manual_seed(7))
+        timers = {"torchlie": lambda: time_train_steps(gn_solve_se3, WeightNet(args.gn_steps), data, 10,
+                                                       args.gn_steps),
+                  "weight net": lambda: time_weight_net(WeightNet(args.gn_steps), data, 10, args.gn_steps)}
         for name in available_peers():
             try:
                 solver = make_peer_solver(name)
@@ -340,11 +383,14 @@ def main(argv=None):
                     Tp = solver(data[0], data[1], fn, args.gn_steps)
                     Tt = gn_solve_se3(data[0], data[1], fn, args.gn_steps)
                 peer_dev[name] = (Tp - Tt).abs().max().item()
-                peer_ms[name] = time_train_steps(solver, WeightNet(args.gn_steps), data, 20, args.gn_steps)
+                time_train_steps(solver, WeightNet(args.gn_steps), data, 1, args.gn_steps)
+                timers[name] = (lambda s: lambda: time_train_steps(s, WeightNet(args.gn_steps), data, 10,
+                                                                   args.gn_steps))(solver)
             except Exception as e:  # a peer API mismatch must not break the example
                 print(f"[peer {name} skipped: {type(e).__name__}: {e}]")
-        t_ms_same = time_train_steps(lambda p, q, w, s: gn_solve_se3(p, q, w, s), WeightNet(args.gn_steps), data, 20,
-                                     args.gn_steps)
+        medians = time_alternated(timers)
+        t_ms_same, net_ms = medians.pop("torchlie"), medians.pop("weight net")
+        peer_ms = medians
         peer_name = next(iter(peer_ms), None)
 
     print()
@@ -362,9 +408,13 @@ def main(argv=None):
     print(f"mean learned weight: inliers {w_in:.3f}, outliers {w_out:.3f}")
     print(f"training step (forward + backward through the solver + Adam, batch {args.batch}): "
           f"torchlie {train_step_ms:.2f} ms")
+    if t_ms_same is not None:
+        print(f"the same batch, alternated: torchlie {t_ms_same:.2f} ms/step, of which the weight net's forward, "
+              f"backward and Adam step (the same on every library) {net_ms:.2f} ms")
     for name, ms in peer_ms.items():
-        print(f"  same layer on {name}: {ms:.2f} ms/step (torchlie on the same batch: {t_ms_same:.2f} ms); "
-              f"max |T_{name} - T_torchlie| = {peer_dev[name]:.2e}")
+        print(f"  same layer on {name}: {ms:.2f} ms/step, {ms / t_ms_same:.2f}x torchlie's; without the weight "
+              f"net's share {(ms - net_ms) / (t_ms_same - net_ms):.2f}x; max |T_{name} - T_torchlie| = "
+              f"{peer_dev[name]:.2e}")
 
     out = {
         "rot_err_deg_before": unweighted[0].mean().item(),
@@ -388,6 +438,7 @@ def main(argv=None):
         out["train_step_ms_peer"] = peer_ms[peer_name]
         out["peer"] = peer_name
         out["train_step_ms_same_batch"] = t_ms_same
+        out["weight_net_ms"] = net_ms
         for name, ms in peer_ms.items():
             out[f"train_step_ms_{name}"] = ms
             out[f"peer_max_pose_diff_{name}"] = peer_dev[name]

@@ -304,6 +304,48 @@ def test_solve_spd_broadcasts_gradients_errors():
         torchlie.solve_spd(A.long(), b.long())
 
 
+@pytest.mark.parametrize("k", [1, 6, 16])
+@pytest.mark.parametrize("dtype", [F64, F32])
+def test_solve_spd_fused_backward_matches_the_composed_gradient(k, dtype):
+    """The first-order backward of CPU operands (torchlie::solve_spd_backward) against autograd of
+    the composed formulas (cholesky_ex, cholesky_solve): one matrix broadcast against several
+    right-hand sides, a problem that is not positive definite (zero gradients on both paths), a
+    non-finite right-hand side and a non-finite output gradient (non-finite gradients on both)."""
+    A, b = _spd(6, k, 7 + k)
+    A[1] = -A[1]
+    b[2, 0] = float("nan")
+    damping = torch.rand(6, k, dtype=F64, generator=torch.Generator().manual_seed(k))
+    gx = torch.randn(4, 6, k, dtype=F64, generator=torch.Generator().manual_seed(2 * k))
+    gx[0, 5, -1] = float("inf")
+    A, b, damping, gx = A.to(dtype), b.to(dtype), damping.to(dtype), gx.to(dtype)
+    grads = []
+    for solve in (torchlie.solve_spd, ref.solve_spd):
+        args = [t.clone().requires_grad_() for t in (A, b.expand(4, 6, k), damping)]
+        x, info = solve(*args)
+        assert (info[..., 1] != 0).all() and (info[..., torch.arange(6) != 1] == 0).all()
+        grads.append(torch.autograd.grad(x, args, gx))
+        assert ("SolveSpd" in x.grad_fn.name()) == (solve is torchlie.solve_spd)
+    tol = dict(rtol=1e-12, atol=1e-13) if dtype == F64 else dict(rtol=2e-5, atol=2e-5)
+    for fused, composed in zip(*grads):  # (a non-finite gradient: NaN here, NaN or Inf there)
+        assert torch.equal(fused.isfinite(), composed.isfinite())
+        torch.testing.assert_close(fused.nan_to_num(0, 0, 0), composed.nan_to_num(0, 0, 0), **tol)
+    gA, gb, gd = grads[0]
+    assert (gA[1] == 0).all() and (gb[:, 1] == 0).all() and (gd[1] == 0).all()
+    assert gA[2].isnan().all() and gb[0, 5].isnan().all()
+
+
+def test_solve_spd_fused_backward_of_a_non_finite_damping_is_zero():
+    A, b = _spd(3, 4, 3)
+    damping = torch.ones(3, 4, dtype=F64)
+    damping[0, 2] = float("inf")
+    args = [t.clone().requires_grad_() for t in (A, b, damping)]
+    x, info = torchlie.solve_spd(*args)
+    gA, gb, gd = torch.autograd.grad(x, args, torch.ones_like(x))
+    assert x[0].isnan().all() and not x[1:].isnan().any()
+    assert (gA[0] == 0).all() and (gb[0] == 0).all() and (gd[0] == 0).all()
+    assert gA[1:].isfinite().all() and gb[1:].abs().min() > 0
+
+
 # ------------------------------------------------------------------ the registered ops themselves
 _VALID = {
     "hartley_normalize": lambda: (torch.rand(3, 6, 2, dtype=F64),),
@@ -311,6 +353,8 @@ _VALID = {
                                torch.ones(3, 6, dtype=F64)),
     "solve_spd": lambda: (torch.eye(4, dtype=F64).expand(3, 4, 4).contiguous(), torch.ones(3, 4, dtype=F64),
                           torch.zeros(3, 4, dtype=F64)),
+    "solve_spd_backward": lambda: (torch.eye(4, dtype=F64).expand(3, 4, 4).contiguous(), torch.zeros(3, 4, dtype=F64),
+                                   torch.ones(3, 4, dtype=F64), torch.ones(3, 4, dtype=F64)),
 }
 
 

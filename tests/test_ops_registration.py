@@ -130,7 +130,12 @@ def _function_calls():
     M = torch.randn(3, 4, 8, dtype=F64, generator=g)
     return {"torchlie::hartley_normalize": lambda: torchlie.hartley_normalize(src),
             "torchlie::homography_dlt": lambda: torchlie.SL3.dlt(src, dst),
-            "torchlie::solve_spd": lambda: torchlie.solve_spd(M @ M.mT, M[..., 0], M[..., 1].abs())}
+            "torchlie::solve_spd": lambda: torchlie.solve_spd(M @ M.mT, M[..., 0], M[..., 1].abs()),
+            "torchlie::solve_spd_backward": lambda: _solve_spd_gradient(M.clone().requires_grad_())}
+
+
+def _solve_spd_gradient(M):
+    return torch.autograd.grad(torchlie.solve_spd(M @ M.mT, M[..., 0], M[..., 1].abs())[0].sum(), M)
 
 
 @functools.lru_cache(maxsize=None)

@@ -1,9 +1,11 @@
 """Estimation from point sets, batched: Hartley normalisation, the normalised DLT homography
 (``torchlie.SL3.dlt``) and the small symmetric positive definite solve of a Gauss-Newton or
 Levenberg-Marquardt step. On CPU (and meta) tensors without autograd each is one fused C++ pass
-over the batch (torch.ops.torchlie.<name>, csrc/estimation/estimation.cpp); when gradients are
-required, under a torch.func transform or forward-mode AD, and on other devices the same formulas
-run as torch ops (torchlie.reference.estimation), differentiable like every other op."""
+over the batch (torch.ops.torchlie.<name>, csrc/estimation/estimation.cpp), and so are
+solve_spd's forward and first-order backward when gradients are required; otherwise (the other
+two with gradients, a backward with create_graph=True, a torch.func transform, forward-mode AD,
+other devices) the same formulas run as torch ops (torchlie.reference.estimation),
+differentiable like every other op."""
 from __future__ import annotations
 
 from typing import Optional
@@ -20,18 +22,24 @@ _compiling = torch.compiler.is_compiling
 _HALF = (torch.float16, torch.bfloat16)
 
 
-def _fused(*ts):
+def _needs_grad(*ts):
+    return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
+
+
+def _fused(*ts, with_grad=False):
     """The fused C++ function serves this call: CPU / meta tensors, float32 / float64, no
-    gradient required, no torch.func transform or forward-mode AD."""
+    torch.func transform or forward-mode AD, and no gradient required -- or, with_grad (a
+    function with a first-order backward of fused calls, solve_spd), outside torch.compile
+    traces."""
     if _compiling():
-        if _transforms_active():  # (the functions have no batching rule or forward-mode formula)
-            return False
+        if _transforms_active() or (with_grad and _needs_grad(*ts)):
+            return False  # (no batching rule or forward-mode formula; compiled autograd composes)
     elif forward_ad._current_level >= 0 or any(_is_functorch_wrapped(t) for t in ts):
         return False
     for t in ts:
         if not _ops.native(t) or t.dtype not in (torch.float32, torch.float64):
             return False
-    return not (torch.is_grad_enabled() and any(t.requires_grad for t in ts))
+    return with_grad or not _needs_grad(*ts)
 
 
 def _broadcast_batch(fn, operands):
@@ -44,7 +52,7 @@ def _broadcast_batch(fn, operands):
         if t.device != first.device:
             raise ValueError(f"{fn}: arguments must be on the same device, got {first.device} and {t.device}")
     try:
-        return torch.broadcast_shapes(*(t.shape[: t.dim() - k] for t, k in operands))
+        return _ops.broadcast_shapes(*(t.shape[: t.dim() - k] for t, k in operands))
     except RuntimeError:
         raise ValueError(f"{fn}: batch shapes do not broadcast: "
                          + ", ".join(_ops._shape(t) for t, _ in operands)) from None
@@ -146,6 +154,37 @@ def solve_spd(A: torch.Tensor, b: torch.Tensor, damping: Optional[torch.Tensor] 
     A, b, damping = A.expand(batch + (k, k)), b.expand(batch + (k,)), damping.expand(batch + (k,))
     if A.dtype in _HALF:
         return _through_float32(solve_spd, A, b, damping)
-    if _fused(A, b, damping):
+    if _fused(A, b, damping, with_grad=True):
+        if _needs_grad(A, b, damping):
+            return _SolveSpd.apply(A, b, damping)
         return torch.ops.torchlie.solve_spd.default(A, b, damping)
     return ref.solve_spd(A, b, damping)
+
+
+class _SolveSpd(torch.autograd.Function):
+    """solve_spd's fused forward and its fused first-order backward (torchlie::solve_spd_backward:
+    with M = A + diag(damping) and x = M^-1 b, gb = M^-1 gx, the gradient of A the symmetric part
+    of -gb x^T, as torch.linalg.cholesky's, and that of the damping its diagonal; zero for a
+    problem whose M is not positive definite or whose damping is not finite, whose x is NaN
+    whatever its operands, as on the composed path). A backward that must itself be
+    differentiable (create_graph=True) differentiates the composed formulas
+    (torchlie.reference.estimation) instead."""
+
+    @staticmethod
+    def forward(ctx, A, b, damping):
+        x, info = torch.ops.torchlie.solve_spd.default(A, b, damping)
+        ctx.save_for_backward(A, b, damping, x)
+        ctx.mark_non_differentiable(info)
+        return x, info
+
+    @staticmethod
+    def backward(ctx, gx, _ginfo):
+        A, b, damping, x = ctx.saved_tensors
+        if not torch.is_grad_enabled():
+            return torch.ops.torchlie.solve_spd_backward.default(A, damping, x, gx)
+        needs = ctx.needs_input_grad
+        wanted = [t for t, need in zip((A, b, damping), needs) if need]
+        with torch.enable_grad():
+            out = ref.solve_spd(A, b, damping)[0]
+        grads = iter(torch.autograd.grad(out, wanted, gx, create_graph=True, allow_unused=True))
+        return tuple(next(grads) if need else None for need in needs)

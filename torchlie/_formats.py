@@ -20,7 +20,7 @@ _ORDERS = ("xyzw", "wxyz")
 
 
 # ---------------------------------------------------------------------------------- checks
-from ._ops import _shape  # "(3,)", "(2, 4)"
+from ._ops import _shape, broadcast_shapes  # _shape: "(3,)", "(2, 4)"
 
 
 def _check_float(g: GroupInfo, op, t, what, allow_complex=False):
@@ -57,7 +57,7 @@ def _batch(g: GroupInfo, op, *pairs):
     """Broadcast batch shape of (tensor, number of trailing non-batch dims) pairs."""
     shapes = [t.shape[: t.dim() - k] for t, k in pairs]
     try:
-        return torch.broadcast_shapes(*shapes)
+        return broadcast_shapes(*shapes)
     except RuntimeError:
         raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: "
                          + " and ".join(_shape(t) for t, _ in pairs)) from None
@@ -232,7 +232,7 @@ def _wrap(x):
 
 # ---------------------------------------------------------------------------------- SE3 / Sim3
 def _rt_matrix(R, t, corner):
-    batch = torch.broadcast_shapes(R.shape[:-2], t.shape[:-1], corner.shape)
+    batch = broadcast_shapes(R.shape[:-2], t.shape[:-1], corner.shape)
     r = R.shape[-1]
     R = R.expand(batch + (r, r))
     t = t.expand(batch + (r,))

@@ -191,8 +191,8 @@ class LieGroup:
         for t in (p, target, weight):
             _ops.check_pair(g, op, X, t)
         try:
-            per_point = torch.broadcast_shapes(p.shape[:-1], target.shape[:-1], weight.shape)
-            batch = torch.broadcast_shapes(X.shape[:-2], per_point[:-1])
+            per_point = _ops.broadcast_shapes(p.shape[:-1], target.shape[:-1], weight.shape)
+            batch = _ops.broadcast_shapes(X.shape[:-2], per_point[:-1])
         except RuntimeError:
             raise ValueError(f"{g.name}.{op}: shapes do not broadcast: X {_ops._shape(X)}, points "
                              f"{_ops._shape(p)}, targets {_ops._shape(target)}, weights {_ops._shape(weight)}") from None
@@ -283,8 +283,8 @@ class LieGroup:
         if weight.dim() < 1:
             raise ValueError(f"{g.name}.{op}: expected weights of shape (..., P), got {_ops._shape(weight)}")
         try:
-            per_point = torch.broadcast_shapes(p.shape[:-1], uv.shape[:-1], weight.shape)
-            batch = torch.broadcast_shapes(X.shape[:-2], K.shape[:-2], per_point[:-1])
+            per_point = _ops.broadcast_shapes(p.shape[:-1], uv.shape[:-1], weight.shape)
+            batch = _ops.broadcast_shapes(X.shape[:-2], K.shape[:-2], per_point[:-1])
         except RuntimeError:
             raise ValueError(f"{g.name}.{op}: shapes do not broadcast: X {_ops._shape(X)}, points {_ops._shape(p)}, "
                              f"image points {_ops._shape(uv)}, intrinsics {_ops._shape(K)}, weights "

@@ -22,6 +22,7 @@ from ._groups import GROUPS, GroupInfo
 from ._optable import FUNCTIONS, JACOBIAN_KINDS, OPS, Op
 
 _NATIVE_DEVICES = ("cpu", "meta")
+_compiling = torch.compiler.is_compiling
 
 
 def _shape(t):
@@ -30,6 +31,28 @@ def _shape(t):
 
 
 _FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+
+
+def broadcast_shapes(*shapes):
+    """torch.broadcast_shapes of concrete shapes, in pure Python: torch's costs about 17 us a call
+    in eager mode, as much as a small fused kernel, and the functions that broadcast several
+    operands (the normal equations, solve_spd, the format conversions) call it on every call.
+    Raises RuntimeError as torch's does; symbolic shapes (torch.compile) take torch's."""
+    if _compiling():
+        return torch.broadcast_shapes(*shapes)
+    ndim = max((len(s) for s in shapes), default=0)
+    out = [1] * ndim
+    for s in shapes:
+        offset = ndim - len(s)
+        for i, n in enumerate(s):
+            o = out[offset + i]
+            if n != o:
+                if o == 1:
+                    out[offset + i] = n
+                elif n != 1:
+                    raise RuntimeError(f"shape mismatch: objects cannot be broadcast to a single shape: "
+                                       f"{', '.join(str(tuple(x)) for x in shapes)}")
+    return torch.Size(out)
 
 
 # ------------------------------------------------------------------ validation (Python side)
@@ -74,7 +97,7 @@ def check_pair(g: GroupInfo, op, a, b):
 
 def broadcast_batch(g: GroupInfo, op, a, ta, b, tb):
     try:
-        return torch.broadcast_shapes(tuple(a.shape[: a.dim() - ta]), tuple(b.shape[: b.dim() - tb]))
+        return broadcast_shapes(a.shape[: a.dim() - ta], b.shape[: b.dim() - tb])
     except RuntimeError:
         raise ValueError(f"{g.name}.{op}: batch shapes do not broadcast: {_shape(a)} and {_shape(b)}") from None
 
@@ -211,11 +234,12 @@ def validate_normal_equations_backward(g: GroupInfo, op: Op, args):
 
 def validate_function(name, args):
     """The checks of a function of no group (torchlie::hartley_normalize, homography_dlt,
-    solve_spd; the same as its C++ kernel's, float16 / bfloat16 aside, which the public functions
+    solve_spd, solve_spd_backward; the same as its C++ kernel's, float16 / bfloat16 aside, which the public functions
     compute in float32): dtypes, one dtype and device, and exact shapes."""
     fn = f"torchlie.{name}"
     what = {"hartley_normalize": ("points",), "homography_dlt": ("points", "points", "weights"),
-            "solve_spd": ("matrix", "right-hand side", "damping")}[name]
+            "solve_spd": ("matrix", "right-hand side", "damping"),
+            "solve_spd_backward": ("matrix", "damping", "solution", "gradient")}[name]
     for t, w in zip(args, what):
         if not isinstance(t, torch.Tensor) or t.dtype not in _FLOATS:
             raise TypeError(f"{fn}: expected float32 or float64 {w}, got "
@@ -239,14 +263,13 @@ def validate_function(name, args):
         if w.shape != src.shape[:-1]:
             raise ValueError(f"{fn}: expected weights of shape {_shape_of(src.shape[:-1])}, got {_shape(w)}")
     else:
-        A, b, d = args
+        A = args[0]
         if A.dim() < 2 or A.shape[-1] != A.shape[-2] or not 1 <= A.shape[-1] <= 16:
             raise ValueError(f"{fn}: expected square matrices of shape (..., k, k) with 1 <= k <= 16, got {_shape(A)}")
         expected = tuple(A.shape[:-1])
-        if tuple(b.shape) != expected:
-            raise ValueError(f"{fn}: expected right-hand sides of shape {_shape_of(expected)}, got {_shape(b)}")
-        if tuple(d.shape) != expected:
-            raise ValueError(f"{fn}: expected damping of shape {_shape_of(expected)}, got {_shape(d)}")
+        for t, w in zip(args[1:], what[1:]):
+            if tuple(t.shape) != expected:
+                raise ValueError(f"{fn}: expected a {w} of shape {_shape_of(expected)}, got {_shape(t)}")
 
 
 def _register_function_fakes():
@@ -262,6 +285,8 @@ def _register_function_fakes():
                 return a.new_empty(a.shape[:-2] + (d + 1, d + 1)), a.new_empty(a.shape)
             if name == "homography_dlt":
                 return a.new_empty(a.shape[:-2] + (3, 3))
+            if name == "solve_spd_backward":
+                return a.new_empty(a.shape), a.new_empty(a.shape[:-1]), a.new_empty(a.shape[:-1])
             return args[1].new_empty(args[1].shape), a.new_empty(a.shape[:-2], dtype=torch.int32)
         return kernel
 

@@ -62,11 +62,13 @@ OPS = {op.name: op for op in (
 
 DIFFERENTIABLE = tuple(name for name, op in OPS.items() if op.backward is not None)
 
-# The functions that belong to no group (csrc/library/functions.def), torchlie::<name>: forward
-# only, float32 / float64; their arguments' kinds: ``points`` (..., P, d), ``planar_points``
-# (..., P, 2), ``weights`` (..., P), ``spd_matrix`` (..., k, k), ``vector`` (..., k).
+# The functions that belong to no group (csrc/library/functions.def), torchlie::<name>: float32 /
+# float64, forward only but for solve_spd's first-order backward (solve_spd_backward); their
+# arguments' kinds: ``points`` (..., P, d), ``planar_points`` (..., P, 2), ``weights`` (..., P),
+# ``spd_matrix`` (..., k, k), ``vector`` (..., k).
 FUNCTIONS = {
     "hartley_normalize": ("points",),
     "homography_dlt": ("planar_points", "planar_points", "weights"),
     "solve_spd": ("spd_matrix", "vector", "vector"),
+    "solve_spd_backward": ("spd_matrix", "vector", "vector", "vector"),
 }

@@ -260,6 +260,72 @@ std::tuple<at::Tensor, at::Tensor> solve_spd(const at::Tensor& A_, const at::Ten
   return {x, info};
 }
 
+// solve_spd's backward over problems [e0, e1): with M = A + diag(damping), x = M^-1 b and g the
+// gradient of x, gb = M^-1 g (one more solve), and the gradient of M is -gb x^T: gA is its
+// symmetric part (the gradient of a symmetric A, as torch.linalg.cholesky's, which reads one
+// triangle) and gd its diagonal. Where M is not positive definite or the damping is not finite the
+// forward's x is NaN whatever the operands and every gradient is 0; a non-finite g gives NaN ones.
+template <class T>
+void solve_spd_backward_range(int k, const T* Ap, const T* dp, const T* xp, const T* gp, T* gAp, T* gbp, T* gdp,
+                              int64_t e0, int64_t e1) {
+  const SolveOne solve = kSolvers[k - 1];
+  real Ae[kMaxSystem * kMaxSystem], ge[kMaxSystem], damping[kMaxSystem], x[kMaxSystem];
+  for (int64_t e = e0; e < e1; ++e) {
+    for (int i = 0; i < k * k; ++i) Ae[i] = static_cast<real>(Ap[e * k * k + i]);
+    for (int i = 0; i < k; ++i) {
+      ge[i] = static_cast<real>(gp[e * k + i]);
+      damping[i] = static_cast<real>(dp[e * k + i]);
+      x[i] = static_cast<real>(xp[e * k + i]);
+    }
+    const int fail = solve(Ae, damping, ge);
+    if (fail > 0 || has_nonfinite(damping, k)) {  // (x is NaN: no gradient reaches the operands)
+      for (int i = 0; i < k; ++i) gbp[e * k + i] = gdp[e * k + i] = 0;
+      for (int i = 0; i < k * k; ++i) gAp[e * k * k + i] = 0;
+      continue;
+    }
+    if (fail != 0)  // a non-finite gradient g
+      for (int i = 0; i < k; ++i) ge[i] = kNaN;
+    for (int i = 0; i < k; ++i) {
+      gbp[e * k + i] = static_cast<T>(ge[i]);
+      gdp[e * k + i] = static_cast<T>(-(ge[i] * x[i]));
+      for (int j = 0; j < k; ++j) gAp[(e * k + i) * k + j] = static_cast<T>(-0.5 * (ge[i] * x[j] + ge[j] * x[i]));
+    }
+  }
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> solve_spd_backward(const at::Tensor& A_, const at::Tensor& d_,
+                                                                  const at::Tensor& x_, const at::Tensor& g_) {
+  const char* fn = "solve_spd_backward";
+  check_float(fn, A_, "matrix");
+  check_same(fn, A_, d_);
+  check_same(fn, A_, x_);
+  check_same(fn, A_, g_);
+  TORCH_CHECK_VALUE(A_.dim() >= 2 && A_.size(-1) == A_.size(-2) && A_.size(-1) >= 1 && A_.size(-1) <= kMaxSystem,
+                    "torchlie.", fn, ": expected square matrices of shape (..., k, k) with 1 <= k <= ", kMaxSystem,
+                    ", got ", shape_str(A_.sizes()));
+  const int k = static_cast<int>(A_.size(-1));
+  const auto vector = concat(batch_of(A_, 2), {k});
+  const std::pair<const at::Tensor*, const char*> vectors[] = {{&d_, "damping"}, {&x_, "solution"}, {&g_, "gradient"}};
+  for (const auto& [t, what] : vectors)
+    TORCH_CHECK_VALUE(t->sizes().equals(vector), "torchlie.", fn, ": expected a ", what, " of shape ",
+                      shape_str(vector), ", got ", shape_str(t->sizes()));
+  const auto A = A_.contiguous(), d = d_.contiguous(), x = x_.contiguous(), g = g_.contiguous();
+  const int64_t B = numel_of(batch_of(A_, 2));
+  auto gA = new_output(A.sizes(), A.options()), gb = new_output(g.sizes(), g.options()),
+       gd = new_output(g.sizes(), g.options());
+  if (B == 0) return {gA, gb, gd};
+  AT_DISPATCH_FLOATING_TYPES(A.scalar_type(), "solve_spd_backward", [&] {
+    const scalar_t *Ap = A.const_data_ptr<scalar_t>(), *dp = d.const_data_ptr<scalar_t>(),
+                   *xp = x.const_data_ptr<scalar_t>(), *gp = g.const_data_ptr<scalar_t>();
+    scalar_t *gAp = gA.mutable_data_ptr<scalar_t>(), *gbp = gb.mutable_data_ptr<scalar_t>(),
+             *gdp = gd.mutable_data_ptr<scalar_t>();
+    at::parallel_for(0, B, grain_for(k * k * k / 4), [&](int64_t b0, int64_t b1) {
+      solve_spd_backward_range<scalar_t>(k, Ap, dp, xp, gp, gAp, gbp, gdp, b0, b1);
+    });
+  });
+  return {gA, gb, gd};
+}
+
 // ------------------------------------------------------------------ normalised DLT
 // The weighted normalised DLT: with both point sets Hartley-normalised (x = T1 src, u = T2 dst),
 // h = vec(Hn) (row-major) is the unit vector minimising sum_i w_i |A_i h|^2, A_i the two DLT rows
