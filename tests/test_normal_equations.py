@@ -87,7 +87,7 @@ def test_fused_backward_equals_composed_gradients(name, dtype):
     got = torch.autograd.grad(G.act_normal_equations(*args), args, tuple(g.to(dtype) for g in grads))
     ref_args = [a.detach().double().requires_grad_() for a in inputs]
     ref = torch.autograd.grad(G._act_normal_equations_composed(*ref_args), ref_args, grads)
-    # measured: float64 <= 5.2e-16, float32 <= 1.3e-7 relative to each gradient's largest entry
+    # measured: float64 <= 4.2e-16, float32 <= 1.3e-7 relative to each gradient's largest entry
     # (float32 operands are computed in double, the gradients rounded to float32)
     tol = 2e-15 if dtype == F64 else 5e-7
     for what, a, b in zip(("X", "p", "target", "weight"), got, ref):

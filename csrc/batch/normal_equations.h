@@ -246,18 +246,143 @@ __attribute__((always_inline)) inline void load_sum_gradients(const T* gH, const
   }
 }
 
+// One point's term of act_normal_equations' backward. With q = X p~, x = q_{0..d-1} / q_d
+// (x = q for d = n), r = x - target and J_ak = ((G_k q)_a - x_a (G_k q)_d) / q_d (G_k q for
+// d = n) -- Generic<G>::act and act_jacobian -- and S = gH + gH^T:
+//   Jbar_a = w (S J_a + r_a gg),  rbar_a = w (J_a . gg + 2 gc r_a),
+//   wbar = sum_a (J_a . S J_a / 2 + r_a J_a . gg + gc r_a^2),
+// taken back through J and r to q, then to X (added to gX, the n x n entries), the point (gp)
+// and its target (gt). The generators enter only through G_k q and its adjoint, whose zero
+// entries fold away at compile time (the loops over the constexpr table are unrolled), so J's
+// structural zeros drop out of S J as well.
+template <class G>
+struct ActedPoint {
+  static constexpr int K = G::K, N = G::N, D = G::D;
+  static constexpr bool kDehomogenise = D < N;
+  __attribute__((always_inline)) static inline void backward(const real* X, const real* p, const real* target, real w,
+                                                             const real (*S)[K], const real* gg, real gc, real* gX,
+                                                             real* gp, real* gt, real& gw) {
+    real ph[N], q[N];
+    for (int a = 0; a < D; ++a) ph[a] = p[a];
+    if constexpr (kDehomogenise) ph[D] = 1;
+    matmul<N, N, 1>(X, ph, q);
+    const real iw = kDehomogenise ? 1 / q[N - 1] : real(1);
+    real x[D], r[D], Gq[K][N], J[D][K];
+    for (int a = 0; a < D; ++a) x[a] = q[a] * iw, r[a] = x[a] - target[a];
+#pragma GCC unroll 16
+    for (int k = 0; k < K; ++k) {
+#pragma GCC unroll 16
+      for (int m = 0; m < N; ++m) Gq[k][m] = 0;
+#pragma GCC unroll 16
+      for (int e = 0; e < N * N; ++e)
+        if (G::gens[k][e] != 0) Gq[k][e / N] += G::gens[k][e] * q[e % N];  // the test folds at compile time
+#pragma GCC unroll 16
+      for (int a = 0; a < D; ++a) J[a][k] = kDehomogenise ? (Gq[k][a] - x[a] * Gq[k][N - 1]) * iw : Gq[k][a];
+    }
+    real Jbar[D][K], rbar[D];
+    gw = 0;
+    for (int a = 0; a < D; ++a) {
+      real Jg = 0, JSJ = 0;
+#pragma GCC unroll 16
+      for (int k = 0; k < K; ++k) {
+        real SJ = 0;
+#pragma GCC unroll 16
+        for (int l = 0; l < K; ++l) SJ += S[k][l] * J[a][l];
+        Jg += J[a][k] * gg[k];
+        JSJ += J[a][k] * SJ;
+        Jbar[a][k] = w * (SJ + r[a] * gg[k]);
+      }
+      rbar[a] = w * (Jg + 2 * gc * r[a]);
+      gw += JSJ / 2 + r[a] * Jg + gc * r[a] * r[a];
+      gt[a] = -rbar[a];
+    }
+    // through J to G_k q (then q), x and 1 / q_d
+    real qbar[N] = {}, xbar[D], iwbar = 0;
+    for (int a = 0; a < D; ++a) xbar[a] = rbar[a];
+#pragma GCC unroll 16
+    for (int k = 0; k < K; ++k) {
+      real Gqbar[N] = {};
+#pragma GCC unroll 16
+      for (int a = 0; a < D; ++a) {
+        if constexpr (kDehomogenise) {
+          Gqbar[a] = Jbar[a][k] * iw;
+          Gqbar[N - 1] -= Jbar[a][k] * x[a] * iw;
+          xbar[a] -= Jbar[a][k] * Gq[k][N - 1] * iw;
+          iwbar += Jbar[a][k] * (Gq[k][a] - x[a] * Gq[k][N - 1]);
+        } else {
+          Gqbar[a] = Jbar[a][k];
+        }
+      }
+#pragma GCC unroll 16
+      for (int e = 0; e < N * N; ++e)
+        if (G::gens[k][e] != 0) qbar[e % N] += G::gens[k][e] * Gqbar[e / N];
+    }
+    // x = q_{0..d-1} / q_d
+    for (int a = 0; a < D; ++a) qbar[a] += xbar[a] * iw;
+    if constexpr (kDehomogenise) {
+      for (int a = 0; a < D; ++a) iwbar += xbar[a] * q[a];
+      qbar[N - 1] -= iwbar * iw * iw;
+    }
+    // q = X p~
+    for (int i = 0; i < N; ++i)
+      for (int j = 0; j < N; ++j) gX[i * N + j] += qbar[i] * ph[j];
+    for (int j = 0; j < D; ++j) {
+      real s = 0;
+      for (int i = 0; i < N; ++i) s += X[i * N + j] * qbar[i];
+      gp[j] = s;
+    }
+  }
+};
+
+// act_normal_equations_backward over problems [b0, b1) (P points each), compiled for AVX2+FMA
+// and baseline through simd_dispatch_avx2 (ActBackwardBody)
+template <class G, class T>
+__attribute__((always_inline)) inline void act_backward_range(const T* Xp, const T* pp, const T* tp, const T* wp,
+                                                              const T* gHp, const T* ggp, const T* gcp, T* gXp,
+                                                              T* gpp, T* gtp, T* gwp, int64_t P, int64_t b0,
+                                                              int64_t b1) {
+  constexpr int K = G::K, N = G::N, D = G::D;
+  for (int64_t b = b0; b < b1; ++b) {
+    real Xe[N * N], S[K][K], gge[K], gXe[N * N] = {};
+    for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e];
+    load_sum_gradients<K>(gHp + b * K * K, ggp + b * K, S, gge);
+    const real gce = gcp[b];
+    for (int64_t i = 0; i < P; ++i) {
+      const int64_t pi = b * P + i;
+      real pe[D], te[D], gpe[D], gte[D], gwe;
+      for (int a = 0; a < D; ++a) pe[a] = pp[pi * D + a], te[a] = tp[pi * D + a];
+      ActedPoint<G>::backward(Xe, pe, te, real(wp[pi]), S, gge, gce, gXe, gpe, gte, gwe);
+      for (int a = 0; a < D; ++a) {
+        gpp[pi * D + a] = static_cast<T>(gpe[a]);
+        gtp[pi * D + a] = static_cast<T>(gte[a]);
+      }
+      gwp[pi] = static_cast<T>(gwe);
+    }
+    for (int e = 0; e < N * N; ++e) gXp[b * N * N + e] = static_cast<T>(gXe[e]);
+  }
+}
+template <class G, class T>
+struct ActBackwardBody {
+  template <class... A>
+  TORCHLIE_TARGET_AVX2 __attribute__((always_inline)) static void simd(A... a) {
+    act_backward_range<G, T>(a...);
+  }
+  template <class... A>
+  __attribute__((always_inline)) static void baseline(A... a) {
+    act_backward_range<G, T>(a...);
+  }
+};
+
 // The backward of act_normal_equations (a first-order backward, as project_normal_equations'):
 // from the gradients gH (..., k, k), gg (..., k), gc (...) of its three sums, with S = gH + gH^T,
 // per point Jbar = w (J S + r gg^T) (d x k), rbar = w (J gg + 2 gc r) and
 // wbar = sum_a (J_a . S J_a / 2 + r_a J_a . gg + gc r_a^2), then through r = act(X, p) - target
-// and J = act_jacobian(X, p) by the generic backward formulas (Generic<G>::act_backward,
-// act_jacobian_backward): the gradients of X (its n x n entries), p, target and the weights.
+// and J = act_jacobian(X, p) (ActedPoint above): the gradients of X (its n x n entries), p,
+// target and the weights.
 template <class G>
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> act_normal_equations_backward(
     const at::Tensor& X_, const at::Tensor& p_, const at::Tensor& t_, const at::Tensor& w_, const at::Tensor& gH_,
     const at::Tensor& gg_, const at::Tensor& gc_) {
-  constexpr int K = G::K, N = G::N, D = G::D;
-  using Gen = Generic<G>;
   const char* op = "act_normal_equations_backward";
   check_normal_equations_operands<G>(op, X_, p_, t_, w_);
   const auto batch = batch_of(X_, 2);
@@ -278,41 +403,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> act_normal_equations_
     scalar_t *gXp = gX.mutable_data_ptr<scalar_t>(), *gpp = gp.mutable_data_ptr<scalar_t>(),
              *gtp = gt.mutable_data_ptr<scalar_t>(), *gwp = gw.mutable_data_ptr<scalar_t>();
     at::parallel_for(0, B, std::max<int64_t>(1, 4096 / std::max<int64_t>(P, 1)), [&](int64_t b0, int64_t b1) {
-      for (int64_t b = b0; b < b1; ++b) {
-        real Xe[N * N], S[K][K], gge[K], gXe[N * N] = {};
-        for (int e = 0; e < N * N; ++e) Xe[e] = Xp[b * N * N + e];
-        load_sum_gradients<K>(gHp + b * K * K, ggp + b * K, S, gge);
-        const real gce = gcp[b];
-        for (int64_t i = 0; i < P; ++i) {
-          const int64_t pi = b * P + i;
-          real pe[D], x[D], J[D * K], Jbar[D * K], rbar[D], gXa[N * N], gpa[D], gXj[N * N], gpj[D];
-          for (int a = 0; a < D; ++a) pe[a] = pp[pi * D + a];
-          Gen::act(Xe, pe, D, x);
-          Gen::act_jacobian(Xe, pe, D, J);
-          const real wi = wp[pi];
-          real gwe = 0;
-          for (int a = 0; a < D; ++a) {
-            const real r = x[a] - real(tp[pi * D + a]);
-            real Jg = 0, JSJ = 0;
-            for (int k = 0; k < K; ++k) {
-              real SJ = 0;
-              for (int l = 0; l < K; ++l) SJ += S[k][l] * J[a * K + l];
-              Jg += J[a * K + k] * gge[k];
-              JSJ += J[a * K + k] * SJ;
-              Jbar[a * K + k] = wi * (SJ + r * gge[k]);
-            }
-            rbar[a] = wi * (Jg + 2 * gce * r);
-            gwe += JSJ / 2 + r * Jg + gce * r * r;
-            gtp[pi * D + a] = static_cast<scalar_t>(-rbar[a]);
-          }
-          Gen::act_backward(Xe, pe, rbar, D, gXa, gpa);
-          Gen::act_jacobian_backward(Xe, pe, Jbar, D, gXj, gpj);
-          for (int e = 0; e < N * N; ++e) gXe[e] += gXa[e] + gXj[e];
-          for (int a = 0; a < D; ++a) gpp[pi * D + a] = static_cast<scalar_t>(gpa[a] + gpj[a]);
-          gwp[pi] = static_cast<scalar_t>(gwe);
-        }
-        for (int e = 0; e < N * N; ++e) gXp[b * N * N + e] = static_cast<scalar_t>(gXe[e]);
-      }
+      simd_dispatch_avx2<ActBackwardBody<G, scalar_t>>(Xp, pp, tp, wp, gHp, ggp, gcp, gXp, gpp, gtp, gwp, P, b0, b1);
     });
   });
   return {gX, gp, gt, gw};
