@@ -81,6 +81,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import bench_report  # noqa: E402  (the target criterion, benchmarks/bench_report.py)
 
 TARGET_B = 262144     # the batch size the target is checked at (the largest run below it if absent)
+IN_CACHE_B = 4096     # the largest batch whose operands stay in cache (the target table's "in cache" column)
 TARGET_CALL_S = 2.0   # at that size a peer is skipped as slow only above this (also with --quick)
 
 warnings.filterwarnings("ignore")
@@ -1465,12 +1466,25 @@ def main(argv=None):
            f"{bench_report.criterion_text()}. The fastest peer is the fastest measured (not extrapolated) "
            "cell of the row.", "", "**" + summary.split("; misses:")[0] + "**", ""]
     if misses:
-        md += ["| op | group | dtype | mode | torchlie | torchlie / floor | floor limit | speedup vs fastest peer |",
-               "|---|---|---|---|---:|---:|---:|---:|"]
+        cache_B = max((b for b in cfg.sizes if 1 < b <= IN_CACHE_B), default=None)
+        if cache_B:
+            md += [f"**in cache**: torchlie / floor at the per-element time of B = {cache_B}, whose operands stay "
+                   "in cache, less the B = 1 call's time (per-call overhead): (t(B = "
+                   f"{cache_B}) − t(1)) × {tB_target} / {cache_B} / floor, the arithmetic's own share of the ratio. "
+                   "Where it is at or above the floor limit, the row's arithmetic alone (its kernel's operation "
+                   "count) misses the floor leg; where it is well below, the memory traffic at the large batch "
+                   "makes up the rest.", ""]
+        md += ["| op | group | dtype | mode | torchlie | torchlie / floor | floor limit | in cache | "
+               "speedup vs fastest peer |", "|---|---|---|---|---:|---:|---:|---:|---:|"]
         for r, v in misses:
+            ic = None
+            if cache_B:
+                small, call = (results.get((f"{r.op}/{r.group}", r.mode, r.dtype, b)) for b in (cache_B, 1))
+                if small and call:
+                    ic = bench_report.in_cache_ratio(small["torchlie"].t, call["torchlie"].t, cache_B, r.B, r.floor)
             md.append(f"| {r.op} | {r.group} | {r.dtype} | {r.mode} | {fmt_t(r.t)} | "
                       + (bench_report.fmt_ratio(v.floor_ratio) if v.floor_ratio is not None else "—")
-                      + f" | {v.floor_limit:g}× | "
+                      + f" | {v.floor_limit:g}× | " + (bench_report.fmt_ratio(ic) if ic is not None else "—") + " | "
                       + (f"{bench_report.fmt_ratio(v.speedup)} vs {r.peer}" if v.speedup is not None
                          else "no measured peer") + " |")
         md.append("")

@@ -79,6 +79,18 @@ def describe_miss(row: Row, v: Verdict) -> str:
     return f"{row.op}/{row.group} {row.dtype} {row.mode}: {sp}, {fl} (limit {v.floor_limit:g}×)"
 
 
+def in_cache_ratio(t_cache: Optional[float], t_call: Optional[float], B_cache: int, B: int,
+                   floor: Optional[float]) -> Optional[float]:
+    """torchlie / floor that a row at batch B would have at the per-element time measured at a
+    batch B_cache small enough for its operands to stay in cache, the per-call cost t_call (the
+    B = 1 call) taken off: (t_cache - t_call) * B / B_cache / floor -- the arithmetic's own share
+    of the ratio. Above the row's floor limit, its arithmetic alone misses the floor leg, however
+    the memory traffic is arranged. None where a number is missing."""
+    if not (t_cache and floor and B_cache) or t_call is None:
+        return None
+    return max(t_cache - t_call, 0.0) * B / B_cache / floor
+
+
 def summarize(rows: Iterable[Row]) -> Tuple[str, List[Tuple[Row, Verdict]]]:
     """(summary line, the rows that miss with their verdicts), in the rows' order."""
     rows = list(rows)

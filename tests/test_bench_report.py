@@ -72,3 +72,13 @@ def test_summary_counts_and_lists_misses():
 def test_ratio_format():
     got = [rep.fmt_ratio(x) for x in (0.1123, 5.51, 27.3, 99.7, 193.4, 3100.2)]
     assert got == ["0.11×", "5.5×", "27×", "100×", "193×", "3100×"]
+
+
+def test_in_cache_ratio():
+    # 40 us at B = 4096 with a 4 us call: 36 us of arithmetic, x 64 = 2304 us at B = 262144
+    r = rep.in_cache_ratio(40 * US, 4 * US, 4096, 262144, 1152 * US)
+    assert abs(r - 2.0) < 1e-12
+    assert rep.in_cache_ratio(3 * US, 4 * US, 4096, 262144, 10 * US) == 0.0   # the call's cost only
+    assert rep.in_cache_ratio(None, 4 * US, 4096, 262144, 10 * US) is None
+    assert rep.in_cache_ratio(40 * US, None, 4096, 262144, 10 * US) is None
+    assert rep.in_cache_ratio(40 * US, 4 * US, 4096, 262144, None) is None
