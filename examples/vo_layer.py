@@ -256,15 +256,14 @@ def available_peers():
     return out
 
 
-def time_train_steps(solver, net, data, n_steps, steps, warmup=3):
-    """Median wall time (ms) of a full training step (forward through solver, backward, Adam)."""
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    p, q, f, T_gt, _ = data
+def _median_step_ms(step_loss, params, n_steps, warmup=3):
+    """Median wall time (ms) of step_loss() -- a training step's forward -- with its backward and an
+    Adam step on params."""
+    opt = torch.optim.Adam(params, lr=1e-3)
     ts = []
     for i in range(n_steps + warmup):
         t0 = time.perf_counter()
-        T = solver(p, q, lambda k, e2: net(f, e2, k), steps)
-        loss = pose_loss(T, T_gt)
+        loss = step_loss()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -272,26 +271,23 @@ def time_train_steps(solver, net, data, n_steps, steps, warmup=3):
             ts.append(time.perf_counter() - t0)
     ts.sort()
     return 1e3 * ts[len(ts) // 2]
+
+
+def time_train_steps(solver, net, data, n_steps, steps, warmup=3):
+    """Median wall time (ms) of a full training step (forward through solver, backward, Adam)."""
+    p, q, f, T_gt, _ = data
+    return _median_step_ms(lambda: pose_loss(solver(p, q, lambda k, e2: net(f, e2, k), steps), T_gt),
+                           net.parameters(), n_steps, warmup)
 
 
 def time_weight_net(net, data, n_steps, steps, warmup=3):
     """Median wall time (ms) of the training step's weight-net share: its `steps` forward calls
     (one per Gauss-Newton step), their backward and the Adam step, without any solver -- the
     same work in a training step on any library."""
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     p, q, f, _, _ = data
     e2 = ((p - q) ** 2).sum(-1)
-    ts = []
-    for i in range(n_steps + warmup):
-        t0 = time.perf_counter()
-        loss = sum(net(f, e2, k).mean() for k in range(steps))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if i >= warmup:
-            ts.append(time.perf_counter() - t0)
-    ts.sort()
-    return 1e3 * ts[len(ts) // 2]
+    return _median_step_ms(lambda: sum(net(f, e2, k).mean() for k in range(steps)), net.parameters(), n_steps,
+                           warmup)
 
 
 def time_alternated(timers, rounds=4):
