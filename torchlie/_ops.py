@@ -34,10 +34,11 @@ _FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
 
 
 def broadcast_shapes(*shapes):
-    """torch.broadcast_shapes of concrete shapes, in pure Python: torch's costs about 17 us a call
-    in eager mode, as much as a small fused kernel, and the functions that broadcast several
-    operands (the normal equations, solve_spd, the format conversions) call it on every call.
-    Raises RuntimeError as torch's does; symbolic shapes (torch.compile) take torch's."""
+    """torch.broadcast_shapes of concrete shapes, in pure Python: torch's costs 11-15 us a call in
+    eager mode (three 2-d shapes; this one 1.7 us), as much as a small fused kernel, and the
+    functions that broadcast several operands (the normal equations, solve_spd, the format
+    conversions) call it on every call. Raises RuntimeError as torch's does; symbolic shapes
+    (torch.compile) take torch's."""
     if _compiling():
         return torch.broadcast_shapes(*shapes)
     ndim = max((len(s) for s in shapes), default=0)
