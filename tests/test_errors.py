@@ -5,6 +5,8 @@ import re
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from conftest import API_ARGS, DIMS, GROUP_NAMES, api_ops, call, group, make_input, op_params
 
@@ -179,3 +181,19 @@ def test_meta_tensors_give_output_shapes(name, op):
         a = torch.empty((2, 1) + sizes[kinds[0]], device="meta")
         b = torch.empty((1, 7) + sizes[kinds[1]], device="meta")
         assert tuple(call(G, op, a, b).shape) == _expected_shape(name, op, (2, 7))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 3), max_size=4), min_size=1, max_size=4))
+def test_broadcast_shapes_is_torchs(shapes):
+    """torchlie's pure-Python broadcast_shapes (the batch shapes of the multi-operand functions)
+    against torch.broadcast_shapes: the same shape, or a RuntimeError where torch raises one."""
+    from torchlie._ops import broadcast_shapes
+    try:
+        expected = torch.broadcast_shapes(*shapes)
+    except RuntimeError:
+        with pytest.raises(RuntimeError):
+            broadcast_shapes(*shapes)
+        return
+    got = broadcast_shapes(*shapes)
+    assert type(got) is torch.Size and got == expected

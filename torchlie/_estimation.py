@@ -33,7 +33,8 @@ def _fused(*ts, with_grad=False):
     traces."""
     if _compiling():
         if _transforms_active() or (with_grad and _needs_grad(*ts)):
-            return False  # (no batching rule or forward-mode formula; compiled autograd composes)
+            return False  # (no batching rule or forward-mode formula; a compiled trace with
+            # gradients composes the torch-op formulas)
     elif forward_ad._current_level >= 0 or any(_is_functorch_wrapped(t) for t in ts):
         return False
     for t in ts:
@@ -165,10 +166,10 @@ class _SolveSpd(torch.autograd.Function):
     """solve_spd's fused forward and its fused first-order backward (torchlie::solve_spd_backward:
     with M = A + diag(damping) and x = M^-1 b, gb = M^-1 gx, the gradient of A the symmetric part
     of -gb x^T, as torch.linalg.cholesky's, and that of the damping its diagonal; zero for a
-    problem whose M is not positive definite or whose damping is not finite, whose x is NaN
-    whatever its operands, as on the composed path). A backward that must itself be
-    differentiable (create_graph=True) differentiates the composed formulas
-    (torchlie.reference.estimation) instead."""
+    problem whose M is not positive definite (as on the composed path) or whose damping is not
+    finite (where the composed path's 0 * inf gives NaN in part): its x is NaN whatever its
+    operands). A backward that must itself be differentiable (create_graph=True) differentiates
+    the composed formulas (torchlie.reference.estimation) instead."""
 
     @staticmethod
     def forward(ctx, A, b, damping):
