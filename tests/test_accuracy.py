@@ -431,6 +431,42 @@ def test_blocked_exp_isolates_non_finite_lanes():
     assert torch.equal(X[keep], group("SE3").exp(v[keep]))
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_se2_log_block_translation(dtype):
+    """The SE2 log block's V^-1 t (groups/so2/so2_lanes.h: V^-1 = [[A, t/2], [-t/2, A]], A = (t/2)
+    cot(t/2) from the series below t^2 = 1 and from the angle's own sums above it): angles near 0,
+    near +-pi and on both sides of |t| = 1, in one block with rotation blocks scaled by 1e-200 and
+    1e200 (the sums' squares out of range: the per-element rescaled path), against 40-digit mpmath
+    of atan2 and cot of the exact entries; the error in ulps of the terms A t_x, t/2 t_y."""
+    rng = np.random.default_rng(29)
+    B = 800
+    ang = rng.uniform(-math.pi, math.pi, B)
+    ang[::4] = 10.0 ** rng.uniform(-10, 0, B // 4) * rng.choice([-1.0, 1.0], B // 4)
+    ang[1::4] = (math.pi - 10.0 ** rng.uniform(-12, 0, B // 4)) * rng.choice([-1.0, 1.0], B // 4)
+    ang[2::4] = rng.uniform(0.97, 1.03, B // 4) * rng.choice([-1.0, 1.0], B // 4)
+    scale = np.ones(B)
+    scale[3::16], scale[7::16] = 1e-200, 1e200
+    c, s = np.cos(ang) * scale, np.sin(ang) * scale
+    X = np.zeros((B, 3, 3))
+    X[:, 0, 0], X[:, 0, 1], X[:, 1, 0], X[:, 1, 1] = c, -s, s, c
+    X[:, :2, 2] = rng.standard_normal((B, 2))
+    X[:, 2, 2] = 1
+    Xt = torch.tensor(X, dtype=dtype)
+    u = group("SE2").log(Xt).double().numpy()
+    Xe = Xt.double().numpy()
+    eps = float(np.finfo(np.float64 if dtype == torch.float64 else np.float32).eps)
+    worst = 0.0
+    with mpmath.workdps(40):
+        for b in range(B):
+            e = [mpmath.mpf(float(q)) for q in Xe[b].ravel()]
+            th = mpmath.atan2(e[3] - e[1], e[0] + e[4])
+            A = th / 2 * mpmath.cot(th / 2) if th != 0 else mpmath.mpf(1)
+            for got, p, q in ((u[b, 0], A * e[2], th / 2 * e[5]), (u[b, 1], -th / 2 * e[2], A * e[5])):
+                worst = max(worst, float(abs(got - (p + q)) / (eps * (abs(p) + abs(q)))))
+    # measured: 1.47 ulp (float64), 0.49 (float32: the double result rounded once)
+    assert worst <= (2.0 if dtype == torch.float64 else 1.0), worst
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("name", ["SO2", "SE2", "SO3", "SE3"])
 def test_blocked_kernels_lane_position_independent(name, dtype):
