@@ -325,10 +325,13 @@ def test_solve_spd_fused_backward_matches_the_composed_gradient(k, dtype):
         assert (info[..., 1] != 0).all() and (info[..., torch.arange(6) != 1] == 0).all()
         grads.append(torch.autograd.grad(x, args, gx))
         assert ("SolveSpd" in x.grad_fn.name()) == (solve is torchlie.solve_spd)
-    tol = dict(rtol=1e-12, atol=1e-13) if dtype == F64 else dict(rtol=2e-5, atol=2e-5)
+    # relative to each gradient's largest entry; measured over k = 1, 6, 16: float64 <= 1.0e-15,
+    # float32 <= 4.5e-7 (the fused backward computes in double, the composed formulas in float32)
+    tol = 4e-15 if dtype == F64 else 2e-6
     for fused, composed in zip(*grads):  # (a non-finite gradient: NaN here, NaN or Inf there)
         assert torch.equal(fused.isfinite(), composed.isfinite())
-        torch.testing.assert_close(fused.nan_to_num(0, 0, 0), composed.nan_to_num(0, 0, 0), **tol)
+        a, b = fused.double().nan_to_num(0, 0, 0), composed.double().nan_to_num(0, 0, 0)
+        assert ((a - b).abs().amax() / b.abs().amax()).item() <= tol
     gA, gb, gd = grads[0]
     assert (gA[1] == 0).all() and (gb[:, 1] == 0).all() and (gd[1] == 0).all()
     assert gA[2].isnan().all() and gb[0, 5].isnan().all()

@@ -144,44 +144,32 @@ __attribute__((always_inline)) inline double atan2_lane(double y, double x) {
   return y < 0 && b < kPi ? -b : b;
 }
 
-// (t / 2) cot(t / 2) = sum_n (-1)^n B_2n t^2n / (2n)! (B_2n the Bernoulli numbers) for t^2 < 1:
-// 12 terms, the first omitted below 1.4e-19
-inline constexpr double kHalfCot[12] = {1.0,
-                                        -0.083333333333333333333,
-                                        -0.0013888888888888888889,
-                                        -0.000033068783068783068783,
-                                        -8.2671957671957671958e-7,
-                                        -2.0876756987868098979e-8,
-                                        -5.2841901386874931848e-10,
-                                        -1.3382536530684678833e-11,
-                                        -3.3896802963225828668e-13,
-                                        -8.5860620562778445641e-15,
-                                        -2.174868698558061873e-16,
-                                        -5.5090028283602295152e-18};
 // (t / 2) cot(t / 2) for t = atan2(y, x) from x and y themselves (cot(t / 2) = (1 + cos t) /
 // sin t): (t / 2)(r + x) / y for x >= 0, (t / 2) y / (r - x) for x < 0 (no cancellation either
-// side), r = |(x, y)|; the series above for t^2 < 1 (where y may vanish).
+// side), r = |(x, y)|; for t^2 < 1 (where y may vanish) 1 - t^2 vinv with vinv = (1 - (t/2)
+// cot(t/2)) / t^2 by its series (kVinv, simd/lanes.h: 11 terms, the first omitted below 1.4e-19).
 __attribute__((always_inline)) inline double half_cot_lane(double t, double y, double x) {
   const double t2 = t * t;
-  double series = kHalfCot[11];
-#pragma GCC unroll 11
-  for (int j = 10; j >= 0; --j) series = kHalfCot[j] + t2 * series;
+  double vinv = kVinv[10];
+#pragma GCC unroll 10
+  for (int j = 9; j >= 0; --j) vinv = kVinv[j] + t2 * vinv;
   const double r = std::sqrt(x * x + y * y);
   const double num = x >= 0 ? r + x : y, den = x >= 0 ? y : r - x;
-  return t2 < 1 ? series : 0.5 * t * num / (den != 0 ? den : 1.0);
+  return t2 < 1 ? 1 - t2 * vinv : 0.5 * t * num / (den != 0 ? den : 1.0);
 }
-// Do x and y lie where their squares neither overflow nor lose precision (half_cot_lane's r)
-__attribute__((always_inline)) inline bool half_cot_in_range(double y, double x) {
+// Does half_cot_lane serve angle t of sums (y, x) as they are: t in the series' range, or x and y
+// where their squares neither overflow nor lose precision (NaN compares false)
+__attribute__((always_inline)) inline bool half_cot_lane_ok(double t, double y, double x) {
   const double m = std::max(std::abs(x), std::abs(y));
-  return m >= 0x1p-480 && m <= 0x1p480;  // (NaN compares false)
+  return t * t < 1 || (m >= 0x1p-480 && m <= 0x1p480);
 }
 
 // The log of n <= kCoeffBlock contiguous SO2 / SE2 matrices (n x 2 x 2 / n x 3 x 3) into
 // theta in (-pi, pi] / (x, y, theta): theta = atan2_lane(X10 - X01, X00 + X11); for SE2 the
 // translation part V^-1 t with V^-1 = [[A, t / 2], [-t / 2, A]], A = (t / 2) cot(t / 2) (the
 // inverse of eq 52's V = [[a, -b], [b, a]]: a / (a^2 + b^2) and b / (a^2 + b^2)), by
-// half_cot_lane from the same two sums the angle is taken from (an element whose sums are
-// outside half_cot_in_range, and whose angle is not in the series' range, scales them first).
+// half_cot_lane from the same two sums the angle is taken from (an element that
+// half_cot_lane_ok refuses scales them first).
 // A matrix with a non-finite entry gives an all-NaN element, as the per-element loop does.
 template <class T, bool kSE2>
 __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* v, int n) {
@@ -202,7 +190,7 @@ __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* 
     const double t = atan2_lane(ys[l], xs[l]);
     out[K - 1][l] = t;
     if constexpr (kSE2) {
-      nspecial += t * t < 1 || half_cot_in_range(ys[l], xs[l]) ? 0 : 1;
+      nspecial += half_cot_lane_ok(t, ys[l], xs[l]) ? 0 : 1;
       const double A = half_cot_lane(t, ys[l], xs[l]), h = 0.5 * t;
       out[0][l] = A * tx[l] + h * ty[l];
       out[1][l] = -h * tx[l] + A * ty[l];
@@ -214,7 +202,7 @@ __attribute__((always_inline)) inline void planar_log_block_impl(const T* X, T* 
   if constexpr (kSE2)
     for (int l = 0; nspecial && l < n; ++l) {
       const double t = out[2][l];
-      if (bad >> l & 1 || t * t < 1 || half_cot_in_range(ys[l], xs[l])) continue;
+      if (bad >> l & 1 || half_cot_lane_ok(t, ys[l], xs[l])) continue;
       const double m = std::max(std::abs(xs[l]), std::abs(ys[l]));
       const double A = half_cot_lane(t, ys[l] / m, xs[l] / m), h = 0.5 * t;
       v[l * K] = static_cast<T>(A * tx[l] + h * ty[l]);
