@@ -505,6 +505,52 @@ def _equal_bits(a, b):
     return torch.equal(a[fin].view(itype), b[fin].view(itype))
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_se2_log_backward_against_mpmath(dtype):
+    """The SE2 log backward block (groups/se2/se2_blocks.cpp: jr_inv(v) in closed form with a =
+    (t/2) cot(t/2) and alpha = (a - 1) / t from X's rotation sums) against 40-digit mpmath of the
+    definitions: jr(v) = sum_k (-ad_v)^k / (k + 1)!, ad_v from the generators' brackets,
+    inverted, and gX = X^-T vee_star(jr_inv^T gv) with vee_star(w) = sum_k w_k G_k / |G_k|^2.
+    Angles near 0, on both sides of |t| = 1 (where the series hands over to the closed form) and
+    near +-pi; the error relative to each element's largest entry."""
+    rng = np.random.default_rng(31)
+    B = 240
+    t = rng.uniform(-math.pi, math.pi, B)
+    t[::4] = 10.0 ** rng.uniform(-9, 0, B // 4) * rng.choice([-1.0, 1.0], B // 4)
+    t[1::4] = rng.uniform(0.995, 1.005, B // 4) * rng.choice([-1.0, 1.0], B // 4)
+    t[2::4] = (math.pi - 10.0 ** rng.uniform(-8, -1, B // 4)) * rng.choice([-1.0, 1.0], B // 4)
+    v = torch.tensor(np.stack([3 * rng.standard_normal(B), 3 * rng.standard_normal(B), t], 1), dtype=dtype)
+    G = group("SE2")
+    X = G.exp(v)
+    u = G.log(X)
+    gv = torch.tensor(rng.standard_normal((B, 3)), dtype=dtype)
+    got = torch.ops.torchlie.se2_log_backward(X, u, gv).double().numpy()
+    gens = [mpmath.matrix(g.tolist()) for g in G.generators(dtype=torch.float64)]
+    norms = [sum(g[i // 3, i % 3] ** 2 for i in range(9)) for g in gens]
+    eps = float(torch.finfo(dtype).eps)
+    worst = 0.0
+    with mpmath.workdps(40):
+        for b in range(B):
+            ub, gb = [mpmath.mpf(float(q)) for q in u[b]], [mpmath.mpf(float(q)) for q in gv[b]]
+            hv = ub[0] * gens[0] + ub[1] * gens[1] + ub[2] * gens[2]
+            ad = mpmath.matrix(3, 3)  # column j: the coordinates of [hat v, G_j]
+            for j in range(3):
+                c = hv * gens[j] - gens[j] * hv
+                for k in range(3):
+                    ad[k, j] = sum(c[i // 3, i % 3] * gens[k][i // 3, i % 3] for i in range(9)) / norms[k]
+            jr, term = mpmath.zeros(3, 3), mpmath.eye(3)
+            for k in range(60):
+                jr += term
+                term = term * (-ad) / (k + 2)
+            w = (jr ** -1).T * mpmath.matrix(gb)
+            M = (w[0] / norms[0]) * gens[0] + (w[1] / norms[1]) * gens[1] + (w[2] / norms[2]) * gens[2]
+            Xm = mpmath.matrix(X[b].double().tolist())
+            ref = np.array(((Xm ** -1).T * M).tolist(), dtype=float)
+            worst = max(worst, float(np.abs(got[b] - ref).max() / np.abs(ref).max() / eps))
+    # measured: 2.6 (float64), 1.0 (float32: the rounded inputs and result)
+    assert worst <= (4.0 if dtype == torch.float64 else 2.0), worst
+
+
 @pytest.mark.parametrize("name", ["SE3", "Sim3"])
 @pytest.mark.parametrize("op", ["act", "act_jacobian"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.float16])

@@ -5,6 +5,24 @@
 namespace torchlie {
 
 namespace {
+
+// a = (t/2) cot(t/2) and alpha = (a - 1) / t = -t vinv for t = atan2(y, x), from the sums y, x
+// themselves: vinv's series below t^2 = 1, else alpha = (t num / 2 - den) / (t den) and a = 1 +
+// t alpha with cot(t/2) = num / den (half_cot_ratio_lane, groups/so2/so2_lanes.h), one division
+struct HalfCotAlpha {
+  double a, alpha;
+};
+__attribute__((always_inline)) inline HalfCotAlpha half_cot_alpha_lane(double t, double y, double x) {
+  const double t2 = t * t, vinv = vinv_series_lane(t2);
+  const HalfCotRatio q = half_cot_ratio_lane(y, x);
+  const double td = t * q.den, alpha = (0.5 * t * q.num - q.den) / (td != 0 ? td : 1.0);
+  return t2 < 1 ? HalfCotAlpha{1 - t2 * vinv, -t * vinv} : HalfCotAlpha{1 + t * alpha, alpha};
+}
+// Does a lane of se2_log_backward_impl take the vector path: |t| < 2^20 pi/2 and sums that
+// half_cot_lane serves (NaN compares false); the others take Generic<SE2>::log_backward
+__attribute__((always_inline)) inline bool se2_log_backward_lane_ok(double t, double y, double x) {
+  return std::abs(t) < kMaxSinCos && half_cot_lane_ok(t, y, x);
+}
 // The exp backward of n <= kCoeffBlock contiguous elements, Generic<SE2>::exp_backward lane-wise:
 // gv = jr(v)^T gamma, gamma_i = <G_i, X^T g>, jr(v) = jl(-v) = [[A, tB, tCx - By], [-tB, A,
 // Bx + tCy], [0, 0, 1]] (A, B, C = trig1, trig2, trig3 of t). A non-finite entry of v, X or g gives
@@ -50,9 +68,14 @@ __attribute__((always_inline)) inline void se2_exp_backward_impl(const T* v, con
 }
 
 // The log backward of n <= kCoeffBlock contiguous elements, Generic<SE2>::log_backward lane-wise:
-// gX = X^-T vee_star(jr_inv(v)^T gv), jr_inv(v) the inverse of jr(v) above in closed form
-// ([[A, -tB], [tB, A]] / (A^2 + (tB)^2) and -that p for its last column p). A non-finite entry of
-// X, v or gv gives an all-NaN element; |t| >= 2^20 pi/2 takes the per-element formula.
+// gX = X^-T vee_star(jr_inv(v)^T gv). The inverse of jr(v) above in closed form is
+// jr_inv(v) = [[a, -t/2, y/2 - alpha x], [t/2, a, -x/2 - alpha y], [0, 0, 1]] with a = (t/2)
+// cot(t/2) and alpha = (a - 1) / t (the rotation block [[A, tB], [-tB, A]]^-1 has A / (A^2 +
+// (tB)^2) = a and tB / (A^2 + (tB)^2) = t/2; its product with the last column of jr reduces to
+// those entries), a and alpha from X's rotation sums as the log takes t from them
+// (half_cot_alpha_lane): no sine or cosine. A non-finite entry of X, v or gv gives an all-NaN
+// element; |t| >= 2^20 pi/2, or rotation sums that half_cot_lane_ok refuses, take the per-element
+// formula.
 template <class T, class Stg>
 __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, const T* v, const T* gv, T* gX, int n) {
   const int np = padded_lanes(n);
@@ -65,16 +88,15 @@ __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, con
     for (int k = 0; k < 3; ++k) vs[k][l] = gs[k][l] = 0;
     for (int e = 0; e < 9; ++e) xs[e][l] = (e % 4 == 0);
   }
-  int nhuge = 0;
-#pragma omp simd reduction(+ : nhuge)
+  int nspecial = 0;
+#pragma omp simd reduction(+ : nspecial)
   for (int l = 0; l < np; ++l) {
-    nhuge += std::abs(vs[2][l]) < kMaxSinCos ? 0 : 1;  // (NaN compares false)
+    const double ys = xs[3][l] - xs[1][l], xc = xs[0][l] + xs[4][l];
+    nspecial += se2_log_backward_lane_ok(vs[2][l], ys, xc) ? 0 : 1;
     const double t = std::abs(vs[2][l]) < kMaxSinCos ? vs[2][l] : 0.0;
-    const SinCosLane sc = sincos_lane(t);
-    const auto [A, tB, B, C] = se2_coeffs_lane(t, sc.s, sc.c);
-    const double x = vs[0][l], y = vs[1][l], tC = t * C;
-    const double p0 = tC * x - B * y, p1 = B * x + tC * y, iD = 1 / (A * A + tB * tB);
-    const double a = A * iD, b = tB * iD, q0 = -(a * p0 - b * p1), q1 = -(b * p0 + a * p1);
+    const HalfCotAlpha k = half_cot_alpha_lane(t, ys, xc);
+    const double x = vs[0][l], y = vs[1][l], a = k.a, b = 0.5 * t, al = k.alpha;
+    const double q0 = 0.5 * y - al * x, q1 = -0.5 * x - al * y;
     const double g0 = gs[0][l], g1 = gs[1][l];
     const double w0 = a * g0 + b * g1, w1 = -b * g0 + a * g1, h = 0.5 * (q0 * g0 + q1 * g1 + gs[2][l]);
     planar_log_backward_store<false>(xs, 1.0, w0, w1, h, 0.0, out, l);  // gX = X^-T vee_star(w)
@@ -83,8 +105,8 @@ __attribute__((always_inline)) inline void se2_log_backward_impl(const T* X, con
 #pragma GCC unroll 9
     for (int e = 0; e < 9; ++e) gX[9 * l + e] = static_cast<T>(out[e][l]);
   nan_fill(bad, gX, n, 9);
-  for (int l = 0; nhuge && l < n; ++l)
-    if (!(bad >> l & 1) && !(std::abs(vs[2][l]) < kMaxSinCos)) {
+  for (int l = 0; nspecial && l < n; ++l)
+    if (!(bad >> l & 1) && !se2_log_backward_lane_ok(vs[2][l], xs[3][l] - xs[1][l], xs[0][l] + xs[4][l])) {
       real Xb[9], vb[3], gb[3], o[9];
       for (int e = 0; e < 9; ++e) Xb[e] = X[9 * l + e];
       for (int k = 0; k < 3; ++k) vb[k] = vs[k][l], gb[k] = gs[k][l];

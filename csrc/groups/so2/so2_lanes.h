@@ -144,18 +144,29 @@ __attribute__((always_inline)) inline double atan2_lane(double y, double x) {
   return y < 0 && b < kPi ? -b : b;
 }
 
-// (t / 2) cot(t / 2) for t = atan2(y, x) from x and y themselves (cot(t / 2) = (1 + cos t) /
-// sin t): (t / 2)(r + x) / y for x >= 0, (t / 2) y / (r - x) for x < 0 (no cancellation either
-// side), r = |(x, y)|; for t^2 < 1 (where y may vanish) 1 - t^2 vinv with vinv = (1 - (t/2)
-// cot(t/2)) / t^2 by its series (kVinv, simd/lanes.h: 11 terms, the first omitted below 1.4e-19).
-__attribute__((always_inline)) inline double half_cot_lane(double t, double y, double x) {
-  const double t2 = t * t;
+// vinv = (1 - (t/2) cot(t/2)) / t^2 by its series for t^2 < 1 (kVinv, simd/lanes.h: 11 terms, the
+// first omitted below 1.4e-19)
+__attribute__((always_inline)) inline double vinv_series_lane(double t2) {
   double vinv = kVinv[10];
 #pragma GCC unroll 10
   for (int j = 9; j >= 0; --j) vinv = kVinv[j] + t2 * vinv;
+  return vinv;
+}
+// cot(t / 2) = (1 + cos t) / sin t = num / den for t = atan2(y, x), from x and y themselves: (r +
+// x) / y for x >= 0, y / (r - x) for x < 0 (no cancellation either side), r = |(x, y)|
+struct HalfCotRatio {
+  double num, den;
+};
+__attribute__((always_inline)) inline HalfCotRatio half_cot_ratio_lane(double y, double x) {
   const double r = std::sqrt(x * x + y * y);
-  const double num = x >= 0 ? r + x : y, den = x >= 0 ? y : r - x;
-  return t2 < 1 ? 1 - t2 * vinv : 0.5 * t * num / (den != 0 ? den : 1.0);
+  return {x >= 0 ? r + x : y, x >= 0 ? y : r - x};
+}
+// (t / 2) cot(t / 2) for t = atan2(y, x): 1 - t^2 vinv for t^2 < 1 (where y may vanish), else
+// (t / 2) num / den
+__attribute__((always_inline)) inline double half_cot_lane(double t, double y, double x) {
+  const double t2 = t * t, vinv = vinv_series_lane(t2);
+  const HalfCotRatio q = half_cot_ratio_lane(y, x);
+  return t2 < 1 ? 1 - t2 * vinv : 0.5 * t * q.num / (q.den != 0 ? q.den : 1.0);
 }
 // Does half_cot_lane serve angle t of sums (y, x) as they are: t in the series' range, or x and y
 // where their squares neither overflow nor lose precision (NaN compares false)
