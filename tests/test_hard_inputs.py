@@ -293,6 +293,39 @@ def test_nonfinite_isolated_across_runs(name, op, dtype):
                 assert not torch.isfinite(out[bad_at]).all(), f"{name}.{op}: NaN at {bad_at} in {a} gave a finite output"
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("name", GROUP_NAMES)
+def test_compose_nonfinite_from_outputs(name, dtype):
+    """compose and its backward test their outputs for non-finite entries (batch/loop.h,
+    NonFiniteFromOutputs) and only then their inputs: a NaN or Inf anywhere in an input element,
+    the constant last row included, makes that element all NaN and leaves the others bit for bit;
+    finite inputs whose product overflows keep the overflow's Inf (not NaN)."""
+    G = group(name)
+    n = G.matrix_size
+    gen = torch.Generator().manual_seed(5)
+    X = G.exp(0.3 * torch.randn(70, G.dof, generator=gen, dtype=torch.float64)).to(dtype)
+    Y = G.exp(0.3 * torch.randn(70, G.dof, generator=gen, dtype=torch.float64)).to(dtype)
+    g = torch.randn(70, n, n, generator=gen, dtype=dtype)
+    ops = torch.ops.torchlie
+    comp, back = getattr(ops, f"{name.lower()}_compose"), getattr(ops, f"{name.lower()}_compose_backward")
+    clean, (cgX, cgY) = comp(X, Y), back(X, Y, g)
+    Xb, Yb, gb = X.clone(), Y.clone(), g.clone()
+    Xb[3, n - 1, 0] = float("nan")  # the last row: constant for most groups, still an input entry
+    Xb[33, 0, 0] = float("inf")
+    Yb[64, n - 1, n - 1] = float("-inf")
+    gb[40, 1, 0] = float("nan")
+    huge = 1e300 if dtype == torch.float64 else 1e37
+    Xb[50], Yb[50] = X[50] * 0 + huge, Y[50] * 0 + huge  # finite entries whose products overflow
+    out, (gX, gY) = comp(Xb, Yb), back(Xb, Yb, gb)
+    for o, c, bad in ((out, clean, {3, 33, 64}), (gX, cgX, {3, 33, 40, 64}), (gY, cgY, {3, 33, 40, 64})):
+        for i in range(70):
+            if i in bad:
+                assert bool(torch.isnan(o[i]).all()), (i, o[i])
+            elif i == 50:  # (the backward's products g Y^T, X^T g stay finite)
+                assert bool(torch.isinf(o[i]).any()) == (o is out) and not bool(torch.isnan(o[i]).any()), o[i]
+            else:
+                assert torch.equal(o[i], c[i]), i
+
 # exp, log and their backward run as block functions over 64 elements at a time, each block's
 # operands tested for non-finite entries as a whole first and element by element only then
 BLOCK_B = 130

@@ -125,6 +125,23 @@ __attribute__((always_inline)) inline void run_elements(int64_t n, const PointAt
   }
 }
 
+// A formula whose outputs are products and sums of every input entry (a full matrix product and
+// its backward): a non-finite input entry always makes an output entry of its element non-finite
+// (Inf x 0 and Inf - Inf are NaN, Inf times anything else is +-Inf), so the loops below test its
+// outputs instead of its inputs, fewer entries, just written (compose's 16 doubles an element
+// against 32): only a run whose outputs hold a NaN or +-Inf (a non-finite input, or an overflow of
+// finite ones, which keeps its Inf) is tested element by element on its inputs.
+template <class F>
+struct NonFiniteFromOutputs : F {
+  static constexpr bool kTestOutputs = true;
+};
+template <class F>
+NonFiniteFromOutputs<F> nonfinite_from_outputs(F f) {
+  return {f};
+}
+template <class F>
+constexpr bool kTestsOutputs = requires { F::kTestOutputs; };
+
 // The per-element loop over [b0, b1) of float64 operands (used in place; the float32 path below
 // runs its widened runs through it too), compiled twice (below): for AVX2+FMA, so that the
 // per-element functions inlined into it (matrix products, adjoints, the act and jacobian
@@ -143,8 +160,16 @@ __attribute__((always_inline)) inline void run_chunk(const std::array<Indexer, N
       for (int j = 0; j < NOUT; ++j) out[j] = static_cast<real*>(op[j]) + (s + l) * out_elem[j];
     };
     run_elements<NIN, NOUT>(n, point_at, f);
-    if (Parts::any_nonfinite(NIN, idx.data(), ip.data(), s, n))
-      fill_nan_where_nonfinite(NIN, idx.data(), ip.data(), NOUT, op.data(), out_elem.data(), s, n);
+    bool suspect;
+    if constexpr (kTestsOutputs<F>) {
+      const real* o[NOUT];
+      int64_t count[NOUT];
+      for (int j = 0; j < NOUT; ++j) o[j] = static_cast<const real*>(op[j]) + s * out_elem[j], count[j] = n * out_elem[j];
+      suspect = Parts::any_nonfinite_dense(NOUT, o, count);
+    } else {
+      suspect = Parts::any_nonfinite(NIN, idx.data(), ip.data(), s, n);
+    }
+    if (suspect) fill_nan_where_nonfinite(NIN, idx.data(), ip.data(), NOUT, op.data(), out_elem.data(), s, n);
   }
 }
 
@@ -229,10 +254,17 @@ __attribute__((always_inline)) inline void run_float32(const std::array<Indexer,
         for (int j = 0; j < NOUT; ++j) out[j] = outb[j] + l * out_elem[j];
       };
       run_elements<NIN, NOUT>(n, point_at, f);
-      const real* bufs[NIN];
-      int64_t count[NIN];
-      for (int i = 0; i < NIN; ++i) bufs[i] = inb[i], count[i] = n * idx[i].elem;
-      if (Parts::any_nonfinite_dense(NIN, bufs, count)) {
+      // (the outputs of a NonFiniteFromOutputs formula, else the inputs)
+      constexpr int kTested = kTestsOutputs<F> ? NOUT : NIN;
+      const real* bufs[kTested];
+      int64_t count[kTested];
+      for (int i = 0; i < kTested; ++i) {
+        if constexpr (kTestsOutputs<F>)
+          bufs[i] = outb[i], count[i] = n * out_elem[i];
+        else
+          bufs[i] = inb[i], count[i] = n * idx[i].elem;
+      }
+      if (Parts::any_nonfinite_dense(kTested, bufs, count)) {
         const auto d = dense();
         fill_nan_where_nonfinite(NIN, d.data(), bin.data(), NOUT, bout.data(), out_elem.data(), 0, n);
       }

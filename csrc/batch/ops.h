@@ -177,7 +177,8 @@ struct Ops {
     const auto batch = broadcast_batch(G::name, "compose", batch_of(X, 2), batch_of(Y, 2), X_, Y_);
     std::array<at::Tensor, 1> out{new_output(concat(batch, {N, N}), X.options())};
     run_batched<2, 1>({X, Y}, {2, 2}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) { matmul<N, N, N>(in[0], in[1], o[0]); });
+                      nonfinite_from_outputs(
+                          [](const real* const* in, real* const* o) { matmul<N, N, N>(in[0], in[1], o[0]); }));
     return out[0];
   }
 
@@ -193,10 +194,10 @@ struct Ops {
     const auto batch = batch_of(g, 2);
     std::array<at::Tensor, 2> out{new_output(g.sizes(), X.options()), new_output(g.sizes(), X.options())};
     run_batched<3, 2>({X, Y, g}, {2, 2, 2}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) {
+                      nonfinite_from_outputs([](const real* const* in, real* const* o) {
                         matmul_nt<N, N, N>(in[2], in[1], o[0]);  // gZ Y^T
                         matmul_tn<N, N, N>(in[0], in[2], o[1]);  // X^T gZ
-                      });
+                      }));
     return {out[0].sum_to_size(X_.sizes()), out[1].sum_to_size(Y_.sizes())};
   }
 
