@@ -295,11 +295,11 @@ def test_nonfinite_isolated_across_runs(name, op, dtype):
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 @pytest.mark.parametrize("name", GROUP_NAMES)
-def test_compose_nonfinite_from_outputs(name, dtype):
-    """compose and its backward test their outputs for non-finite entries (batch/loop.h,
-    NonFiniteFromOutputs) and only then their inputs: a NaN or Inf anywhere in an input element,
-    the constant last row included, makes that element all NaN and leaves the others bit for bit;
-    finite inputs whose product overflows keep the overflow's Inf (not NaN)."""
+def test_products_nonfinite_from_outputs(name, dtype):
+    """compose, its backward and the inverse's backward test their outputs for non-finite entries
+    (batch/loop.h, NonFiniteFromOutputs) and only then their inputs: a NaN or Inf anywhere in an
+    input element, the constant last row included, makes that element all NaN and leaves the
+    others bit for bit; finite inputs whose product overflows keep the overflow's Inf (not NaN)."""
     G = group(name)
     n = G.matrix_size
     gen = torch.Generator().manual_seed(5)
@@ -317,12 +317,15 @@ def test_compose_nonfinite_from_outputs(name, dtype):
     huge = 1e300 if dtype == torch.float64 else 1e37
     Xb[50], Yb[50] = X[50] * 0 + huge, Y[50] * 0 + huge  # finite entries whose products overflow
     out, (gX, gY) = comp(Xb, Yb), back(Xb, Yb, gb)
-    for o, c, bad in ((out, clean, {3, 33, 64}), (gX, cgX, {3, 33, 40, 64}), (gY, cgY, {3, 33, 40, 64})):
+    inv_back = getattr(ops, f"{name.lower()}_inv_backward")
+    ci, gi = inv_back(Y, g), inv_back(Yb, gb)  # (Y standing for an inverse)
+    checks = ((out, clean, {3, 33, 64}), (gX, cgX, {3, 33, 40, 64}), (gY, cgY, {3, 33, 40, 64}), (gi, ci, {40, 64}))
+    for o, c, bad in checks:
         for i in range(70):
             if i in bad:
                 assert bool(torch.isnan(o[i]).all()), (i, o[i])
-            elif i == 50:  # (the backward's products g Y^T, X^T g stay finite)
-                assert bool(torch.isinf(o[i]).any()) == (o is out) and not bool(torch.isnan(o[i]).any()), o[i]
+            elif i == 50:  # (g Y^T and X^T g stay finite; Y^T g Y^T overflows)
+                assert bool(torch.isinf(o[i]).any()) == (o is out or o is gi) and not bool(torch.isnan(o[i]).any()), o[i]
             else:
                 assert torch.equal(o[i], c[i]), i
 

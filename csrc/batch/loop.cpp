@@ -88,23 +88,35 @@ struct LoopPartsImpl {
 };
 }  // namespace
 
-#define TORCHLIE_LOOP_PARTS(Name, target)                                                                    \
+// Name's members: LoopPartsImpl's, vectorised for target, or, where wider (a run-time test) holds,
+// Wider's. The AVX2 loop instances also serve AVX-512 CPUs (batch/loop.h); their scans and
+// conversions (exact operations: the same bits either way) run there at eight doubles a step, half
+// the time of a float64 SE3 compose's output test at B = 4096.
+#define TORCHLIE_LOOP_PARTS(Name, target, wider, Wider)                                                      \
   target bool Name::any_nonfinite(int nin, const Indexer* idx, const void* const* ip, int64_t s, int64_t n) { \
+    if (wider) return Wider::any_nonfinite(nin, idx, ip, s, n);                                              \
     return LoopPartsImpl::any_nonfinite(nin, idx, ip, s, n);                                                 \
   }                                                                                                          \
   target bool Name::any_nonfinite_dense(int nin, const real* const* x, const int64_t* count) {               \
+    if (wider) return Wider::any_nonfinite_dense(nin, x, count);                                             \
     return LoopPartsImpl::any_nonfinite_dense(nin, x, count);                                                \
   }                                                                                                          \
   target void Name::widen(const void* src, const Indexer& idx, int64_t b, int64_t n, real* dst) {            \
+    if (wider) return Wider::widen(src, idx, b, n, dst);                                                     \
     LoopPartsImpl::widen(src, idx, b, n, dst);                                                               \
   }                                                                                                          \
   target void Name::widen_dense(const float* src, int64_t count, real* dst) {                                \
+    if (wider) return Wider::widen_dense(src, count, dst);                                                   \
     LoopPartsImpl::widen_dense(src, count, dst);                                                             \
   }                                                                                                          \
-  target void Name::narrow(const real* src, int64_t count, float* dst) { LoopPartsImpl::narrow(src, count, dst); }
-TORCHLIE_LOOP_PARTS(LoopPartsBaseline, )
+  target void Name::narrow(const real* src, int64_t count, float* dst) {                                     \
+    if (wider) return Wider::narrow(src, count, dst);                                                        \
+    LoopPartsImpl::narrow(src, count, dst);                                                                  \
+  }
+TORCHLIE_LOOP_PARTS(LoopPartsBaseline, , false, LoopPartsBaseline)
 #if TORCHLIE_X86
-TORCHLIE_LOOP_PARTS(LoopPartsAvx2, TORCHLIE_TARGET_AVX2)
+TORCHLIE_LOOP_PARTS(LoopPartsAvx512, TORCHLIE_TARGET_AVX512, false, LoopPartsAvx512)
+TORCHLIE_LOOP_PARTS(LoopPartsAvx2, TORCHLIE_TARGET_AVX2, cpu_has_avx512(), LoopPartsAvx512)
 #endif
 #undef TORCHLIE_LOOP_PARTS
 

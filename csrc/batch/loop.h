@@ -96,6 +96,9 @@ __attribute__((cold)) void fill_nan_where_nonfinite(int nin, const Indexer* idx,
 TORCHLIE_LOOP_PARTS(LoopPartsBaseline, );
 #if TORCHLIE_X86
 TORCHLIE_LOOP_PARTS(LoopPartsAvx2, TORCHLIE_TARGET_AVX2);
+// (the AVX2 parts forward to these on a CPU with AVX-512, which runs the AVX2 loop instances: the
+// same exact operations, eight doubles a step)
+TORCHLIE_LOOP_PARTS(LoopPartsAvx512, TORCHLIE_TARGET_AVX512);
 #endif
 #undef TORCHLIE_LOOP_PARTS
 
@@ -125,8 +128,8 @@ __attribute__((always_inline)) inline void run_elements(int64_t n, const PointAt
   }
 }
 
-// A formula whose outputs are products and sums of every input entry (a full matrix product and
-// its backward): a non-finite input entry always makes an output entry of its element non-finite
+// A formula whose outputs are products and sums of every input entry (full matrix products:
+// compose, its backward, the inverse's backward -Y^T g Y^T): a non-finite input entry always makes an output entry of its element non-finite
 // (Inf x 0 and Inf - Inf are NaN, Inf times anything else is +-Inf), so the loops below test its
 // outputs instead of its inputs, fewer entries, just written (compose's 16 doubles an element
 // against 32): only a run whose outputs hold a NaN or +-Inf (a non-finite input, or an overflow of

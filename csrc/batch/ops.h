@@ -165,7 +165,8 @@ struct Ops {
     const auto batch = batch_of(Y, 2);
     std::array<at::Tensor, 1> out{new_output(Y.sizes(), Y.options())};
     run_batched<2, 1>({Y, g}, {2, 2}, batch, out, kGrainLight,
-                      [](const real* const* in, real* const* o) { Gen::inv_backward(in[0], in[1], o[0]); });
+                      nonfinite_from_outputs(
+                          [](const real* const* in, real* const* o) { Gen::inv_backward(in[0], in[1], o[0]); }));
     return out[0];
   }
 
