@@ -49,10 +49,11 @@ struct Indexer {
 
 // A non-finite input element gives an all-NaN output element (never a finite answer such as
 // q / inf = 0), and leaves the rest of the batch alone. The loops below run f over a run of
-// elements first and test the run's inputs afterwards, as one contiguous pass per dense operand
-// (a per-element test of runtime length cost more than a 4 x 4 compose: its loop set-up, the
-// vector tail and the horizontal OR were paid for every element); only a run that holds a
-// non-finite entry is tested element by element.
+// elements first and test the run's inputs afterwards (or its outputs, for the formulas of
+// NonFiniteFromOutputs below), as one contiguous pass per dense operand (a per-element test of
+// runtime length costs more than a 4 x 4 compose: its loop set-up, the vector tail and the
+// horizontal OR are paid for every element); only a run that holds a non-finite entry is tested
+// element by element, on its inputs.
 //
 // The parts of the loops that do not depend on the formula (that test, the widening of float32
 // operands and the rounding back) are out-of-line functions, compiled once per instruction set for
