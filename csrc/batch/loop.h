@@ -130,11 +130,12 @@ __attribute__((always_inline)) inline void run_elements(int64_t n, const PointAt
 }
 
 // A formula whose outputs are products and sums of every input entry (full matrix products:
-// compose, its backward, the inverse's backward -Y^T g Y^T): a non-finite input entry always makes an output entry of its element non-finite
-// (Inf x 0 and Inf - Inf are NaN, Inf times anything else is +-Inf), so the loops below test its
-// outputs instead of its inputs, fewer entries, just written (compose's 16 doubles an element
-// against 32): only a run whose outputs hold a NaN or +-Inf (a non-finite input, or an overflow of
-// finite ones, which keeps its Inf) is tested element by element on its inputs.
+// compose, its backward, the inverse's backward -Y^T g Y^T): a non-finite input entry always
+// makes an output entry of its element non-finite (Inf x 0 and Inf - Inf are NaN, Inf times
+// anything else is +-Inf), so the loops below test its outputs instead of its inputs, fewer
+// entries, just written (compose's 16 doubles an element against 32): only a run whose outputs
+// hold a NaN or +-Inf (a non-finite input, or an overflow of finite ones, which keeps its Inf) is
+// tested element by element on its inputs.
 template <class F>
 struct NonFiniteFromOutputs : F {
   static constexpr bool kTestOutputs = true;
